@@ -1,0 +1,3 @@
+from rovernav.cli import main
+
+raise SystemExit(main())

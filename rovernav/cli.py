@@ -1,0 +1,148 @@
+"""Command line: ``rovernav plan | paper-table1`` (more subcommands arrive with the service)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+from rovernav.errors import RovernavError
+
+
+def _xy(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y in metres, got {text!r}") from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"expected finite X,Y, got {text!r}")
+    return x, y
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _planner_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--p", dest="p", type=_nonneg, default=None,
+                   help="obstacle-probability weight p of eq. 12 (default 2)")
+    p.add_argument("--safety-distance", type=_nonneg, default=None, metavar="M",
+                   help="safety distance D of eq. 14 in metres (default: one cell)")
+    p.add_argument("--no-vertex-avoidance", action="store_true", help="improved A* without eq. 15")
+
+
+def _config(args, planner: str, smooth: bool):
+    from rovernav.planning import PlannerConfig
+    kw = {"planner": planner, "smooth": smooth}
+    if args.p is not None:
+        kw["obstacle_weight_p"] = args.p
+    if args.safety_distance is not None:
+        kw["safety_distance_m"] = args.safety_distance
+    if args.no_vertex_avoidance:
+        kw["vertex_avoidance"] = False
+    return PlannerConfig(**kw)
+
+
+def cmd_plan(args) -> int:
+    from rovernav.maps import load_map
+    from rovernav.planning import PlanningMap, path_metrics, plan
+
+    grid = load_map(args.map)
+    pmap = PlanningMap(grid, args.radius)
+    cfg = _config(args, args.planner, not args.no_smooth)
+    result = plan(pmap, args.start, args.goal, cfg, clock=time.perf_counter)
+    metrics = path_metrics(grid, result.waypoints_xy, visited_nodes=result.stats["expanded_nodes"],
+                           planning_time_s=result.stats["planning_time_s"])
+    if args.plot:
+        from rovernav.plotting import plot_paths
+        paths = [("A* cells", result.path_xy, "-"), ]
+        if cfg.smooth:
+            paths = [("A* cells", result.path_xy, ":"), ("optimized", result.waypoints_xy, "-o")]
+        plot_paths(args.plot, grid, paths, args.start, args.goal,
+                   f"{args.planner} A*: {metrics['path_length_m']:.2f} m, {metrics['turns']} turns",
+                   inflated=pmap.inflated)
+    if args.json:
+        out = {"path": result.path_xy.round(4).tolist(),
+               "waypoints": result.waypoints_xy.round(4).tolist(),
+               "metrics": metrics,
+               "stats": result.stats}
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        _print_metrics(args.planner, metrics, result.stats)
+        if args.plot:
+            print(f"plot: {args.plot}")
+    return 0
+
+
+def _print_metrics(name: str, m: dict, stats: dict) -> None:
+    clr = "n/a" if m["min_clearance_m"] is None else f"{m['min_clearance_m']:.3f}"
+    print(f"planner              {name}")
+    print(f"planning time (s)    {m['planning_time_s']:.4f}")
+    print(f"total turning (deg)  {m['total_turning_angle_deg']:.1f}")
+    print(f"turns                {m['turns']}")
+    print(f"path length (m)      {m['path_length_m']:.3f}")
+    print(f"visited nodes        {m['visited_nodes']}")
+    print(f"min clearance (m)    {clr}")
+    if stats.get("vertex_fallback"):
+        print(f"note: vertex avoidance disconnected start and goal; fallback "
+              f"'{stats['vertex_fallback']}' was used")
+
+
+def cmd_paper_table1(args) -> int:
+    from rovernav.paper import format_table1, run_table1
+    rows = run_table1(args, plot_dir=Path(args.plot_dir) if args.plot_dir else None)
+    if args.json:
+        json.dump(rows, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        print(format_table1(rows))
+        if args.plot_dir:
+            print(f"\nplots (Figures 2-5 analogues): {args.plot_dir}/")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rovernav", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    p = sub.add_parser("plan", help="plan a global path on a map and print Table 1 metrics")
+    p.add_argument("--map", required=True, help="map file (.yaml map_server, .npy, .txt)")
+    p.add_argument("--start", required=True, type=_xy, metavar="X,Y")
+    p.add_argument("--goal", required=True, type=_xy, metavar="X,Y")
+    p.add_argument("--planner", choices=("classic", "improved"), default="improved")
+    p.add_argument("--radius", type=_nonneg, default=0.0, metavar="M",
+                   help="robot radius for footprint inflation (m)")
+    p.add_argument("--no-smooth", action="store_true", help="skip the polyline optimization")
+    p.add_argument("--plot", metavar="OUT.png")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _planner_args(p)
+    p.set_defaults(func=cmd_plan)
+
+    t = sub.add_parser("paper-table1", help="reproduce the paper's Table 1 comparison")
+    t.add_argument("--plot-dir", metavar="DIR", help="write Figures 2-5 analogues here")
+    t.add_argument("--json", action="store_true")
+    t.add_argument("--repeat", type=int, default=20, help="timing repetitions (median reported)")
+    _planner_args(t)
+    t.set_defaults(func=cmd_paper_table1)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except RovernavError as e:
+        print(f"rovernav {args.cmd}: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,37 @@
+"""Angles and frame conversions, in one place.
+
+Map frame: ENU (x east, y north, yaw counter-clockwise from +x), REP-103.
+MAVLink LOCAL_NED: x north, y east, z down, yaw clockwise from north.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Wrap an angle (radians) to [-pi, pi)."""
+    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi if isinstance(a, np.ndarray) \
+        else (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def ned_to_enu(x_n: float, y_e: float, z_d: float = 0.0) -> tuple[float, float, float]:
+    """Position NED -> ENU."""
+    return y_e, x_n, -z_d
+
+
+def enu_to_ned(x_e: float, y_n: float, z_u: float = 0.0) -> tuple[float, float, float]:
+    """Position ENU -> NED."""
+    return y_n, x_e, -z_u
+
+
+def yaw_ned_to_enu(yaw_ned: float) -> float:
+    """Heading clockwise from north -> yaw counter-clockwise from east (wrapped)."""
+    return wrap_angle(math.pi / 2.0 - yaw_ned)
+
+
+def yaw_enu_to_ned(yaw_enu: float) -> float:
+    """Yaw counter-clockwise from east -> heading clockwise from north (wrapped)."""
+    return wrap_angle(math.pi / 2.0 - yaw_enu)

@@ -1,0 +1,130 @@
+"""Occupancy grid in the map frame (ENU), with world<->cell conversion and derived fields.
+
+Storage convention: ``occupied[row, col]`` with row 0 at the *bottom* (smallest y), column 0 at
+the left (smallest x), exactly like ROS ``nav_msgs/OccupancyGrid.data``. Map files are stored the
+other way up (row 0 of a PGM image is the top, max y); the loaders flip them.
+
+``origin`` is the world position (m) of the outer lower-left corner of cell (0, 0), as map_server's
+``origin`` is. The centre of cell (row, col) is ``origin + (col + 0.5, row + 0.5) * resolution``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy import ndimage
+
+
+@dataclass(eq=False)
+class OccupancyGrid:
+    occupied: np.ndarray
+    resolution: float
+    origin: tuple[float, float] = (0.0, 0.0)
+    unknown: np.ndarray | None = None
+    cost: np.ndarray | None = None
+    source: str = "<memory>"
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        occ = np.asarray(self.occupied)
+        if occ.ndim != 2 or occ.size == 0:
+            raise ValueError(f"occupancy array must be 2-D and non-empty, got shape {occ.shape}")
+        self.occupied = np.ascontiguousarray(occ.astype(bool, copy=False))
+        if not (math.isfinite(self.resolution) and self.resolution > 0):
+            raise ValueError(f"resolution must be a positive number of metres, got {self.resolution}")
+        self.resolution = float(self.resolution)
+        self.origin = (float(self.origin[0]), float(self.origin[1]))
+        for name in ("unknown", "cost"):
+            arr = getattr(self, name)
+            if arr is not None and np.shape(arr) != occ.shape:
+                raise ValueError(f"{name} array shape {np.shape(arr)} != occupancy shape {occ.shape}")
+
+    # --- shape -----------------------------------------------------------------------------------
+    @property
+    def height(self) -> int:
+        return self.occupied.shape[0]
+
+    @property
+    def width(self) -> int:
+        return self.occupied.shape[1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.occupied.shape
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map in metres (for plotting)."""
+        x0, y0 = self.origin
+        return (x0, x0 + self.width * self.resolution, y0, y0 + self.height * self.resolution)
+
+    # --- conversions -----------------------------------------------------------------------------
+    def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
+        """World (m) -> (row, col) of the cell containing the point. May be out of bounds."""
+        col = math.floor((x - self.origin[0]) / self.resolution)
+        row = math.floor((y - self.origin[1]) / self.resolution)
+        return row, col
+
+    def cell_to_world(self, row: float, col: float) -> tuple[float, float]:
+        """(row, col) -> world position (m) of the cell centre."""
+        return (self.origin[0] + (col + 0.5) * self.resolution,
+                self.origin[1] + (row + 0.5) * self.resolution)
+
+    def cells_to_world(self, cells: np.ndarray) -> np.ndarray:
+        """(N, 2) array of (row, col) -> (N, 2) array of (x, y) cell centres in metres."""
+        cells = np.asarray(cells, dtype=float).reshape(-1, 2)
+        xy = np.empty_like(cells)
+        xy[:, 0] = self.origin[0] + (cells[:, 1] + 0.5) * self.resolution
+        xy[:, 1] = self.origin[1] + (cells[:, 0] + 0.5) * self.resolution
+        return xy
+
+    def in_bounds(self, row: int, col: int) -> bool:
+        return 0 <= row < self.height and 0 <= col < self.width
+
+    def contains(self, x: float, y: float) -> bool:
+        return self.in_bounds(*self.world_to_cell(x, y))
+
+    def is_occupied(self, row: int, col: int) -> bool:
+        """True for occupied cells and for every cell outside the map."""
+        return not self.in_bounds(row, col) or bool(self.occupied[row, col])
+
+    # --- derived fields --------------------------------------------------------------------------
+    @cached_property
+    def distance_field(self) -> np.ndarray:
+        """Metres from each cell centre to the nearest occupied cell centre (0 inside obstacles).
+
+        float32, same shape as the grid; +inf everywhere when the map has no obstacle.
+        Computed once (exact Euclidean distance transform) and reused.
+        """
+        if not self.occupied.any():
+            return np.full(self.shape, np.inf, dtype=np.float32)
+        d = ndimage.distance_transform_edt(~self.occupied)
+        return (d * self.resolution).astype(np.float32)
+
+    def inflate(self, radius_m: float) -> "OccupancyGrid":
+        """Grid whose occupied cells are those a disc robot of ``radius_m`` cannot stand on.
+
+        A cell is blocked when its centre lies within ``radius_m + resolution / 2`` of an occupied
+        cell centre, so that a robot centred on a free cell clears the faces of every obstacle cell
+        by ``radius_m``. ``radius_m = 0`` returns a copy of the grid.
+        """
+        if not (math.isfinite(radius_m) and radius_m >= 0):
+            raise ValueError(f"inflation radius must be >= 0 m, got {radius_m}")
+        if radius_m == 0:
+            occ = self.occupied.copy()
+        else:
+            occ = self.distance_field <= radius_m + 0.5 * self.resolution + 1e-9
+        return OccupancyGrid(occ, self.resolution, self.origin, None, None,
+                             f"{self.source} inflated {radius_m:g} m", dict(self.meta))
+
+    def with_obstacles(self, mask: np.ndarray) -> "OccupancyGrid":
+        """Copy with the cells in ``mask`` also occupied (e.g. newly detected static obstacles)."""
+        return OccupancyGrid(self.occupied | mask, self.resolution, self.origin, self.unknown,
+                             self.cost, self.source, dict(self.meta))
+
+    def __repr__(self) -> str:
+        return (f"OccupancyGrid({self.width}x{self.height} cells, {self.resolution} m/cell, "
+                f"origin={self.origin}, {int(self.occupied.sum())} occupied, source={self.source!r})")

@@ -1,0 +1,257 @@
+"""Classic A* (paper 2.1) and the improved A* (paper 3.1 and 3.3), plus the planning facade.
+
+Usage::
+
+    pmap = PlanningMap(grid, robot_radius_m=0.3)          # once per map: inflation, tables
+    result = plan(pmap, (x0, y0), (x1, y1), PlannerConfig(planner="improved"))
+    result.waypoints_xy                                    # optimized polyline, world metres
+
+Pure code: no clock is read unless the caller passes one (``clock=time.perf_counter``), which
+then times the phases into ``result.stats``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy import ndimage
+
+from rovernav.errors import InObstacle, NoPath, OutOfMap, PlanningError
+from rovernav.maps.grid import OccupancyGrid
+from rovernav.planning import _kernels as K
+
+PLANNERS = ("classic", "improved")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Global planner settings.
+
+    planner: ``classic`` (paper 2.1) or ``improved`` (3.1 heuristic weighting + 3.3 vertex
+        avoidance, each switchable below).
+    obstacle_weight_p: ``p`` of eq. 12; larger p -> weaker heuristic inflation in cluttered areas.
+    obstacle_probability: use eq. 8-12 (improved only).
+    vertex_avoidance: use eq. 15 (improved only).
+    vertex_fallback: when eq. 15 disconnects start and goal: ``soft`` (vertex neighbours cost
+        ``soft_penalty_cells`` extra instead of being excluded), ``off`` (ignore the rule) or
+        ``none`` (report no path). Which fallback ran is reported in the stats.
+    smooth: run the multi-round polyline optimization (3.2).
+    collinear_eps: tolerance of eq. 13 (sine of the turn angle).
+    safety_distance_m: D of eq. 14; None -> one cell. Never less than half a cell diagonal, so that
+        an accepted segment cannot clip a blocked cell.
+    shortcut_patience: consecutive failed shortcut candidates before the scan from P_i stops.
+    max_rounds: bound on the forward/reverse optimization rounds (3.2.3).
+    """
+
+    planner: str = "improved"
+    obstacle_weight_p: float = 2.0
+    obstacle_probability: bool = True
+    vertex_avoidance: bool = True
+    vertex_fallback: str = "soft"
+    soft_penalty_cells: float = 2.0
+    smooth: bool = True
+    collinear_eps: float = 1e-3
+    safety_distance_m: float | None = None
+    shortcut_patience: int = 4
+    max_rounds: int = 10
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner!r}")
+        if self.vertex_fallback not in ("soft", "off", "none"):
+            raise ValueError(f"vertex_fallback must be soft, off or none, got {self.vertex_fallback!r}")
+        if not (math.isfinite(self.obstacle_weight_p) and self.obstacle_weight_p >= 0):
+            raise ValueError(f"obstacle_weight_p must be >= 0, got {self.obstacle_weight_p}")
+        if self.safety_distance_m is not None and not (self.safety_distance_m >= 0):
+            raise ValueError(f"safety_distance_m must be >= 0 m, got {self.safety_distance_m}")
+        if not 0 <= self.collinear_eps < 1:
+            raise ValueError(f"collinear_eps must be in [0, 1), got {self.collinear_eps}")
+        if self.shortcut_patience < 1 or self.max_rounds < 1:
+            raise ValueError("shortcut_patience and max_rounds must be >= 1")
+
+
+class PlanningMap:
+    """A map prepared for planning: inflated grid and the tables every search reuses.
+
+    Built once per (map, robot radius); searches on it are serialised by a lock because they share
+    work arrays (a search touches only the cells it visits, so there is no per-search O(N) cost).
+    """
+
+    def __init__(self, grid: OccupancyGrid, robot_radius_m: float = 0.0) -> None:
+        self.grid = grid
+        self.robot_radius_m = float(robot_radius_m)
+        self.inflated = grid.inflate(robot_radius_m)
+        blocked = self.inflated.occupied
+        self.blocked = blocked.view(np.uint8)
+        H, W = blocked.shape
+        # summed-area table of blocked cells, with a zero row/column in front: O(1) rectangle counts
+        sat = np.zeros((H + 1, W + 1), np.int32)
+        np.cumsum(np.cumsum(blocked, axis=0, dtype=np.int32), axis=1, out=sat[1:, 1:])
+        self.sat = sat
+        self.vertices = obstacle_vertices(blocked)
+        excl = ndimage.binary_dilation(self.vertices, structure=np.ones((3, 3), bool)) & ~blocked
+        self.excluded = excl.view(np.uint8)
+        # cell-unit distance from each centre to the nearest blocked centre (inflated grid)
+        if blocked.any():
+            self.edt = ndimage.distance_transform_edt(~blocked).astype(np.float64)
+        else:
+            self.edt = np.full(blocked.shape, np.inf)
+        self._g = np.empty(H * W, np.float64)
+        self._parent = np.empty(H * W, np.int64)
+        self._stamp = np.zeros(H * W, np.int32)
+        self._sid = 0
+        self._lock = threading.Lock()
+
+    # --- validation --------------------------------------------------------------------------
+    def cell_of(self, xy: tuple[float, float], what: str) -> tuple[int, int]:
+        x, y = float(xy[0]), float(xy[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise OutOfMap(f"{what} ({x}, {y}) is not a finite position")
+        r, c = self.grid.world_to_cell(x, y)
+        if not self.grid.in_bounds(r, c):
+            x0, x1, y0, y1 = self.grid.extent
+            raise OutOfMap(f"{what} ({x:.2f}, {y:.2f}) m is outside the map "
+                           f"[{x0:.2f}, {x1:.2f}] x [{y0:.2f}, {y1:.2f}] m")
+        if self.grid.occupied[r, c]:
+            raise InObstacle(f"{what} ({x:.2f}, {y:.2f}) m is inside an obstacle")
+        if self.blocked[r, c]:
+            d = float(self.grid.distance_field[r, c])
+            raise InObstacle(f"{what} ({x:.2f}, {y:.2f}) m is {d:.2f} m from an obstacle, closer "
+                             f"than the robot radius {self.robot_radius_m:.2f} m allows")
+        return r, c
+
+    def _next_sid(self) -> int:
+        self._sid += 1
+        if 2 * self._sid + 1 >= np.iinfo(np.int32).max:
+            self._stamp.fill(0)
+            self._sid = 1
+        return self._sid
+
+
+def obstacle_vertices(blocked: np.ndarray) -> np.ndarray:
+    """Corner cells of obstacle regions (V_obs of eq. 15).
+
+    A blocked cell is a vertex when it has a free 4-neighbour along x *and* a free 4-neighbour
+    along y, i.e. it is a convex corner of its region. Cells beyond the map count as blocked, so
+    a wall along the map border has corners only where it ends.
+    """
+    B = np.pad(blocked, 1, constant_values=True)
+    free_x = ~B[1:-1, :-2] | ~B[1:-1, 2:]
+    free_y = ~B[:-2, 1:-1] | ~B[2:, 1:-1]
+    return blocked & free_x & free_y
+
+
+@dataclass
+class PlanResult:
+    cells: np.ndarray                 # (K, 2) int (row, col), start to goal, 8-connected
+    path_xy: np.ndarray               # (K, 2) cell centres in metres
+    waypoints_xy: np.ndarray          # (M, 2) optimized polyline in metres (== path_xy if no smoothing)
+    shortcut: np.ndarray              # (M-1,) bool: segment produced by the connectivity check
+    stats: dict = field(default_factory=dict)
+
+
+def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+         cfg: PlannerConfig = PlannerConfig(),
+         clock: Callable[[], float] | None = None) -> PlanResult:
+    """Plan from ``start_xy`` to ``goal_xy`` (map frame, metres).
+
+    Raises :class:`OutOfMap`, :class:`InObstacle` or :class:`NoPath` with a one-line reason.
+    """
+    t0 = clock() if clock else 0.0
+    s = pmap.cell_of(start_xy, "start")
+    g = pmap.cell_of(goal_xy, "goal")
+    improved = cfg.planner == "improved"
+    use_p = improved and cfg.obstacle_probability
+    modes = [K.EXCLUDE_OFF]
+    if improved and cfg.vertex_avoidance:
+        modes = [K.EXCLUDE_HARD]
+        if cfg.vertex_fallback == "soft":
+            modes.append(K.EXCLUDE_SOFT)
+        elif cfg.vertex_fallback == "off":
+            modes.append(K.EXCLUDE_OFF)
+    stats: dict = {"planner": cfg.planner, "vertex_fallback": None, "expanded_nodes": 0,
+                   "generated_nodes": 0, "searches": 0}
+    path = np.empty((0, 2), np.int32)
+    with pmap._lock:
+        for i, mode in enumerate(modes):
+            sid = pmap._next_sid()
+            path, expanded, generated, cost = K.astar_search(
+                pmap.blocked, s[0], s[1], g[0], g[1], use_p, float(cfg.obstacle_weight_p),
+                pmap.sat, pmap.excluded, mode, float(cfg.soft_penalty_cells),
+                pmap._g, pmap._parent, pmap._stamp, sid)
+            stats["expanded_nodes"] += int(expanded)
+            stats["generated_nodes"] += int(generated)
+            stats["searches"] += 1
+            if len(path):
+                stats["cost_cells"] = float(cost)
+                if i > 0:
+                    stats["vertex_fallback"] = {K.EXCLUDE_SOFT: "soft", K.EXCLUDE_OFF: "off"}[mode]
+                break
+    if not len(path):
+        extra = " (also with vertex avoidance relaxed)" if len(modes) > 1 else ""
+        raise NoPath(f"no collision-free path from ({start_xy[0]:.2f}, {start_xy[1]:.2f}) to "
+                     f"({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) m for robot radius "
+                     f"{pmap.robot_radius_m:.2f} m{extra}")
+    t1 = clock() if clock else 0.0
+    path_xy = pmap.grid.cells_to_world(path)
+    if cfg.smooth:
+        pts, flags, rounds = optimize_polyline(pmap, path.astype(np.float64), cfg)
+        stats["optimization_rounds"] = rounds
+        waypoints_xy = pmap.grid.cells_to_world(pts)
+    else:
+        waypoints_xy = path_xy.copy()
+        flags = np.zeros(max(len(path) - 1, 0), bool)
+    if clock:
+        t2 = clock()
+        stats["search_time_s"] = t1 - t0
+        stats["optimization_time_s"] = t2 - t1
+        stats["planning_time_s"] = t2 - t0
+    stats["safety_distance_m"] = safety_distance_cells(pmap, cfg) * pmap.grid.resolution
+    return PlanResult(path, path_xy, waypoints_xy, flags, stats)
+
+
+def safety_distance_cells(pmap: PlanningMap, cfg: PlannerConfig) -> float:
+    d = 1.0 if cfg.safety_distance_m is None else cfg.safety_distance_m / pmap.grid.resolution
+    return max(d, math.sqrt(0.5) + 1e-6)
+
+
+def optimize_polyline(pmap: PlanningMap, pts: np.ndarray, cfg: PlannerConfig
+                      ) -> tuple[np.ndarray, np.ndarray, int]:
+    """Multi-round polyline optimization (paper 3.2) of a cell path ((row, col) floats).
+
+    Each round: redundant point removal (eq. 13), a forward connectivity pass (eq. 14), the same
+    pass on the reversed path (3.2.3), and redundant point removal again; rounds repeat until a
+    round changes nothing (at most ``max_rounds``). Returns (points, shortcut flags, rounds).
+    """
+    d_safe = safety_distance_cells(pmap, cfg)
+    d_touch = math.sqrt(0.5) + 1e-6
+    flags = np.zeros(max(len(pts) - 1, 0), np.bool_)
+    if len(pts) < 3:
+        return pts, flags, 0
+    args = (pmap.blocked, pmap.edt)
+    rounds = 0
+    for rounds in range(1, cfg.max_rounds + 1):
+        n_before = len(pts)
+        pts, flags = K.remove_collinear(pts, flags, cfg.collinear_eps, *args, d_safe, d_touch)
+        pts, flags, ch1 = K.shortcut_pass(pts, flags, *args, d_safe, cfg.shortcut_patience)
+        rp, rf, ch2 = K.shortcut_pass(pts[::-1].copy(), flags[::-1].copy(), *args, d_safe,
+                                      cfg.shortcut_patience)
+        pts, flags = rp[::-1].copy(), rf[::-1].copy()
+        pts, flags = K.remove_collinear(pts, flags, cfg.collinear_eps, *args, d_safe, d_touch)
+        if not (ch1 or ch2) and len(pts) == n_before:
+            break
+    return pts, flags, rounds
+
+
+def check_endpoints(pmap: PlanningMap, start_xy, goal_xy) -> None:
+    """Validate start and goal without planning (raises like :func:`plan`)."""
+    pmap.cell_of(start_xy, "start")
+    pmap.cell_of(goal_xy, "goal")
+
+
+__all__ = ["PlannerConfig", "PlanningMap", "PlanResult", "plan", "optimize_polyline",
+           "obstacle_vertices", "check_endpoints", "PlanningError"]
