@@ -1,0 +1,273 @@
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, given, settings, strategies as st
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from rovernav.errors import InObstacle, NoPath, OutOfMap
+from rovernav.maps import OccupancyGrid, load_map, parse_text_grid
+from rovernav.maps.generate import random_rectangles
+from rovernav.paper import CONFIG_DIR, run_table1
+from rovernav.planning import (PlannerConfig, PlanningMap, min_clearance, obstacle_vertices,
+                               path_metrics, plan, turning)
+
+SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+@st.composite
+def grid_and_endpoints(draw):
+    h = draw(st.integers(4, 24))
+    w = draw(st.integers(4, 24))
+    seed = draw(st.integers(0, 2**31 - 1))
+    density = draw(st.floats(0.0, 0.4))
+    rng = np.random.default_rng(seed)
+    occ = rng.random((h, w)) < density
+    free = np.argwhere(~occ)
+    assume(len(free) >= 2)
+    i, j = rng.choice(len(free), 2, replace=False)
+    return OccupancyGrid(occ, 0.5, (-1.0, 2.0)), tuple(free[i]), tuple(free[j])
+
+
+def dijkstra_cost(blocked: np.ndarray, s, g) -> float:
+    """Independent optimum: scipy's Dijkstra on the same 8-connected, no-corner-cutting graph."""
+    H, W = blocked.shape
+    rows, cols, wts = [], [], []
+    for r in range(H):
+        for c in range(W):
+            if blocked[r, c]:
+                continue
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    nr, nc = r + dr, c + dc
+                    if (dr, dc) == (0, 0) or not (0 <= nr < H and 0 <= nc < W) or blocked[nr, nc]:
+                        continue
+                    if dr and dc and (blocked[r + dr, c] or blocked[r, c + dc]):
+                        continue
+                    rows.append(r * W + c); cols.append(nr * W + nc)
+                    wts.append(math.sqrt(2) if dr and dc else 1.0)
+    m = coo_matrix((wts, (rows, cols)), shape=(H * W, H * W)).tocsr()
+    return float(dijkstra(m, indices=s[0] * W + s[1])[g[0] * W + g[1]])
+
+
+def assert_valid_cell_path(path, blocked, s, g):
+    assert tuple(path[0]) == tuple(s) and tuple(path[-1]) == tuple(g)
+    for (r0, c0), (r1, c1) in zip(path[:-1], path[1:]):
+        dr, dc = r1 - r0, c1 - c0
+        assert max(abs(dr), abs(dc)) == 1, "not 8-connected"
+        assert not blocked[r1, c1], "enters a blocked cell"
+        if dr and dc:
+            assert not blocked[r0 + dr, c0] and not blocked[r0, c0 + dc], "cuts a corner"
+    assert not blocked[tuple(s)]
+
+
+def brute_clearance(blocked, a, b):
+    """min distance (cells) from segment a-b ((row, col)) to blocked cell centres, brute force."""
+    obst = np.argwhere(blocked).astype(float)
+    if not len(obst):
+        return math.inf
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = b - a
+    L2 = d @ d
+    t = np.clip(((obst - a) @ d) / L2, 0, 1) if L2 > 0 else np.zeros(len(obst))
+    return float(np.hypot(*(a + t[:, None] * d - obst).T).min())
+
+
+@SETTINGS
+@given(grid_and_endpoints())
+def test_classic_is_optimal_and_valid(case):
+    grid, s, g = case
+    pm = PlanningMap(grid)
+    opt = dijkstra_cost(pm.blocked.astype(bool), s, g)
+    sxy, gxy = grid.cell_to_world(*s), grid.cell_to_world(*g)
+    if math.isinf(opt):
+        with pytest.raises(NoPath):
+            plan(pm, sxy, gxy, PlannerConfig(planner="classic", smooth=False))
+        return
+    r = plan(pm, sxy, gxy, PlannerConfig(planner="classic", smooth=False))
+    assert_valid_cell_path(r.cells, pm.blocked, s, g)
+    steps = np.abs(np.diff(r.cells, axis=0)).sum(1)
+    cost = float(np.where(steps == 2, math.sqrt(2), 1.0).sum())
+    assert cost == pytest.approx(opt, abs=1e-9)
+    assert r.stats["cost_cells"] == pytest.approx(opt, abs=1e-9)
+
+
+@SETTINGS
+@given(grid_and_endpoints(), st.floats(0.0, 10.0), st.sampled_from(["soft", "off", "none"]))
+def test_improved_valid_and_respects_vertex_rule(case, p, fallback):
+    grid, s, g = case
+    pm = PlanningMap(grid)
+    reachable = not math.isinf(dijkstra_cost(pm.blocked.astype(bool), s, g))
+    cfg = PlannerConfig(planner="improved", smooth=False, obstacle_weight_p=p, vertex_fallback=fallback)
+    sxy, gxy = grid.cell_to_world(*s), grid.cell_to_world(*g)
+    try:
+        r = plan(pm, sxy, gxy, cfg)
+    except NoPath:
+        assert not reachable or fallback == "none"
+        return
+    assert reachable
+    assert_valid_cell_path(r.cells, pm.blocked, s, g)
+    inner = r.cells[1:-1]
+    through_excluded = bool(pm.excluded[inner[:, 0], inner[:, 1]].any()) if len(inner) else False
+    if r.stats["vertex_fallback"] is None:
+        assert not through_excluded
+    else:
+        assert r.stats["vertex_fallback"] == fallback
+
+
+@SETTINGS
+@given(grid_and_endpoints(), st.sampled_from([None, 0.5, 0.8, 1.5]), st.sampled_from(["classic", "improved"]))
+def test_polyline_segments_are_safe(case, d_m, planner):
+    grid, s, g = case
+    pm = PlanningMap(grid)
+    cfg = PlannerConfig(planner=planner, smooth=True, safety_distance_m=d_m)
+    try:
+        r = plan(pm, grid.cell_to_world(*s), grid.cell_to_world(*g), cfg)
+    except NoPath:
+        return
+    d_cells = r.stats["safety_distance_m"] / grid.resolution
+    wp = r.waypoints_xy
+    assert np.allclose(wp[0], grid.cell_to_world(*s)) and np.allclose(wp[-1], grid.cell_to_world(*g))
+    cells = np.column_stack([(wp[:, 1] - grid.origin[1]) / grid.resolution - 0.5,
+                             (wp[:, 0] - grid.origin[0]) / grid.resolution - 0.5])
+    assert len(r.shortcut) == len(wp) - 1
+    for k in range(len(cells) - 1):
+        clr = brute_clearance(pm.blocked, cells[k], cells[k + 1])
+        assert clr > math.sqrt(0.5), "segment touches a blocked cell"
+        if r.shortcut[k]:
+            assert clr > d_cells - 1e-9, f"shortcut segment {k} is {clr:.3f} < D={d_cells:.3f} cells"
+    assert path_metrics(grid, wp)["path_length_m"] <= path_metrics(grid, r.path_xy)["path_length_m"] + 1e-9
+
+
+@SETTINGS
+@given(grid_and_endpoints())
+def test_min_clearance_is_exact(case):
+    grid, s, g = case
+    assume(grid.occupied.any())
+    rng = np.random.default_rng(0)
+    pts = np.array([grid.cell_to_world(*s), grid.cell_to_world(*g),
+                    grid.cell_to_world(rng.uniform(0, grid.height - 1), rng.uniform(0, grid.width - 1))])
+    cells = np.column_stack([(pts[:, 1] - grid.origin[1]) / grid.resolution - 0.5,
+                             (pts[:, 0] - grid.origin[0]) / grid.resolution - 0.5])
+    brute = min(brute_clearance(grid.occupied, cells[k], cells[k + 1]) for k in range(2))
+    assert min_clearance(grid, pts) == pytest.approx(brute * grid.resolution, abs=1e-9)
+
+
+def test_narrow_passage_fallback_is_reported():
+    grid = parse_text_grid("\n".join([
+        "#######",
+        "#.....#",
+        "###.###",
+        "#.....#",
+        "#######"]))
+    pm = PlanningMap(grid)
+    s, g = grid.cell_to_world(3, 1), grid.cell_to_world(1, 5)
+    r = plan(pm, s, g, PlannerConfig(planner="improved"))
+    assert r.stats["vertex_fallback"] == "soft"
+    r = plan(pm, s, g, PlannerConfig(planner="improved", vertex_fallback="off"))
+    assert r.stats["vertex_fallback"] == "off"
+    with pytest.raises(NoPath, match="no collision-free path"):
+        plan(pm, s, g, PlannerConfig(planner="improved", vertex_fallback="none"))
+    assert plan(pm, s, g, PlannerConfig(planner="classic")).stats["vertex_fallback"] is None
+
+
+def test_vertices_are_region_corners():
+    grid = parse_text_grid("......\n.###..\n.###..\n......\n")
+    v = np.flipud(obstacle_vertices(grid.occupied))
+    assert np.argwhere(v).tolist() == [[1, 1], [1, 3], [2, 1], [2, 3]]
+
+
+def test_endpoint_errors():
+    grid = parse_text_grid("; resolution = 0.5\n.....\n.#...\n.....\n")
+    pm = PlanningMap(grid, robot_radius_m=0.3)
+    with pytest.raises(OutOfMap, match=r"goal \(9.00, 0.25\) m is outside the map"):
+        plan(pm, (0.25, 0.25), (9.0, 0.25))
+    with pytest.raises(InObstacle, match="inside an obstacle"):
+        plan(pm, (0.75, 0.75), (2.25, 0.25))
+    with pytest.raises(InObstacle, match="closer than the robot radius 0.30 m"):
+        plan(pm, (1.25, 0.75), (2.25, 0.25))
+    with pytest.raises(OutOfMap, match="not a finite"):
+        plan(pm, (math.nan, 0.25), (2.25, 0.25))
+
+
+def test_turning_metric():
+    pts = np.array([[0, 0], [1, 0], [2, 1], [2, 3], [2, 4]], float)
+    angle, turns = turning(pts)
+    assert angle == pytest.approx(90.0) and turns == 2
+
+
+def test_paper_maps_visited_nodes_and_turns():
+    rows = {(r["map"], r["variant"]): r for r in run_table1(repeat=1)}
+    for m in ("paper20", "paper30"):
+        c, i = rows[(m, "classic")], rows[(m, "improved")]
+        assert i["visited_nodes"] <= 0.5 * c["visited_nodes"]
+        assert i["turns"] < c["turns"]
+        assert i["total_turning_angle_deg"] < c["total_turning_angle_deg"]
+        assert i["vertex_fallback"] is None
+
+
+def test_real_map_with_inflation(shared_maps):
+    grid = load_map(shared_maps / "tb3_sandbox.yaml")
+    pm = PlanningMap(grid, robot_radius_m=0.15)
+    r = plan(pm, (-2.0, -0.5), (1.5, 0.5), PlannerConfig())
+    assert_valid_cell_path(r.cells, pm.blocked, r.cells[0], r.cells[-1])
+    m = path_metrics(grid, r.waypoints_xy)
+    assert m["min_clearance_m"] >= 0.15
+
+
+def test_large_random_map_improved_beats_classic_on_visits():
+    occ = random_rectangles(300, 0.25, seed=3)
+    grid = OccupancyGrid(occ, 1.0)
+    pm = PlanningMap(grid)
+    c = plan(pm, (0.5, 0.5), (299.5, 299.5), PlannerConfig(planner="classic"))
+    i = plan(pm, (0.5, 0.5), (299.5, 299.5), PlannerConfig(planner="improved"))
+    assert i.stats["expanded_nodes"] <= 0.5 * c.stats["expanded_nodes"]
+
+
+# --- CLI -----------------------------------------------------------------------------------------
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "rovernav", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_plan_json_and_plot(tmp_path):
+    out = tmp_path / "p.png"
+    p = run_cli("plan", "--map", str(CONFIG_DIR / "maps" / "paper20.txt"), "--start", "1.5,1.5",
+                "--goal", "18.5,18.5", "--json", "--plot", str(out))
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["path"][0] == [1.5, 1.5] and doc["waypoints"][-1] == [18.5, 18.5]
+    for k in ("planning_time_s", "total_turning_angle_deg", "turns", "path_length_m",
+              "visited_nodes", "min_clearance_m"):
+        assert k in doc["metrics"]
+    assert out.stat().st_size > 10_000
+    p = run_cli("plan", "--map", str(CONFIG_DIR / "maps" / "paper20.txt"), "--start", "1.5,1.5",
+                "--goal", "18.5,18.5", "--planner", "classic", "--no-smooth")
+    assert p.returncode == 0 and "visited nodes" in p.stdout
+
+
+@pytest.mark.parametrize("goal, needle", [("4.5,16.5", "inside an obstacle"),
+                                          ("40,4", "outside the map")])
+def test_cli_bad_goal_one_line(goal, needle):
+    p = run_cli("plan", "--map", str(CONFIG_DIR / "maps" / "paper20.txt"), "--start", "1.5,1.5",
+                "--goal", goal)
+    assert p.returncode == 2
+    assert needle in p.stderr and len(p.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in p.stderr
+
+
+def test_cli_missing_map_one_line(tmp_path):
+    p = run_cli("plan", "--map", str(tmp_path / "x.yaml"), "--start", "0,0", "--goal", "1,1")
+    assert p.returncode == 2 and "no such map file" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+def test_cli_paper_table1(tmp_path):
+    p = run_cli("paper-table1", "--plot-dir", str(tmp_path), "--repeat", "2")
+    assert p.returncode == 0, p.stderr
+    assert "-58.9%" in p.stdout and "paper30" in p.stdout
+    assert len(list(tmp_path.glob("fig*.png"))) == 4
