@@ -38,11 +38,15 @@ def _less(f1, h1, n1, f2, h2, n2):
 
 
 @njit(cache=True)
+def _grow(a):
+    b = np.empty(2 * a.shape[0], a.dtype)
+    b[:a.shape[0]] = a
+    return b
+
+
+@njit(cache=True, inline="always")
 def _heap_push(hf, hh, hn, size, f, h, n):
-    if size == hf.shape[0]:
-        nf = np.empty(2 * size, hf.dtype); nf[:size] = hf; hf = nf
-        nh = np.empty(2 * size, hh.dtype); nh[:size] = hh; hh = nh
-        nn = np.empty(2 * size, hn.dtype); nn[:size] = hn; hn = nn
+    """Sift-up insert; the caller guarantees capacity (size < len(hf))."""
     i = size
     while i > 0:
         parent = (i - 1) >> 1
@@ -52,10 +56,9 @@ def _heap_push(hf, hh, hn, size, f, h, n):
         else:
             break
     hf[i] = f; hh[i] = h; hn[i] = n
-    return hf, hh, hn, size + 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _heap_pop(hf, hh, hn, size):
     """Remove the root; returns its node and the new size (the caller reads hf[0] etc. first)."""
     size -= 1
@@ -132,7 +135,8 @@ def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exc
     parent[start] = -1
     stamp[start] = open_tag
     h0 = _heuristic(sr, sc, gr, gc, improved, p_weight, sat)
-    hf, hh, hn, size = _heap_push(hf, hh, hn, size, h0, h0, start)
+    _heap_push(hf, hh, hn, size, h0, h0, start)
+    size = 1
     expanded = 0
     generated = 1
     found = False
@@ -179,7 +183,10 @@ def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exc
             parent[m] = n
             stamp[m] = open_tag
             hm = _heuristic(nr, nc, gr, gc, improved, p_weight, sat)
-            hf, hh, hn, size = _heap_push(hf, hh, hn, size, ng + hm, hm, m)
+            if size == hf.shape[0]:
+                hf = _grow(hf); hh = _grow(hh); hn = _grow(hn)
+            _heap_push(hf, hh, hn, size, ng + hm, hm, m)
+            size += 1
     if not found:
         return np.empty((0, 2), np.int32), expanded, generated, np.inf
     length = 1

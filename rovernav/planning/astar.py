@@ -90,18 +90,23 @@ class PlanningMap:
         H, W = blocked.shape
         # summed-area table of blocked cells, with a zero row/column in front: O(1) rectangle counts
         sat = np.zeros((H + 1, W + 1), np.int32)
-        np.cumsum(np.cumsum(blocked, axis=0, dtype=np.int32), axis=1, out=sat[1:, 1:])
+        np.cumsum(blocked, axis=0, dtype=np.int32, out=sat[1:, 1:])
+        np.cumsum(sat[1:, 1:], axis=1, out=sat[1:, 1:])
         self.sat = sat
         self.vertices = obstacle_vertices(blocked)
         excl = ndimage.binary_dilation(self.vertices, structure=np.ones((3, 3), bool)) & ~blocked
         self.excluded = excl.view(np.uint8)
+        # components of the free cells that eq. 15 leaves (8-connected, a superset of the search
+        # graph's edges): when start and goal fall in different ones the strict search cannot
+        # succeed, and the fallback runs straight away instead of after an exhaustive search
+        self.safe_labels, _ = ndimage.label(~blocked & ~excl, structure=np.ones((3, 3), bool))
         # cell-unit distance from each centre to the nearest blocked centre (inflated grid)
         if blocked.any():
-            self.edt = ndimage.distance_transform_edt(~blocked).astype(np.float64)
+            self.edt = ndimage.distance_transform_edt(~blocked).astype(np.float32)
         else:
-            self.edt = np.full(blocked.shape, np.inf)
+            self.edt = np.full(blocked.shape, np.inf, np.float32)
         self._g = np.empty(H * W, np.float64)
-        self._parent = np.empty(H * W, np.int64)
+        self._parent = np.empty(H * W, np.int32)
         self._stamp = np.zeros(H * W, np.int32)
         self._sid = 0
         self._lock = threading.Lock()
@@ -123,6 +128,20 @@ class PlanningMap:
             raise InObstacle(f"{what} ({x:.2f}, {y:.2f}) m is {d:.2f} m from an obstacle, closer "
                              f"than the robot radius {self.robot_radius_m:.2f} m allows")
         return r, c
+
+    def strictly_connected(self, s: tuple[int, int], g: tuple[int, int]) -> bool:
+        """False only when eq. 15 certainly disconnects s from g (start and goal are exempt)."""
+        if max(abs(s[0] - g[0]), abs(s[1] - g[1])) <= 1:
+            return True
+        return bool(self._touching_labels(s) & self._touching_labels(g))
+
+    def _touching_labels(self, cell: tuple[int, int]) -> set[int]:
+        r, c = cell
+        lab = self.safe_labels
+        out = {int(lab[r, c])}
+        out.update(int(v) for v in lab[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].ravel())
+        out.discard(0)
+        return out
 
     def _next_sid(self) -> int:
         self._sid += 1
@@ -178,6 +197,9 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
     path = np.empty((0, 2), np.int32)
     with pmap._lock:
         for i, mode in enumerate(modes):
+            if mode == K.EXCLUDE_HARD and len(modes) > 1 and not pmap.strictly_connected(s, g):
+                stats["vertex_precheck"] = "disconnected"
+                continue
             sid = pmap._next_sid()
             path, expanded, generated, cost = K.astar_search(
                 pmap.blocked, s[0], s[1], g[0], g[1], use_p, float(cfg.obstacle_weight_p),
