@@ -1,0 +1,356 @@
+"""Multi-obstacle tracker: one constant-velocity Kalman filter per obstacle.
+
+Pure and deterministic: time is an argument of :meth:`Tracker.update` and :meth:`Tracker.predict`.
+
+Per track the state is (x, y, vx, vy) in the map frame with white-acceleration process noise
+(``Q = q * [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis). The filter equations are exactly those of
+filterpy's ``KalmanFilter`` (``predict``: x = F x, P = F P F' + Q; ``update``: Joseph-free form
+``P = (I - K H) P``, as filterpy computes it); the tests step filterpy's ``KalmanFilter`` beside
+this tracker and require equal states and covariances. The states of all tracks live in stacked
+arrays (x: (K, 4), P: (K, 4, 4)) so that gating is one vectorized Mahalanobis computation; the
+per-track predict/update are small numpy products (see bench for the measured cost).
+
+Association: Mahalanobis gating (chi-square, 2 dof), global nearest neighbour with
+``scipy.optimize.linear_sum_assignment``; a detection that carries a sensor id is associated with
+the track holding that id. Tracks are tentative until M of their last N updates had a detection,
+coast (prediction only) while missed, and are deleted after ``max_coast_s`` without a detection
+(tentative tracks also when they can no longer reach M of N).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+REJECT_REASONS = ("stale", "not_finite", "out_of_bounds", "bad_covariance", "bad_radius",
+                  "duplicate", "too_many")
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    accel_noise: float = 1.0            # white-acceleration spectral density q (m^2/s^3)
+    meas_std_m: float = 0.2             # default detection position std (m)
+    vel_meas_std: float = 0.5           # default std of a reported velocity (m/s)
+    init_vel_std: float = 2.0           # initial velocity std of a new track (m/s)
+    gate_prob: float = 0.997            # chi-square gate probability, 2 dof
+    confirm_m: int = 3
+    confirm_n: int = 5
+    max_coast_s: float = 1.5
+    default_radius_m: float = 0.3
+    bounds: tuple[float, float, float, float] | None = None   # x_min, x_max, y_min, y_max (m)
+    bounds_margin_m: float = 5.0
+    max_tracks: int = 256
+    max_detections: int = 512           # per update; more are dropped and counted
+
+    def __post_init__(self) -> None:
+        if not (0 < self.confirm_m <= self.confirm_n <= 32):
+            raise ValueError("need 0 < confirm_m <= confirm_n <= 32")
+        for name in ("accel_noise", "meas_std_m", "vel_meas_std", "init_vel_std", "max_coast_s",
+                     "default_radius_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be > 0, got {v}")
+        if not 0 < self.gate_prob < 1:
+            raise ValueError(f"gate_prob must be in (0, 1), got {self.gate_prob}")
+
+    @property
+    def gate(self) -> float:
+        return float(chi2.ppf(self.gate_prob, 2))
+
+
+@dataclass
+class Detection:
+    x: float
+    y: float
+    vx: float | None = None
+    vy: float | None = None
+    radius: float | None = None
+    cov: tuple[tuple[float, float], tuple[float, float]] | None = None   # 2x2 position covariance
+    id: str | None = None
+
+
+@dataclass
+class Tracks:
+    """Confirmed tracks predicted to one time: arrays of K rows."""
+    ids: np.ndarray          # (K,) int
+    pos: np.ndarray          # (K, 2)
+    vel: np.ndarray          # (K, 2)
+    pos_cov: np.ndarray      # (K, 2, 2)
+    radius: np.ndarray       # (K,)
+    t: float
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class UpdateReport:
+    accepted: int = 0
+    associated: int = 0
+    new_tracks: int = 0
+    deleted: int = 0
+    rejected: Counter = field(default_factory=Counter)
+
+
+def cv_matrices(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Constant-velocity F and white-acceleration Q for state (x, y, vx, vy)."""
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt
+    q11, q12, q22 = q * dt ** 3 / 3.0, q * dt ** 2 / 2.0, q * dt
+    Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
+    return F, Q
+
+
+def cv_matrices_batch(dt: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Stacked :func:`cv_matrices` for an array of time steps: (K, 4, 4) each."""
+    dt = np.asarray(dt, float)
+    k = len(dt)
+    F = np.broadcast_to(np.eye(4), (k, 4, 4)).copy()
+    F[:, 0, 2] = F[:, 1, 3] = dt
+    Q = np.zeros((k, 4, 4))
+    q11, q12, q22 = q * dt ** 3 / 3.0, q * dt ** 2 / 2.0, q * dt
+    Q[:, 0, 0] = Q[:, 1, 1] = q11
+    Q[:, 2, 2] = Q[:, 3, 3] = q22
+    Q[:, 0, 2] = Q[:, 2, 0] = Q[:, 1, 3] = Q[:, 3, 1] = q12
+    return F, Q
+
+
+def _propagate(x: np.ndarray, P: np.ndarray, dt: np.ndarray, q: float):
+    F, Q = cv_matrices_batch(dt, q)
+    return np.einsum("kij,kj->ki", F, x), F @ P @ F.transpose(0, 2, 1) + Q
+
+
+def _popcount(h: np.ndarray, nbits: int) -> np.ndarray:
+    out = np.zeros(len(h), np.int64)
+    for k in range(nbits):
+        out += (h >> k) & 1
+    return out
+
+
+class Tracker:
+    def __init__(self, cfg: TrackerConfig = TrackerConfig()) -> None:
+        self.cfg = cfg
+        self._gate = cfg.gate
+        self.x = np.zeros((0, 4))
+        self.P = np.zeros((0, 4, 4))
+        self.t_state = np.zeros(0)          # time of each track's state
+        self.t_seen = np.zeros(0)           # last detection time
+        self.hist = np.zeros(0, np.int64)   # bit history of hits, newest in bit 0
+        self.n_updates = np.zeros(0, np.int64)
+        self.confirmed = np.zeros(0, bool)
+        self.radius = np.zeros(0)
+        self.ids = np.zeros(0, np.int64)
+        self.sensor_ids: list[str | None] = []
+        self._next_id = 1
+        self.last_t: float | None = None
+        self.rejected: Counter = Counter()
+
+    # --- public ----------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def update(self, t: float, detections: list[Detection]) -> UpdateReport:
+        """Fuse one frame of detections stamped ``t`` (seconds, any monotonic time base)."""
+        rep = UpdateReport()
+        cfg = self.cfg
+        if not math.isfinite(t) or (self.last_t is not None and t < self.last_t):
+            rep.rejected["stale"] += len(detections)
+            self.rejected.update(rep.rejected)
+            return rep
+        if len(detections) > cfg.max_detections:
+            rep.rejected["too_many"] += len(detections) - cfg.max_detections
+            detections = detections[:cfg.max_detections]
+        z, R, radius, sid, zv = self._validate(detections, rep)
+        self.last_t = t
+        self._predict_to(t)
+        n_trk, n_det = len(self.ids), len(z)
+        assigned_trk = np.full(n_det, -1)
+        # detections with a sensor id: keep the track that owns the id
+        free_det = []
+        for j in range(n_det):
+            if sid[j] is not None and sid[j] in self.sensor_ids:
+                assigned_trk[j] = self.sensor_ids.index(sid[j])
+            else:
+                free_det.append(j)
+        taken = set(int(i) for i in assigned_trk if i >= 0)
+        free_trk = [i for i in range(n_trk) if i not in taken and self.sensor_ids[i] is None]
+        if free_det and free_trk:
+            fd = np.array(free_det)
+            ft = np.array(free_trk)
+            d2 = self._mahalanobis(ft, z[fd], R[fd])
+            big = 1e9
+            cost = np.where(d2 <= self._gate, d2, big)
+            rows, cols = linear_sum_assignment(cost)
+            for r, c in zip(rows, cols):
+                if cost[r, c] < big:
+                    assigned_trk[fd[c]] = ft[r]
+        hit = np.zeros(n_trk, bool)
+        pos_only = []
+        for j in range(n_det):
+            i = assigned_trk[j]
+            if i >= 0:
+                if zv[j] is None:
+                    pos_only.append(j)
+                else:
+                    self._kf_update(int(i), z[j], R[j], zv[j])
+                self.t_seen[i] = t
+                self.radius[i] = radius[j]
+                hit[i] = True
+                rep.associated += 1
+        if pos_only:
+            self._kf_update_pos_batch(assigned_trk[pos_only], z[pos_only], R[pos_only])
+        # hit history and confirmation
+        self.hist = ((self.hist << 1) | hit) & ((1 << cfg.confirm_n) - 1)
+        self.n_updates += 1
+        self.confirmed |= _popcount(self.hist, cfg.confirm_n) >= cfg.confirm_m
+        # births
+        for j in range(n_det):
+            if assigned_trk[j] < 0:
+                if len(self.ids) >= cfg.max_tracks:
+                    rep.rejected["too_many"] += 1
+                    continue
+                self._birth(t, z[j], R[j], zv[j], radius[j], sid[j])
+                rep.new_tracks += 1
+        rep.deleted = self._prune(t)
+        rep.accepted = n_det
+        self.rejected.update(rep.rejected)
+        return rep
+
+    def predict(self, t: float, include_tentative: bool = False) -> Tracks:
+        """Confirmed tracks propagated to time ``t`` (the tracker itself is not changed)."""
+        sel = np.ones(len(self.ids), bool) if include_tentative else self.confirmed.copy()
+        idx = np.flatnonzero(sel)
+        dt = np.maximum(0.0, t - self.t_state[idx])
+        x, P = _propagate(self.x[idx], self.P[idx], dt, self.cfg.accel_noise)
+        return Tracks(self.ids[idx].copy(), x[:, :2], x[:, 2:], P[:, :2, :2].copy(),
+                      self.radius[idx].copy(), t)
+
+    # --- internals -------------------------------------------------------------------------------
+    def _validate(self, dets, rep):
+        cfg = self.cfg
+        z, R, rad, sid, zv = [], [], [], [], []
+        seen_pos: set[tuple[float, float]] = set()
+        seen_ids: set[str] = set()
+        for d in dets:
+            try:
+                x, y = float(d.x), float(d.y)
+                v = None if d.vx is None or d.vy is None else (float(d.vx), float(d.vy))
+            except (TypeError, ValueError):
+                rep.rejected["not_finite"] += 1
+                continue
+            if not (math.isfinite(x) and math.isfinite(y)) or (v is not None and not all(map(math.isfinite, v))):
+                rep.rejected["not_finite"] += 1
+                continue
+            if cfg.bounds is not None:
+                x0, x1, y0, y1 = cfg.bounds
+                m = cfg.bounds_margin_m
+                if not (x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m):
+                    rep.rejected["out_of_bounds"] += 1
+                    continue
+            if d.cov is not None:
+                try:
+                    C = np.array(d.cov, float).reshape(2, 2)
+                except (TypeError, ValueError):
+                    rep.rejected["bad_covariance"] += 1
+                    continue
+                if (not np.isfinite(C).all() or abs(C[0, 1] - C[1, 0]) > 1e-9 * (1 + abs(C).max())
+                        or C[0, 0] <= 0 or np.linalg.det(C) <= 0):
+                    rep.rejected["bad_covariance"] += 1
+                    continue
+            else:
+                C = np.eye(2) * cfg.meas_std_m ** 2
+            r = cfg.default_radius_m if d.radius is None else d.radius
+            try:
+                r = float(r)
+            except (TypeError, ValueError):
+                r = math.nan
+            if not (math.isfinite(r) and 0 < r < 100):
+                rep.rejected["bad_radius"] += 1
+                continue
+            key = (round(x, 6), round(y, 6))
+            if key in seen_pos or (d.id is not None and d.id in seen_ids):
+                rep.rejected["duplicate"] += 1
+                continue
+            seen_pos.add(key)
+            if d.id is not None:
+                seen_ids.add(d.id)
+            z.append((x, y)); R.append(C); rad.append(r); sid.append(d.id); zv.append(v)
+        return (np.array(z, float).reshape(-1, 2), np.array(R, float).reshape(-1, 2, 2),
+                np.array(rad, float), sid, zv)
+
+    def _predict_to(self, t: float) -> None:
+        m = self.t_state < t
+        if m.any():
+            self.x[m], self.P[m] = _propagate(self.x[m], self.P[m], t - self.t_state[m],
+                                              self.cfg.accel_noise)
+            self.t_state[m] = t
+
+    def _mahalanobis(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """(len(trk), len(z)) squared Mahalanobis distances of detections to predicted tracks."""
+        xp = self.x[trk, :2]
+        Pp = self.P[trk, :2, :2]
+        S = Pp[:, None, :, :] + R[None, :, :, :]
+        y = z[None, :, :] - xp[:, None, :]
+        a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
+        det = a * d - b * b
+        return (d * y[..., 0] ** 2 - 2 * b * y[..., 0] * y[..., 1] + a * y[..., 1] ** 2) / det
+
+    def _kf_update(self, i: int, z: np.ndarray, R: np.ndarray, v) -> None:
+        if v is None:
+            H = np.zeros((2, 4)); H[0, 0] = H[1, 1] = 1.0
+            zz, RR = z, R
+        else:
+            H = np.eye(4)
+            zz = np.array([z[0], z[1], v[0], v[1]])
+            RR = np.zeros((4, 4)); RR[:2, :2] = R
+            RR[2, 2] = RR[3, 3] = self.cfg.vel_meas_std ** 2
+        x, P = self.x[i], self.P[i]
+        S = H @ P @ H.T + RR
+        K = P @ H.T @ np.linalg.inv(S)
+        self.x[i] = x + K @ (zz - H @ x)
+        self.P[i] = (np.eye(4) - K @ H) @ P
+
+    def _kf_update_pos_batch(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
+        """Position-only update of tracks ``trk`` (H = [I 0]), all at once."""
+        x, P = self.x[trk], self.P[trk]
+        S = P[:, :2, :2] + R
+        K = P[:, :, :2] @ np.linalg.inv(S)
+        self.x[trk] = x + np.einsum("kij,kj->ki", K, z - x[:, :2])
+        self.P[trk] = P - K @ P[:, :2, :]
+
+    def _birth(self, t, z, R, v, r, sid) -> None:
+        x = np.array([z[0], z[1], 0.0, 0.0])
+        P = np.zeros((4, 4)); P[:2, :2] = R
+        P[2, 2] = P[3, 3] = self.cfg.init_vel_std ** 2
+        if v is not None:
+            x[2:] = v
+            P[2, 2] = P[3, 3] = self.cfg.vel_meas_std ** 2
+        self.x = np.vstack([self.x, x])
+        self.P = np.concatenate([self.P, P[None]])
+        self.t_state = np.append(self.t_state, t)
+        self.t_seen = np.append(self.t_seen, t)
+        self.hist = np.append(self.hist, 1)
+        self.n_updates = np.append(self.n_updates, 1)
+        self.confirmed = np.append(self.confirmed, self.cfg.confirm_m <= 1)
+        self.radius = np.append(self.radius, r)
+        self.ids = np.append(self.ids, self._next_id)
+        self.sensor_ids.append(sid)
+        self._next_id += 1
+
+    def _prune(self, t: float) -> int:
+        cfg = self.cfg
+        hits = _popcount(self.hist, cfg.confirm_n)
+        window = np.minimum(self.n_updates, cfg.confirm_n)
+        can_confirm = hits + (cfg.confirm_n - window) >= cfg.confirm_m
+        keep = (t - self.t_seen <= cfg.max_coast_s) & (self.confirmed | can_confirm)
+        n_del = int((~keep).sum())
+        if n_del:
+            for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids"):
+                setattr(self, name, getattr(self, name)[keep])
+            self.sensor_ids = [s for s, k in zip(self.sensor_ids, keep) if k]
+        return n_del

@@ -1,0 +1,138 @@
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from rovernav.tracking import Detection, Tracker, TrackerConfig, cv_matrices
+
+
+def run_targets(tracker, truths, t_end, dt=0.1, noise=0.1, seed=0, miss=None):
+    """truths: list of (p0, v) constant-velocity targets; returns the last update time."""
+    rng = np.random.default_rng(seed)
+    t = 0.0
+    while t <= t_end + 1e-9:
+        dets = []
+        for k, (p0, v) in enumerate(truths):
+            if miss is not None and miss(k, t):
+                continue
+            p = np.asarray(p0) + np.asarray(v) * t + rng.normal(0, noise, 2)
+            dets.append(Detection(float(p[0]), float(p[1])))
+        tracker.update(t, dets)
+        t = round(t + dt, 10)
+    return t - dt
+
+
+def test_matches_filterpy_kalman_filter():
+    cfg = TrackerConfig(accel_noise=0.7, meas_std_m=0.3)
+    tr = Tracker(cfg)
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.H = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    kf.R = np.eye(2) * 0.09
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for step in range(40):
+        z = np.array([1.0 + 0.5 * t, -2.0 + 0.2 * t]) + rng.normal(0, 0.3, 2)
+        if step == 0:
+            kf.x = np.array([z[0], z[1], 0.0, 0.0])
+            kf.P = np.diag([0.09, 0.09, cfg.init_vel_std ** 2, cfg.init_vel_std ** 2])
+        else:
+            dt = 0.1 + 0.05 * (step % 3)
+            t += dt
+            kf.F, kf.Q = cv_matrices(dt, cfg.accel_noise)
+            kf.predict()
+            z = np.array([1.0 + 0.5 * t, -2.0 + 0.2 * t]) + rng.normal(0, 0.3, 2)
+            kf.update(z)
+        tr.update(t, [Detection(*z)])
+        assert len(tr) == 1
+        assert np.allclose(tr.x[0], kf.x.ravel(), atol=1e-9)
+        assert np.allclose(tr.P[0], kf.P, atol=1e-9)
+
+
+def test_velocity_converges():
+    tr = Tracker(TrackerConfig(meas_std_m=0.1, accel_noise=0.01))
+    t = run_targets(tr, [((0, 0), (1.0, -0.5)), ((10, 5), (-0.8, 0.0))], 10.0)
+    out = tr.predict(t)
+    assert len(out) == 2
+    truth = np.array([[1.0 * t, -0.5 * t], [10 - 0.8 * t, 5.0]])
+    order = [int(np.argmin(np.hypot(*(out.pos - p).T))) for p in truth]
+    assert sorted(order) == [0, 1]
+    for i, v in zip(order, ((1.0, -0.5), (-0.8, 0.0))):
+        assert np.allclose(out.vel[i], v, atol=0.12)
+        sigma_v = np.sqrt(np.diag(tr.P[i])[2:])
+        assert np.all(np.abs(out.vel[i] - v) <= 3 * sigma_v)   # error consistent with the filter
+    # the predicted covariance is consistent: position error well inside 4 sigma
+    for k, i in enumerate(order):
+        e = out.pos[i] - truth[k]
+        assert e @ np.linalg.solve(out.pos_cov[i], e) < 16
+
+
+def test_crossing_targets_keep_ids():
+    tr = Tracker(TrackerConfig(meas_std_m=0.05))
+    truths = [((0, 0), (1.0, 1.0)), ((0, 10), (1.0, -1.0))]   # cross at t = 5 s
+    run_targets(tr, truths, 3.0, noise=0.05)
+    before = tr.predict(3.0)
+    id_low = int(before.ids[np.argmin(before.pos[:, 1])])      # the one starting at y = 0
+    t = 3.1
+    rng = np.random.default_rng(5)
+    while t <= 9.0:
+        dets = [Detection(*(np.asarray(p) + np.asarray(v) * t + rng.normal(0, 0.05, 2))) for p, v in truths]
+        tr.update(t, dets)
+        t = round(t + 0.1, 10)
+    after = tr.predict(9.0)
+    assert len(after) == 2
+    # after the crossing the target that started at y = 0 is at y = 9, and it still has its id
+    assert int(after.ids[np.argmax(after.pos[:, 1])]) == id_low
+
+
+def test_missed_detections_coast_then_expire():
+    cfg = TrackerConfig(max_coast_s=1.0)
+    tr = Tracker(cfg)
+    run_targets(tr, [((0, 0), (1.0, 0.0))], 2.0)
+    assert len(tr.predict(2.0)) == 1
+    for t in (2.2, 2.4, 2.8):                       # coasting: still predicted forward
+        tr.update(t, [])
+        out = tr.predict(t)
+        assert len(out) == 1 and out.pos[0, 0] == pytest.approx(t, abs=0.3)
+    tr.update(3.1, [])
+    assert len(tr.predict(3.1)) == 0                 # deleted after 1 s without detections
+
+
+def test_false_positive_not_confirmed():
+    tr = Tracker(TrackerConfig(confirm_m=3, confirm_n=5))
+    tr.update(0.0, [Detection(5.0, 5.0)])
+    for k in range(1, 6):
+        tr.update(0.1 * k, [])
+    assert len(tr.predict(0.5)) == 0 and len(tr) == 0
+
+
+def test_bad_detections_rejected_and_counted():
+    tr = Tracker(TrackerConfig(bounds=(0, 30, 0, 30), bounds_margin_m=5))
+    rep = tr.update(1.0, [Detection(math.nan, 1.0), Detection(1.0, math.inf), Detection(1e6, 2.0),
+                          Detection(2.0, 2.0), Detection(2.0, 2.0),
+                          Detection(3.0, 3.0, cov=((1, 0), (0, -1))), Detection(4.0, 4.0, radius=-1),
+                          Detection(6.0, 6.0, id="a"), Detection(7.0, 7.0, id="a")])
+    assert rep.rejected == {"not_finite": 2, "out_of_bounds": 1, "duplicate": 2,
+                            "bad_covariance": 1, "bad_radius": 1}
+    assert rep.accepted == 2 and len(tr) == 2
+    rep = tr.update(0.5, [Detection(2.0, 2.0)])      # older than the last update
+    assert rep.rejected == {"stale": 1} and len(tr) == 2
+    assert tr.rejected["stale"] == 1 and tr.rejected["duplicate"] == 2
+
+
+def test_sensor_ids_are_used():
+    tr = Tracker(TrackerConfig(confirm_m=1, confirm_n=1))
+    tr.update(0.0, [Detection(0.0, 0.0, id="ped"), Detection(1.0, 0.0, id="cart")])
+    ids0 = {sid: int(i) for sid, i in zip(tr.sensor_ids, tr.ids)}
+    # positions swap: without ids GNN would swap the tracks; with ids they follow the sensor
+    tr.update(0.1, [Detection(1.0, 0.0, id="ped"), Detection(0.0, 0.0, id="cart")])
+    ids1 = {sid: int(i) for sid, i in zip(tr.sensor_ids, tr.ids)}
+    assert ids0 == ids1
+    k = tr.sensor_ids.index("ped")
+    assert tr.x[k, 0] > 0.5
+
+
+def test_track_and_detection_caps():
+    tr = Tracker(TrackerConfig(max_tracks=5, max_detections=8))
+    rep = tr.update(0.0, [Detection(float(i), 0.0) for i in range(20)])
+    assert len(tr) == 5 and rep.rejected["too_many"] == 12 + 3
