@@ -1,0 +1,88 @@
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from rovernav.control import DWAConfig, RobotLimits, RobotState, dwa_step
+from rovernav.maps import OccupancyGrid, parse_text_grid
+
+LIM = RobotLimits()
+
+
+def open_map(n=40, res=0.25):
+    occ = np.zeros((n, n), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    return OccupancyGrid(occ, res)
+
+
+def obstacles(pos, vel, radius=0.3, sigma=0.05):
+    pos = np.atleast_2d(np.asarray(pos, float))
+    return SimpleNamespace(pos=pos, vel=np.atleast_2d(np.asarray(vel, float)),
+                           radius=np.full(len(pos), radius), pos_cov=np.tile(np.eye(2) * sigma ** 2, (len(pos), 1, 1)))
+
+
+def static_clear(grid, traj):
+    r = np.floor((traj[:, 1] - grid.origin[1]) / grid.resolution).astype(int)
+    c = np.floor((traj[:, 0] - grid.origin[0]) / grid.resolution).astype(int)
+    return grid.distance_field[r, c] - LIM.radius - grid.resolution / 2
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(2.5, 7.5), st.floats(2.5, 7.5), st.floats(-math.pi, math.pi),
+       st.floats(LIM.v_min, LIM.v_max), st.floats(-LIM.w_max, LIM.w_max),
+       st.sampled_from(["classic", "paper", "full"]))
+def test_window_and_admissibility(x, y, yaw, v, w, mode):
+    grid = open_map()
+    cfg = DWAConfig(mode=mode, n_v=9, n_w=15)
+    obs = obstacles([[5.0, 5.0]], [[0.3, -0.2]])
+    res = dwa_step(RobotState(x, y, yaw, v, w), (9.0, 9.0), (9.0, 9.0), grid, LIM, cfg, obs)
+    if res.reason.startswith("no admissible"):
+        assert res.v == 0.0 and res.w == 0.0
+        return
+    assert LIM.v_min - 1e-9 <= res.v <= LIM.v_max + 1e-9
+    assert res.v >= v - LIM.dec_v * cfg.control_dt - 1e-9 and res.v <= max(v + LIM.acc_v * cfg.control_dt, v - LIM.dec_v * cfg.control_dt) + 1e-9
+    assert abs(res.w - w) <= max(LIM.acc_w, LIM.dec_w) * cfg.control_dt + 1e-9
+    assert (static_clear(grid, res.trajectory) > 0).all()
+    if mode == "full":
+        t = np.arange(len(res.trajectory)) * cfg.step_s
+        pred = obs.pos[0] + t[:, None] * obs.vel[0]
+        gap = np.hypot(*(res.trajectory[:, :2] - pred).T) - 0.3 - LIM.radius - cfg.sigma_k * 0.05
+        assert (gap > 0).all()
+
+
+def test_stops_when_boxed_in():
+    grid = parse_text_grid("; resolution = 0.25\n" + "\n".join(["#######"] + ["#.....#"] * 3 + ["#######"]))
+    res = dwa_step(RobotState(0.875, 0.625, 0.0, 0.5, 0.0), (5.0, 0.6), (5.0, 0.6), grid, LIM, DWAConfig())
+    assert res.v == 0.0 and res.w == 0.0 and res.reason.startswith("no admissible")
+
+
+def test_head_on_yields_or_swerves():
+    grid = open_map(80, 0.25)
+    state = RobotState(3.0, 10.0, 0.0, 0.8, 0.0)
+    obs = obstacles([[7.0, 10.0]], [[-0.8, 0.0]])
+    full = dwa_step(state, (17.0, 10.0), (17.0, 10.0), grid, LIM, DWAConfig(mode="full"), obs)
+    assert full.reason == "ok"
+    t = np.arange(len(full.trajectory)) * 0.1
+    pred = obs.pos[0] + t[:, None] * obs.vel[0]
+    assert (np.hypot(*(full.trajectory[:, :2] - pred).T) > 0.6).all()
+    assert abs(full.w) > 0.05 or full.v < state.v     # swerves or slows
+    # without the obstacle it drives straight at full speed
+    free = dwa_step(state, (17.0, 10.0), (17.0, 10.0), grid, LIM, DWAConfig(mode="full"))
+    assert free.v > state.v - 1e-9 and abs(free.w) < 0.05
+
+
+def test_arrival_and_slowing():
+    grid = open_map()
+    res = dwa_step(RobotState(5.0, 5.0, 0.0, 0.1, 0.0), (5.1, 5.0), (5.1, 5.0), grid, LIM, DWAConfig())
+    assert res.reason == "arrived" and res.v == 0.0
+    near = dwa_step(RobotState(5.0, 5.0, 0.0, 1.0, 0.0), (5.6, 5.0), (5.6, 5.0), grid, LIM, DWAConfig())
+    assert near.v < 1.0
+
+
+def test_bad_config():
+    with pytest.raises(ValueError, match="mode"):
+        DWAConfig(mode="fancy")
+    with pytest.raises(ValueError):
+        RobotLimits(v_min=0.5)
