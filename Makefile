@@ -29,6 +29,7 @@ test: $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
+	$(BIN)/python -m bench.tracker
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

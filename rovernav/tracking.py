@@ -4,8 +4,9 @@ Pure and deterministic: time is an argument of :meth:`Tracker.update` and :meth:
 
 Per track the state is (x, y, vx, vy) in the map frame with white-acceleration process noise
 (``Q = q * [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` per axis). The filter equations are exactly those of
-filterpy's ``KalmanFilter`` (``predict``: x = F x, P = F P F' + Q; ``update``: Joseph-free form
-``P = (I - K H) P``, as filterpy computes it); the tests step filterpy's ``KalmanFilter`` beside
+filterpy's ``KalmanFilter`` (``predict``: x = F x, P = F P F' + Q; ``update`` with the optimal
+gain K = P H' S^-1; filterpy writes the covariance in Joseph form, here ``P - K H P``, which is
+algebraically the same for the optimal gain); the tests step filterpy's ``KalmanFilter`` beside
 this tracker and require equal states and covariances. The states of all tracks live in stacked
 arrays (x: (K, 4), P: (K, 4, 4)) so that gating is one vectorized Mahalanobis computation; the
 per-track predict/update are small numpy products (see bench for the measured cost).
@@ -99,11 +100,8 @@ class UpdateReport:
 
 def cv_matrices(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     """Constant-velocity F and white-acceleration Q for state (x, y, vx, vy)."""
-    F = np.eye(4)
-    F[0, 2] = F[1, 3] = dt
-    q11, q12, q22 = q * dt ** 3 / 3.0, q * dt ** 2 / 2.0, q * dt
-    Q = np.array([[q11, 0, q12, 0], [0, q11, 0, q12], [q12, 0, q22, 0], [0, q12, 0, q22]])
-    return F, Q
+    F, Q = cv_matrices_batch(np.array([dt]), q)
+    return F[0], Q[0]
 
 
 def cv_matrices_batch(dt: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]:
