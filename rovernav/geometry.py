@@ -12,9 +12,8 @@ import numpy as np
 
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Wrap an angle (radians) to [-pi, pi)."""
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi if isinstance(a, np.ndarray) \
-        else (a + math.pi) % (2.0 * math.pi) - math.pi
+    """Wrap an angle (radians, scalar or array) to [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def ned_to_enu(x_n: float, y_e: float, z_d: float = 0.0) -> tuple[float, float, float]:

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
@@ -190,7 +191,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     # heading toward the carrot from each end point (pi - |error|: higher is better)
     end = traj[:, -1]
     bearing = np.arctan2(carrot[1] - end[:, 1], carrot[0] - end[:, 0])
-    err = np.abs((bearing - end[:, 2] + math.pi) % (2 * math.pi) - math.pi)
+    err = np.abs(wrap_angle(bearing - end[:, 2]))
     heading = math.pi - err
     velocity = V - limits.v_min
     terms = {"heading": (cfg.heading, heading), "clearance": (cfg.clearance, np.maximum(clearance, 0.0)),

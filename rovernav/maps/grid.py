@@ -120,11 +120,6 @@ class OccupancyGrid:
         return OccupancyGrid(occ, self.resolution, self.origin, None, None,
                              f"{self.source} inflated {radius_m:g} m", dict(self.meta))
 
-    def with_obstacles(self, mask: np.ndarray) -> "OccupancyGrid":
-        """Copy with the cells in ``mask`` also occupied (e.g. newly detected static obstacles)."""
-        return OccupancyGrid(self.occupied | mask, self.resolution, self.origin, self.unknown,
-                             self.cost, self.source, dict(self.meta))
-
     def __repr__(self) -> str:
         return (f"OccupancyGrid({self.width}x{self.height} cells, {self.resolution} m/cell, "
                 f"origin={self.origin}, {int(self.occupied.sum())} occupied, source={self.source!r})")

@@ -291,7 +291,3 @@ def load_text(path: str | os.PathLike, **kw) -> OccupancyGrid:
         raise MapFormatError(p, "not a text file") from None
     return parse_text_grid(text, name=str(p), **kw)
 
-
-def grid_to_text(grid: OccupancyGrid) -> str:
-    """Inverse of :func:`parse_text_grid` (occupancy only)."""
-    return "\n".join("".join("#" if c else "." for c in row) for row in np.flipud(grid.occupied))

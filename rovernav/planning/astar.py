@@ -269,11 +269,5 @@ def optimize_polyline(pmap: PlanningMap, pts: np.ndarray, cfg: PlannerConfig
     return pts, flags, rounds
 
 
-def check_endpoints(pmap: PlanningMap, start_xy, goal_xy) -> None:
-    """Validate start and goal without planning (raises like :func:`plan`)."""
-    pmap.cell_of(start_xy, "start")
-    pmap.cell_of(goal_xy, "goal")
-
-
 __all__ = ["PlannerConfig", "PlanningMap", "PlanResult", "plan", "optimize_polyline",
-           "obstacle_vertices", "check_endpoints", "PlanningError"]
+           "obstacle_vertices", "PlanningError"]

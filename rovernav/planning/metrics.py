@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning import _kernels as K
 
@@ -25,7 +26,7 @@ def turning(points_xy: np.ndarray, tol_rad: float = 1e-6) -> tuple[float, int]:
     if len(d) < 2:
         return 0.0, 0
     heading = np.arctan2(d[:, 1], d[:, 0])
-    dh = np.abs((np.diff(heading) + math.pi) % (2 * math.pi) - math.pi)
+    dh = np.abs(wrap_angle(np.diff(heading)))
     return float(np.degrees(dh.sum())), int((dh > tol_rad).sum())
 
 
