@@ -30,6 +30,7 @@ test: $(STAMP)
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
 	$(BIN)/python -m bench.tracker
+	$(BIN)/python -m bench.dwa
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

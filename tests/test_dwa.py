@@ -86,3 +86,23 @@ def test_bad_config():
         DWAConfig(mode="fancy")
     with pytest.raises(ValueError):
         RobotLimits(v_min=0.5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_compiled_evaluation_equals_numpy_reference(seed):
+    """The compiled rollout check classifies every sample as the plain numpy tensor version does."""
+    from bench.dwa import numpy_admissible, scene
+    from rovernav.control.dwa import evaluate_samples
+
+    grid, obs = scene(seed % 7)
+    rng = np.random.default_rng(seed)
+    state = RobotState(15 + rng.normal(0, 1), 15 + rng.normal(0, 1), rng.uniform(-3, 3), rng.uniform(0, 1), 0.0)
+    V = rng.uniform(LIM.v_min, LIM.v_max, 300)
+    W = rng.uniform(-LIM.w_max, LIM.w_max, 300)
+    cfg = DWAConfig(mode="full")
+    ev = evaluate_samples(state, V, W, (27.0, 27.0), grid, LIM, cfg, obs)
+    ref, gap = numpy_admissible(state, V, W, grid, obs, cfg, LIM)
+    assert (ev.admissible == ref).all()
+    both = ev.admissible & (gap < cfg.dynamic_cap_m)
+    assert np.allclose(ev.dynamic[both], gap[both], atol=1e-6)

@@ -16,8 +16,13 @@ Critic modes (``DWAConfig.mode``):
   the horizon makes the trajectory inadmissible.
 
 In every mode a trajectory whose footprint touches a static obstacle (distance field lookups at
-every step), leaves the map, or cannot brake within the free distance along it (V_a) is
-inadmissible. When nothing is admissible the result is a stop with a reason, never a guess.
+every step) or leaves the map anywhere on the horizon is inadmissible. This is stricter than
+the paper's V_a (eq. 6: v <= sqrt(2 * dist * dec)) and implies it: the horizon is required to
+be at least the braking time |v|/(2 dec_v) of the fastest sample, so every admissible arc is
+free over more than its own braking distance, and the rover can always stop on the arc it was
+last given. When nothing is admissible the result is a stop with a reason, never a guess.
+
+The evaluation is compiled (``_dwa_kernel``): see ``bench/dwa.py`` for its measured cost.
 """
 
 from __future__ import annotations
@@ -27,10 +32,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rovernav.control import _dwa_kernel as _k
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
+_MODE = {"classic": _k.MODE_CLASSIC, "paper": _k.MODE_PAPER, "full": _k.MODE_FULL}
 
 
 @dataclass(frozen=True)
@@ -114,6 +121,46 @@ def rollout(state: RobotState, v: np.ndarray, w: np.ndarray, times: np.ndarray) 
     return np.stack([x, y, yaw], axis=-1)
 
 
+@dataclass
+class SampleEval:
+    """Per-sample outputs of the compiled evaluation (values only meaningful where admissible)."""
+    n_t: int
+    admissible: np.ndarray   # (S,) bool
+    clearance: np.ndarray    # (S,) m, static (and, in classic/paper, current-obstacle) clearance
+    dynamic: np.ndarray      # (S,) m, eq. 18 end distance (paper) or horizon minimum gap (full)
+    goal_dist: np.ndarray    # (S,) m, closest approach to the goal along the trajectory
+    end: np.ndarray          # (S, 3) end pose
+
+
+def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
+                     limits: RobotLimits, cfg: DWAConfig, obstacles=None) -> SampleEval:
+    """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``)."""
+    V = np.ascontiguousarray(V, float)
+    W = np.ascontiguousarray(W, float)
+    n_t = int(round(cfg.horizon_s / cfg.step_s))
+    S = len(V)
+    obst = obstacles if obstacles is not None and len(obstacles.pos) else None
+    if obst is not None:
+        opos = np.ascontiguousarray(obst.pos, float).reshape(-1, 2)
+        ovel = np.ascontiguousarray(obst.vel, float).reshape(-1, 2)
+        orad = np.ascontiguousarray(obst.radius, float).reshape(-1)
+        cov = np.asarray(obst.pos_cov, float).reshape(-1, 2, 2)
+        osig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+    else:
+        opos = ovel = np.zeros((0, 2))
+        orad = osig = np.zeros(0)
+    adm = np.zeros(S, np.bool_)
+    clear = np.zeros(S)
+    dyn = np.full(S, np.inf)
+    endx = np.zeros(S); endy = np.zeros(S); endyaw = np.zeros(S); goal_d = np.zeros(S)
+    _k.evaluate(state.x, state.y, state.yaw, V, W, n_t, cfg.step_s, grid.distance_field,
+                float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), limits.radius,
+                opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
+                max(cfg.clearance_cap_m, cfg.dynamic_cap_m), float(goal[0]), float(goal[1]),
+                adm, clear, dyn, endx, endy, endyaw, goal_d)
+    return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
+
+
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
              grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
              obstacles=None) -> DWAResult:
@@ -124,6 +171,8 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if d_goal <= cfg.goal_tolerance_m:
         return DWAResult(0.0, 0.0, "arrived", stop)
     dt = cfg.control_dt
+    if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
+        raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
     # eq. 4 and 5; near the goal the top speed is what can still brake to the goal
     v_top = min(limits.v_max, math.sqrt(2 * limits.dec_v * max(d_goal - cfg.goal_tolerance_m, 0.0)) + 0.05) \
         if d_goal < cfg.slow_radius_m else limits.v_max
@@ -138,61 +187,29 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if w_lo < 0 < w_hi:
         ws = np.union1d(ws, [0.0])
     V, W = np.meshgrid(vs, ws, indexing="ij")
-    V = V.ravel(); W = W.ravel()
-    n_t = int(round(cfg.horizon_s / cfg.step_s))
-    times = np.arange(n_t + 1) * cfg.step_s
-    traj = rollout(state, V, W, times)                                  # (S, T+1, 3)
-
-    # static clearance along the whole trajectory (distance field at each step)
-    df = grid.distance_field
-    col = np.floor((traj[..., 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
-    row = np.floor((traj[..., 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
-    inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
-    d_static = np.where(inside, df[np.clip(row, 0, grid.height - 1), np.clip(col, 0, grid.width - 1)], -1.0)
-    d_static = d_static - limits.radius - 0.5 * grid.resolution   # to obstacle cell faces
-    obst = obstacles if obstacles is not None and len(obstacles.pos) else None
-    if obst is not None:
-        pos0 = np.asarray(obst.pos, float)
-        rad = np.asarray(obst.radius, float)
-        if cfg.mode == "classic" or cfg.mode == "paper":
-            # moving obstacles as static discs where they are now
-            dd = np.linalg.norm(traj[:, :, None, :2] - pos0[None, None], axis=-1) - rad - limits.radius
-            d_static = np.minimum(d_static, dd.min(axis=-1))
-    # free distance along each trajectory up to its first contact (V_a, eq. 6)
-    hit = d_static <= 0.0
-    first = np.where(hit.any(axis=1), hit.argmax(axis=1), n_t + 1)
-    step_len = np.abs(V) * cfg.step_s
-    free_dist = np.maximum(first - 1, 0) * step_len
-    admissible = ~hit.any(axis=1)
-    admissible &= V ** 2 <= 2 * limits.dec_v * np.where(hit.any(axis=1), free_dist, np.inf) + 1e-12
-    clearance = np.minimum(d_static.min(axis=1), cfg.clearance_cap_m)
-
-    dynamic = np.full(len(V), cfg.dynamic_cap_m)
-    if obst is not None and cfg.mode != "classic":
-        vel = np.asarray(obst.vel, float)
-        pred = pos0[None] + times[:, None, None] * vel[None]            # (T+1, K, 2)
-        if cfg.mode == "paper":
-            d_end = np.linalg.norm(traj[:, -1, None, :2] - pred[-1][None], axis=-1)   # eq. 18
-            dynamic = np.minimum(d_end.min(axis=1), cfg.dynamic_cap_m)
-        else:
-            cov = np.asarray(obst.pos_cov, float)
-            sigma = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
-            gap = (np.linalg.norm(traj[:, :, None, :2] - pred[None], axis=-1)
-                   - rad[None, None] - limits.radius - cfg.sigma_k * sigma[None, None])
-            gmin = gap.min(axis=(1, 2))
-            admissible &= gmin > 0.0
-            dynamic = np.minimum(gmin, cfg.dynamic_cap_m)
-
+    V = np.ascontiguousarray(V.ravel())
+    W = np.ascontiguousarray(W.ravel())
+    ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles)
+    n_t = ev.n_t
+    admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist
+    endx, endy, endyaw = ev.end[:, 0], ev.end[:, 1], ev.end[:, 2]
+    S = len(V)
     n_adm = int(admissible.sum())
     if n_adm == 0:
         reason = "no admissible trajectory: every sample collides or cannot brake in time"
-        return DWAResult(0.0, 0.0, reason, stop, {}, 0, len(V))
+        return DWAResult(0.0, 0.0, reason, stop, {}, 0, S)
+    clearance = np.minimum(clear, cfg.clearance_cap_m)
+    dynamic = np.minimum(dyn, cfg.dynamic_cap_m)
 
-    # heading toward the carrot from each end point (pi - |error|: higher is better)
-    end = traj[:, -1]
-    bearing = np.arctan2(carrot[1] - end[:, 1], carrot[0] - end[:, 0])
-    err = np.abs(wrap_angle(bearing - end[:, 2]))
-    heading = math.pi - err
+    # heading: toward the carrot from each end point (pi - |error|: higher is better); on the
+    # final approach (carrot at the goal, inside slow_radius) the progress made toward the goal
+    # (closest approach along the trajectory), which has no reversal when an arc passes the goal
+    final = d_goal < cfg.slow_radius_m and math.hypot(carrot[0] - goal[0], carrot[1] - goal[1]) < 1e-6
+    if final:
+        heading = np.maximum(d_goal - goal_d, 0.0)
+    else:
+        bearing = np.arctan2(carrot[1] - endy, carrot[0] - endx)
+        heading = math.pi - np.abs(wrap_angle(bearing - endyaw))
     velocity = V - limits.v_min
     terms = {"heading": (cfg.heading, heading), "clearance": (cfg.clearance, np.maximum(clearance, 0.0)),
              "velocity": (cfg.velocity, velocity)}
@@ -207,5 +224,6 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
         total += weight * nf                                           # eq. 17
     total[~admissible] = -np.inf
     best = int(np.argmax(total))
-    return DWAResult(float(V[best]), float(W[best]), "ok", traj[best],
+    traj = rollout(state, V[best:best + 1], W[best:best + 1], np.arange(n_t + 1) * cfg.step_s)[0]
+    return DWAResult(float(V[best]), float(W[best]), "ok", traj,
                      {k: float(v[best]) for k, v in normed.items()}, n_adm, len(V))

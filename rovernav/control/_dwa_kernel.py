@@ -1,0 +1,143 @@
+"""Compiled DWA evaluation: every (v, w) sample rolled out and checked in one pass.
+
+No (samples x steps x obstacles) tensor is built: each sample's arc is stepped with a rotation
+recurrence (no trigonometry per step), the distance field is read at every step, and moving
+obstacles are compared in squared distance, with a per-obstacle bound that skips obstacles
+which cannot come within the critic's cap during the horizon. A sample stops being evaluated
+as soon as it is inadmissible.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+MODE_CLASSIC = 0   # moving obstacles as static discs at their current positions
+MODE_PAPER = 1     # as classic for admissibility, plus eq. 18 at t_end
+MODE_FULL = 2      # predicted positions at every step, inflated by radius and uncertainty
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
+def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
+             opos, ovel, orad, osig, mode, sigma_k, cap, gx, gy,
+             adm, clear, dyn, endx, endy, endyaw, goal_d):
+    """Fill the per-sample outputs.
+
+    ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
+    come within ``cap`` of a sample during the horizon is not examined for it. ``dyn`` receives the eq. 18 end distance (paper) or the minimum
+    gap over the horizon (full); +inf when no obstacle is near enough to matter.
+    ``goal_d``: the closest approach of the trajectory to (gx, gy).
+    """
+    S = V.shape[0]
+    K = opos.shape[0]
+    H, Wd = df.shape
+    c0 = math.cos(yaw0)
+    s0 = math.sin(yaw0)
+    horizon = n_t * step
+    # per-obstacle inflated radius and how far it can move during the horizon
+    R = np.empty(K)
+    travel = np.zeros(K)
+    for k in range(K):
+        if mode == MODE_FULL:
+            R[k] = orad[k] + robot_r + sigma_k * osig[k]
+            travel[k] = math.hypot(ovel[k, 0], ovel[k, 1]) * horizon
+        else:
+            R[k] = orad[k] + robot_r
+    # per-sample compacted copies of the obstacles that can matter (reused buffers)
+    bx = np.empty(K)
+    by = np.empty(K)
+    bvx = np.empty(K)
+    bvy = np.empty(K)
+    bR2 = np.empty(K)
+    bR = np.empty(K)
+    dmin2 = np.empty(K)
+    moving = 1.0 if mode == MODE_FULL else 0.0
+    for s in range(S):
+        v = V[s]
+        w = W[s]
+        ca = math.cos(w * step)
+        sa = math.sin(w * step)
+        straight = abs(w) < 1e-9
+        reach_s = abs(v) * horizon
+        n = 0
+        for k in range(K):
+            d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
+            if d0 - reach_s - travel[k] - R[k] <= cap:   # can come within the cap: examine
+                bx[n] = opos[k, 0]
+                by[n] = opos[k, 1]
+                bvx[n] = ovel[k, 0] * moving
+                bvy[n] = ovel[k, 1] * moving
+                bR[n] = R[k]
+                bR2[n] = R[k] * R[k]
+                dmin2[n] = 1e30
+                n += 1
+        dmin_static = 1e30
+        ok = True
+        gd2 = (gx - x0) ** 2 + (gy - y0) ** 2
+        c = c0
+        sn = s0
+        x = x0
+        y = y0
+        for i in range(n_t + 1):
+            t = i * step
+            if i > 0:
+                cn = c * ca - sn * sa
+                sn = sn * ca + c * sa
+                c = cn
+                if straight:
+                    x = x0 + v * t * c0
+                    y = y0 + v * t * s0
+                else:
+                    x = x0 + v / w * (sn - s0)
+                    y = y0 - v / w * (c - c0)
+            col = int(math.floor((x - ox) / res))
+            row = int(math.floor((y - oy) / res))
+            if row < 0 or row >= H or col < 0 or col >= Wd:
+                ok = False
+                break
+            d = df[row, col] - robot_r - 0.5 * res
+            if d <= 0.0:
+                ok = False
+                break
+            if d < dmin_static:
+                dmin_static = d
+            g2 = (gx - x) ** 2 + (gy - y) ** 2
+            if g2 < gd2:
+                gd2 = g2
+            worst = 1e30
+            for j in range(n):
+                dx = x - bx[j] - bvx[j] * t
+                dy = y - by[j] - bvy[j] * t
+                d2 = dx * dx + dy * dy
+                dmin2[j] = min(dmin2[j], d2)
+                worst = min(worst, d2 - bR2[j])
+            if worst <= 0.0:
+                ok = False
+                break
+        adm[s] = ok
+        if not ok:
+            continue
+        dyn_s = math.inf
+        stat_s = dmin_static
+        for j in range(n):
+            gap = math.sqrt(dmin2[j]) - bR[j]
+            if mode == MODE_FULL:
+                if gap < dyn_s:
+                    dyn_s = gap
+            elif gap < stat_s:
+                stat_s = gap        # classic / paper: current obstacle discs count as clearance
+        if mode == MODE_PAPER:
+            for k in range(K):       # eq. 18: end point to the predicted position at t_end
+                px = opos[k, 0] + ovel[k, 0] * horizon
+                py = opos[k, 1] + ovel[k, 1] * horizon
+                de = math.hypot(x - px, y - py)
+                if de < dyn_s:
+                    dyn_s = de
+        clear[s] = stat_s
+        dyn[s] = dyn_s
+        endx[s] = x
+        endy[s] = y
+        endyaw[s] = yaw0 + w * horizon
+        goal_d[s] = math.sqrt(gd2)
