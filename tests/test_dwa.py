@@ -100,7 +100,7 @@ def test_compiled_evaluation_equals_numpy_reference(seed):
     state = RobotState(15 + rng.normal(0, 1), 15 + rng.normal(0, 1), rng.uniform(-3, 3), rng.uniform(0, 1), 0.0)
     V = rng.uniform(LIM.v_min, LIM.v_max, 300)
     W = rng.uniform(-LIM.w_max, LIM.w_max, 300)
-    cfg = DWAConfig(mode="full")
+    cfg = DWAConfig(mode="full", extend_s=0.0)     # the reference covers the horizon only
     ev = evaluate_samples(state, V, W, (27.0, 27.0), grid, LIM, cfg, obs)
     ref, gap = numpy_admissible(state, V, W, grid, obs, cfg, LIM)
     assert (ev.admissible == ref).all()

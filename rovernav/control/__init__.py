@@ -1,5 +1,9 @@
-"""Local planning: the dynamic window approach with a dynamic-obstacle critic."""
+"""Local planning: the dynamic window approach with a dynamic-obstacle critic, path following
+and recoveries."""
 
-from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step
+from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples
+from rovernav.control.follow import FollowState, PathFollower, first_blocked
+from rovernav.control.local import Command, LocalController, RecoveryConfig
 
-__all__ = ["DWAConfig", "DWAResult", "RobotLimits", "RobotState", "dwa_step"]
+__all__ = ["Command", "DWAConfig", "DWAResult", "FollowState", "LocalController", "PathFollower",
+           "RecoveryConfig", "RobotLimits", "RobotState", "dwa_step", "evaluate_samples", "first_blocked"]

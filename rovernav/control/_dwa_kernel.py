@@ -21,13 +21,16 @@ MODE_FULL = 2      # predicted positions at every step, inflated by radius and u
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
-             opos, ovel, orad, osig, mode, sigma_k, cap, gx, gy,
+             opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
     come within ``cap`` of a sample during the horizon is not examined for it. ``dyn`` receives the eq. 18 end distance (paper) or the minimum
     gap over the horizon (full); +inf when no obstacle is near enough to matter.
+    ``extend_s`` (full mode): the dynamic term also covers the time after the horizon, with
+    the rover stopped at the end point and obstacles moving on for ``extend_s``.
+    ``clear_len``: the arc length over which static clearance is compared (see below).
     ``goal_d``: the closest approach of the trajectory to (gx, gy).
     """
     S = V.shape[0]
@@ -119,6 +122,36 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         adm[s] = ok
         if not ok:
             continue
+        # clearance compared over the same distance for every sample: a slow sample's arc is
+        # continued geometrically (at most one more horizon) up to clear_len, so that slowing
+        # down near an obstacle does not look like gaining clearance
+        ex = x
+        ey = y
+        ec = c
+        es = sn
+        travelled = abs(v) * horizon
+        i = n_t
+        while abs(v) > 0.05 and travelled < clear_len and i < 2 * n_t:
+            i += 1
+            cn = ec * ca - es * sa
+            es = es * ca + ec * sa
+            ec = cn
+            tt = i * step
+            if straight:
+                ex = x0 + v * tt * c0
+                ey = y0 + v * tt * s0
+            else:
+                ex = x0 + v / w * (es - s0)
+                ey = y0 - v / w * (ec - c0)
+            travelled += abs(v) * step
+            col = int(math.floor((ex - ox) / res))
+            row = int(math.floor((ey - oy) / res))
+            if row < 0 or row >= H or col < 0 or col >= Wd:
+                dmin_static = min(dmin_static, 0.0)
+                break
+            d = df[row, col] - robot_r - 0.5 * res
+            if d < dmin_static:
+                dmin_static = max(d, 0.0)
         dyn_s = math.inf
         stat_s = dmin_static
         for j in range(n):
@@ -128,6 +161,22 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                     dyn_s = gap
             elif gap < stat_s:
                 stat_s = gap        # classic / paper: current obstacle discs count as clearance
+        if mode == MODE_FULL and extend_s > 0.0:
+            # beyond the horizon the rover is assumed stopped at the end point (it can always
+            # brake on its arc) while each obstacle keeps its velocity for extend_s more
+            # seconds: ending up standing in an obstacle's way scores as badly as meeting it
+            for k in range(K):
+                ax = opos[k, 0] + ovel[k, 0] * horizon
+                ay = opos[k, 1] + ovel[k, 1] * horizon
+                dx = ovel[k, 0] * extend_s
+                dy = ovel[k, 1] * extend_s
+                L2 = dx * dx + dy * dy
+                f = 0.0
+                if L2 > 1e-12:
+                    f = min(max(((x - ax) * dx + (y - ay) * dy) / L2, 0.0), 1.0)
+                gap = math.hypot(x - ax - f * dx, y - ay - f * dy) - R[k]
+                if gap < dyn_s:
+                    dyn_s = gap
         if mode == MODE_PAPER:
             for k in range(K):       # eq. 18: end point to the predicted position at t_end
                 px = opos[k, 0] + ovel[k, 0] * horizon

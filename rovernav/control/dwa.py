@@ -13,7 +13,14 @@ Critic modes (``DWAConfig.mode``):
 - ``full``: as ``paper``, but the dynamic term is the minimum over the whole horizon of the
   distance to each track's predicted position at the same time, less the robot and obstacle
   radii and ``sigma_k`` times the track's position uncertainty; a predicted contact anywhere on
-  the horizon makes the trajectory inadmissible.
+  the horizon makes the trajectory inadmissible. The score also looks past the horizon: the rover
+  stopped at the end point against each obstacle moving on for ``extend_s`` (the horizon alone
+  rewards slowing down in front of an oncoming obstacle, because that pushes the contact past
+  the horizon; standing in its way must score as badly as driving into it).
+
+Beyond the paper, in every mode: ``path`` (weight ``DWAConfig.path``) rewards end points close to
+the global path ahead (Nav2's path-distance critic); with a far carrot, heading alone cuts
+corners into obstacles and stalls there. ``path=0`` gives the paper's exact eq. 17.
 
 In every mode a trajectory whose footprint touches a static obstacle (distance field lookups at
 every step) or leaves the map anywhere on the horizon is inadmissible. This is stricter than
@@ -71,9 +78,13 @@ class DWAConfig:
     clearance: float = 0.6    # beta
     velocity: float = 0.4     # gamma
     dynamic: float = 0.8      # delta
-    clearance_cap_m: float = 2.0
+    path: float = 0.3         # beyond the paper: closeness of the end point to the global path
+    path_scale_m: float = 1.0
+    clearance_cap_m: float = 0.3
     dynamic_cap_m: float = 4.0
     sigma_k: float = 2.0
+    dynamic_offset_m: float = 1.0
+    extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
 
@@ -156,14 +167,26 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
     _k.evaluate(state.x, state.y, state.yaw, V, W, n_t, cfg.step_s, grid.distance_field,
                 float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), limits.radius,
                 opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
-                max(cfg.clearance_cap_m, cfg.dynamic_cap_m), float(goal[0]), float(goal[1]),
+                max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
+                limits.v_max * cfg.horizon_s, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d)
     return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 
+def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance from each point (x[i], y[i]) to a polyline (M, 2)."""
+    a = path[:-1][None]
+    d = (path[1:] - path[:-1])[None]
+    px = np.stack([x, y], axis=1)[:, None]
+    L2 = np.maximum((d ** 2).sum(-1), 1e-18)
+    f = np.clip(((px - a) * d).sum(-1) / L2, 0.0, 1.0)
+    q = a + f[..., None] * d
+    return np.sqrt(((px - q) ** 2).sum(-1)).min(axis=1)
+
+
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
              grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
-             obstacles=None) -> DWAResult:
+             obstacles=None, path: np.ndarray | None = None) -> DWAResult:
     """One DWA decision. ``obstacles``: an object with ``pos`` (K, 2), ``vel`` (K, 2),
     ``radius`` (K,) and ``pos_cov`` (K, 2, 2) at the current time (e.g. ``Tracker.predict``)."""
     stop = np.array([[state.x, state.y, state.yaw]])
@@ -213,8 +236,16 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     velocity = V - limits.v_min
     terms = {"heading": (cfg.heading, heading), "clearance": (cfg.clearance, np.maximum(clearance, 0.0)),
              "velocity": (cfg.velocity, velocity)}
-    if cfg.mode != "classic":
-        terms["dynamic"] = (cfg.dynamic, np.maximum(dynamic, 0.0))
+    if cfg.mode == "paper":
+        terms["dynamic"] = (cfg.dynamic, np.maximum(dynamic, 0.0))                 # eq. 18 as printed
+    elif cfg.mode == "full":
+        # offset: under eq. 16's sum normalization a term whose values are all near zero (an
+        # obstacle close to every sample) would otherwise outweigh every other term
+        terms["dynamic"] = (cfg.dynamic, np.maximum(dynamic, 0.0) + cfg.dynamic_offset_m)
+    if cfg.path > 0 and path is not None and len(path) >= 2:
+        # a smooth, never-zero shape: with eq. 16's sum normalization a term that is zero for
+        # most samples would outweigh every other term
+        terms["path"] = (cfg.path, cfg.path_scale_m / (cfg.path_scale_m + _polyline_distance(endx, endy, path)))
     total = np.zeros(len(V))
     normed = {}
     for name, (weight, f) in terms.items():

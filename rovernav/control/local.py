@@ -1,0 +1,260 @@
+"""Local controller: path following with DWA, goal handling and bounded recoveries (pure).
+
+:meth:`LocalController.step` takes the time, the rover state, the grid used for collision
+checks and the predicted tracks, and returns a :class:`Command`. The recovery ladder runs when
+the rover is stuck, i.e. when no trajectory is admissible or when the path progress has not
+grown by ``min_progress_m`` for ``stuck_after_s``:
+
+1. ``wait``: stop for ``wait_s`` (a moving obstacle may clear the way); normal driving resumes
+   as soon as the DWA finds an admissible trajectory that makes progress again.
+2. ``rotate``: turn in place toward the carrot, only while rotating in place is admissible
+   (dynamic obstacles included), for at most ``rotate_s``.
+3. ``backup``: reverse straight for ``backup_m`` if reversing is allowed and admissible.
+4. ``replan``: the command asks the caller for a new global plan from where the rover is.
+
+After ``max_replans`` replans that did not bring progress the controller gives up (state
+``failed``) with the reason, and commands a stop until it gets a new path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples
+from rovernav.control.follow import FollowState, PathFollower
+from rovernav.geometry import wrap_angle
+from rovernav.maps.grid import OccupancyGrid
+
+STATES = ("idle", "driving", "wait", "rotate", "backup", "replan", "arrived", "failed")
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    stuck_after_s: float = 6.0
+    min_progress_m: float = 0.25
+    wait_s: float = 2.0
+    rotate_s: float = 4.0
+    rotate_w: float = 0.8          # rad/s
+    backup_m: float = 0.5
+    backup_v: float = 0.15         # m/s, magnitude
+    max_replans: int = 3
+    lookahead_m: float = 1.5
+    nudge: bool = True             # shift the followed path aside for an obstacle predicted on it
+    nudge_margin_m: float = 0.5
+    nudge_max_m: float = 2.0
+
+    def __post_init__(self) -> None:
+        for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
+                  "backup_v", "lookahead_m"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} must be > 0, got {v}")
+        if self.max_replans < 0:
+            raise ValueError("max_replans must be >= 0")
+
+
+@dataclass
+class Command:
+    v: float
+    w: float
+    state: str
+    reason: str
+    follow: FollowState | None = None
+    dwa: DWAResult | None = None
+    replan: bool = False
+    events: list = field(default_factory=list)   # (t, state, reason) transitions in this step
+
+
+class LocalController:
+    def __init__(self, limits: RobotLimits, dwa: DWAConfig = DWAConfig(),
+                 recovery: RecoveryConfig = RecoveryConfig()) -> None:
+        self.limits = limits
+        self.dwa = dwa
+        self.rc = recovery
+        self.follower: PathFollower | None = None
+        self.state = "idle"
+        self.reason = "no path"
+        self.replans = 0
+        self.history: list[tuple[float, str, str]] = []
+        self._since = 0.0
+        self._best_remaining = math.inf
+        self._best_t = 0.0
+        self._backup_from: tuple[float, float] | None = None
+        self._stuck_why = ""
+        self.nudge_m = 0.0
+        self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
+
+    @property
+    def lookahead_m(self) -> float:
+        """The carrot must lie beyond the end of the fastest rollout: a carrot closer than the
+        horizon's reach makes the heading critic prefer trajectories that stop short of it (the
+        rover crawls or halts at corners)."""
+        return max(self.rc.lookahead_m, self.limits.v_max * self.dwa.horizon_s + 0.5)
+
+    # -- path management --------------------------------------------------------------------
+    def set_path(self, path_xy: np.ndarray, t: float, *, replanned: bool = False) -> None:
+        """A new global path. ``replanned``: it answers this controller's replan request, so the
+        replan budget keeps counting; otherwise (a new goal) the budget is reset."""
+        self.follower = PathFollower(path_xy, self.lookahead_m)
+        if not replanned:
+            self.replans = 0
+        self._best_remaining = math.inf
+        self._best_t = t
+        self._go(t, "driving", "replanned path" if replanned else "new path")
+
+    def fail(self, t: float, reason: str) -> None:
+        """The caller could not provide a path (e.g. the replan found none): stop for good."""
+        self._go(t, "failed", reason)
+
+    def _go(self, t: float, state: str, reason: str, events: list | None = None) -> None:
+        if state != self.state or reason != self.reason:
+            self.history.append((t, state, reason))
+            if events is not None:
+                events.append((t, state, reason))
+        self.state, self.reason, self._since = state, reason, t
+
+    # -- one control period -----------------------------------------------------------------
+    def step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
+        ev: list = []
+        if self.follower is None or self.state in ("idle", "failed", "arrived"):
+            return Command(0.0, 0.0, self.state, self.reason, events=ev)
+        fs = self.follower.update(st.x, st.y)
+        goal = self.follower.goal
+        if fs.remaining_m < self._best_remaining - self.rc.min_progress_m or \
+                math.hypot(goal[0] - st.x, goal[1] - st.y) < self.dwa.goal_tolerance_m:
+            self._best_remaining = fs.remaining_m
+            self._best_t = t
+        ahead = self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0)
+        carrot = fs.carrot
+        self.nudge_m = 0.0
+        if self.rc.nudge and obstacles is not None and len(obstacles.pos) and fs.remaining_m > self.lookahead_m:
+            ahead, carrot, self.nudge_m = nudge(ahead, carrot, obstacles, grid, self.limits.radius,
+                                                self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
+                                                self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
+                                                (st.x, st.y))
+        res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead)
+        if res.reason == "arrived":
+            self._go(t, "arrived", "within goal tolerance", ev)
+            return Command(0.0, 0.0, "arrived", self.reason, fs, res, events=ev)
+        stuck = res.reason != "ok" or t - self._best_t > self.rc.stuck_after_s
+        if self.state == "driving":
+            if not stuck:
+                return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
+            why = res.reason if res.reason != "ok" else \
+                f"no progress for {t - self._best_t:.1f} s"
+            self._stuck_why = why
+            self._go(t, "wait", why, ev)
+        if self.state in ("wait", "rotate", "backup") and res.reason == "ok" and \
+                t - self._best_t <= self.rc.stuck_after_s:
+            self._go(t, "driving", "progress again", ev)
+            return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
+        if self.state == "wait":
+            if t - self._since < self.rc.wait_s:
+                return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
+            self._go(t, "rotate", "wait did not clear the way", ev)
+        if self.state == "rotate":
+            err = wrap_angle(math.atan2(fs.carrot[1] - st.y, fs.carrot[0] - st.x) - st.yaw)
+            w = math.copysign(min(self.rc.rotate_w, self.limits.w_max), err)
+            if abs(err) > 0.2 and t - self._since < self.rc.rotate_s and self._admissible(st, 0.0, w, grid, obstacles):
+                return Command(0.0, w, "rotate", self.reason, fs, res, events=ev)
+            self._go(t, "backup", "rotation done" if abs(err) <= 0.2 else "rotation unsafe or timed out", ev)
+            self._backup_from = (st.x, st.y)
+        if self.state == "backup":
+            v = -min(self.rc.backup_v, -self.limits.v_min)
+            moved = math.hypot(st.x - self._backup_from[0], st.y - self._backup_from[1])
+            if self.limits.v_min < 0 and moved < self.rc.backup_m and \
+                    t - self._since < self.rc.backup_m / self.rc.backup_v + 2.0 and \
+                    self._admissible(st, v, 0.0, grid, obstacles):
+                return Command(v, 0.0, "backup", self.reason, fs, res, events=ev)
+            if self.replans >= self.rc.max_replans:
+                self._go(t, "failed", f"gave up after {self.replans} replans; stuck because: {self._stuck_why}", ev)
+                return Command(0.0, 0.0, "failed", self.reason, fs, res, events=ev)
+            self.replans += 1
+            self._go(t, "replan", f"recoveries exhausted, replan {self.replans}/{self.rc.max_replans}", ev)
+        # state replan: keep asking (stopped) until the caller provides a path via set_path
+        return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
+
+    def _admissible(self, st: RobotState, v: float, w: float, grid, obstacles) -> bool:
+        ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,
+                              self.dwa, obstacles)
+        return bool(ev.admissible[0])
+
+
+def _resample(poly: np.ndarray, step: float) -> np.ndarray:
+    seg = np.diff(poly, axis=0)
+    L = np.hypot(seg[:, 0], seg[:, 1])
+    pts = [poly[:1]]
+    for a, d, l in zip(poly[:-1], seg, L):
+        n = max(int(math.ceil(l / step)), 1)
+        f = (np.arange(1, n + 1) / n)[:, None]
+        pts.append(a + f * d)
+    return np.vstack(pts)
+
+
+def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: float, look_s: float,
+          sigma_k: float, margin: float, max_shift: float, sides: dict | None = None,
+          rover_xy: tuple[float, float] | None = None):
+    """Shift the followed path sideways when a track moving along the path (head-on or ahead of
+    the rover, within 45 degrees of the path direction) is predicted, over the next ``look_s``
+    seconds at constant velocity, to come within its inflated radius plus ``margin`` of it.
+    The side: the one the rover is already on relative to the obstacle, else to the right
+    (REP-103: -y in the path's frame); the other side if that one is not free in the distance
+    field. Crossing tracks are left to the DWA's dynamic critic (a sideways shift is the wrong
+    answer to them). ``sides`` (track id -> side) keeps the side chosen for a track while the
+    track exists, so that noise in a head-on track's lateral position cannot make the rover
+    weave. Returns (path, carrot, signed shift in metres; 0 when not nudged).
+
+    This is what makes the rover step out of an oncoming obstacle's lane early; the DWA alone
+    only sees the horizon, and slowing down pushes a head-on contact past it.
+    """
+    pts = _resample(path, 0.25)
+    seg = np.diff(pts, axis=0)
+    seg = np.vstack([seg, seg[-1:]])
+    nrm = np.stack([-seg[:, 1], seg[:, 0]], 1) / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)[:, None]
+    cov = np.asarray(obstacles.pos_cov, float).reshape(-1, 2, 2)
+    sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+    shift = 0.0
+    ids = list(getattr(obstacles, "ids", range(len(sig))))
+    if sides is not None:
+        for k in [k for k in sides if k not in ids]:
+            del sides[k]
+    for tid, p, v, r, s in zip(ids, np.asarray(obstacles.pos, float), np.asarray(obstacles.vel, float),
+                               np.asarray(obstacles.radius, float), sig):
+        need = r + robot_r + sigma_k * s + margin
+        d = v * look_s
+        L2 = float(d @ d)
+        f = np.clip(((pts - p) @ d) / L2, 0.0, 1.0) if L2 > 1e-9 else np.zeros(len(pts))
+        q = p + f[:, None] * d
+        dist = np.hypot(*(pts - q).T)
+        i = int(np.argmin(dist))
+        if dist[i] >= need:
+            continue
+        sp = math.sqrt(L2) / look_s
+        tangent = seg[i] / max(math.hypot(*seg[i]), 1e-9)
+        if sp < 0.1 or abs(float(v @ tangent)) < 0.7 * sp:
+            continue
+        lateral = float((q[i] - pts[i]) @ nrm[i])     # > 0: the obstacle's course is left of the path
+        j = int(np.argmin(np.hypot(*(pts - p).T)))
+        obs_lat = float((p - pts[j]) @ nrm[j])
+        rov_lat = 0.0 if rover_xy is None else float((np.asarray(rover_xy) - pts[0]) @ nrm[0])
+        side = 1.0 if rov_lat - obs_lat > 0.3 else -1.0
+        if sides is not None:
+            side = sides.setdefault(tid, side)
+        want = side * min(max(need + side * lateral, 0.0), max_shift)
+        if abs(want) > abs(shift):
+            shift = want
+    if shift == 0.0:
+        return path, carrot, 0.0
+    df = grid.distance_field
+    for cand in (shift, -shift):
+        moved = pts + cand * nrm
+        col = np.floor((moved[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
+        row = np.floor((moved[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
+        ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
+        if ok.all() and (df[row, col] > robot_r + grid.resolution).all():
+            j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
+            return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
+    return path, carrot, 0.0

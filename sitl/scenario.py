@@ -1,0 +1,301 @@
+"""Scenario files (TOML): map, rover, goal, sensor model, moving obstacles, hidden static obstacles.
+
+One format drives the in-process simulator (``rovernav sim``) and the networked SITL stub.
+Coordinates are metres in the map frame (ENU, x east, y north), angles radians, speeds m/s.
+
+    name = "cross"                       # optional: defaults to the file's stem
+    description = "..."
+    duration_s = 120.0                   # run time limit
+    seed = 1
+    physics_dt_s = 0.02
+
+    [map]
+    file = "../maps/scenario30.txt"      # relative to the scenario file; any rovernav map format
+
+    [rover]                              # the vehicle model (and the limits the navigator assumes)
+    start = [3.0, 5.0, 0.0]              # x, y, yaw
+    radius_m = 0.3
+    v_min = -0.3, v_max = 1.0, w_max = 1.5, acc_v = 1.0, dec_v = 1.5, acc_w = 3.0, dec_w = 3.0
+    lag_s = 0.1                          # first-order actuator lag
+    pose_noise_m = 0.0, yaw_noise_rad = 0.0
+
+    [goal]
+    xy = [27.0, 20.0]
+    tolerance_m = 0.3
+
+    [sensor]
+    range_m = 8.0, rate_hz = 10.0, noise_m = 0.05, miss_prob = 0.05, latency_s = 0.05,
+    false_positives_per_scan = 0.0, report_velocity = false, static_spacing_m = 0.2
+
+    [[obstacles]]                        # waypoint path ...
+    id = "ped1"
+    radius_m = 0.3
+    waypoints = [[10.0, 2.0], [10.0, 20.0]]
+    speed = 0.6                          # one speed, or `speeds` = one per segment
+    loop = false                         # true: back to the first waypoint and around again
+    start_delay_s = 4.0                  # waits at the first waypoint until then
+    [[obstacles]]                        # ... or constant velocity
+    start = [20.0, 5.0]
+    velocity = [0.0, 0.5]
+
+    [[hidden]]                           # static obstacles that are not in the rover's map
+    box = [14.0, 8.0, 15.0, 12.0]        # x_min, y_min, x_max, y_max
+    [[hidden]]
+    disc = [20.0, 15.0, 0.5]             # x, y, radius
+
+Every error names the key and the reason (:class:`ScenarioError`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+
+
+class ScenarioError(ValueError):
+    def __init__(self, path: Path | str, key: str, problem: str) -> None:
+        self.path, self.key, self.problem = str(path), key, problem
+        super().__init__(f"{path}: {key}: {problem}")
+
+
+@dataclass(frozen=True)
+class RoverSpec:
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius_m: float = 0.3
+    v_min: float = -0.3
+    v_max: float = 1.0
+    w_max: float = 1.5
+    acc_v: float = 1.0
+    dec_v: float = 1.5
+    acc_w: float = 3.0
+    dec_w: float = 3.0
+    lag_s: float = 0.1
+    pose_noise_m: float = 0.0
+    yaw_noise_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    range_m: float = 8.0
+    rate_hz: float = 10.0
+    noise_m: float = 0.05
+    miss_prob: float = 0.05
+    latency_s: float = 0.05
+    false_positives_per_scan: float = 0.0
+    report_velocity: bool = False
+    static_spacing_m: float = 0.2
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    id: str
+    radius_m: float
+    waypoints: np.ndarray            # (N, 2); constant velocity: 1 point
+    speeds: np.ndarray               # (N-1,) per segment (closing segment included when loop)
+    loop: bool = False
+    start_delay_s: float = 0.0
+    velocity: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True)
+class HiddenSpec:
+    kind: str                        # "box" | "disc"
+    shape: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    path: Path | None
+    map_file: Path
+    rover: RoverSpec
+    goal: tuple[float, float]
+    goal_tolerance_m: float = 0.3
+    sensor: SensorSpec = SensorSpec()
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    hidden: tuple[HiddenSpec, ...] = ()
+    duration_s: float = 120.0
+    seed: int = 0
+    physics_dt_s: float = 0.02
+    description: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+# --- validation helpers ------------------------------------------------------------------------
+def _num(src, key, v, *, lo=-math.inf, hi=math.inf, lo_open=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(src, key, f"must be a finite number, got {v!r}")
+    v = float(v)
+    if v < lo or v > hi or (lo_open and v == lo):
+        rng = f"{'(' if lo_open else '['}{lo}, {hi}]"
+        raise ScenarioError(src, key, f"must be in {rng}, got {v}")
+    return v
+
+
+def _vec(src, key, v, n) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) != n:
+        raise ScenarioError(src, key, f"must be a list of {n} numbers, got {v!r}")
+    return tuple(_num(src, f"{key}[{i}]", x) for i, x in enumerate(v))
+
+
+def _table(src, key, v) -> dict:
+    if not isinstance(v, dict):
+        raise ScenarioError(src, key, f"must be a table, got {type(v).__name__}")
+    return v
+
+
+def _unknown(src, prefix, d: dict, allowed) -> None:
+    for k in d:
+        if k not in allowed:
+            raise ScenarioError(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+_POSITIVE = {"radius_m", "v_max", "w_max", "acc_v", "dec_v", "acc_w", "dec_w", "lag_s", "range_m",
+             "rate_hz", "static_spacing_m"}
+
+
+def _spec(src, prefix, cls, d: dict):
+    allowed = {f.name for f in fields(cls)}
+    _unknown(src, prefix, d, allowed)
+    kw = {}
+    for f in fields(cls):
+        if f.name not in d:
+            continue
+        key, v = prefix + f.name, d[f.name]
+        if f.name == "start":
+            kw[f.name] = _vec(src, key, v, 3)
+        elif f.type in ("bool",) or isinstance(f.default, bool):
+            if not isinstance(v, bool):
+                raise ScenarioError(src, key, f"must be true or false, got {v!r}")
+            kw[f.name] = v
+        elif f.name == "miss_prob":
+            kw[f.name] = _num(src, key, v, lo=0.0, hi=1.0)
+        elif f.name == "v_min":
+            kw[f.name] = _num(src, key, v, hi=0.0)
+        elif f.name in _POSITIVE:
+            kw[f.name] = _num(src, key, v, lo=0.0, lo_open=True)
+        else:
+            kw[f.name] = _num(src, key, v, lo=0.0)
+    return cls(**kw)
+
+
+def _obstacle(src, i, d) -> ObstacleSpec:
+    pre = f"obstacles[{i}]."
+    _unknown(src, pre, d, {"id", "radius_m", "waypoints", "speed", "speeds", "loop", "start_delay_s",
+                           "start", "velocity"})
+    oid = d.get("id", f"obs{i}")
+    if not isinstance(oid, str) or not oid:
+        raise ScenarioError(src, pre + "id", f"must be a non-empty string, got {oid!r}")
+    radius = _num(src, pre + "radius_m", d.get("radius_m", 0.3), lo=0.0, lo_open=True)
+    delay = _num(src, pre + "start_delay_s", d.get("start_delay_s", 0.0), lo=0.0)
+    loop = d.get("loop", False)
+    if not isinstance(loop, bool):
+        raise ScenarioError(src, pre + "loop", f"must be true or false, got {loop!r}")
+    if "velocity" in d:
+        if "waypoints" in d:
+            raise ScenarioError(src, pre + "velocity", "give either waypoints or start + velocity")
+        if "start" not in d:
+            raise ScenarioError(src, pre + "start", "required with velocity")
+        start = _vec(src, pre + "start", d["start"], 2)
+        vel = _vec(src, pre + "velocity", d["velocity"], 2)
+        return ObstacleSpec(oid, radius, np.array([start]), np.zeros(0), False, delay, vel)
+    if "waypoints" not in d:
+        raise ScenarioError(src, pre + "waypoints", "required (or start + velocity)")
+    wps = d["waypoints"]
+    if not isinstance(wps, list) or len(wps) < 2:
+        raise ScenarioError(src, pre + "waypoints", "must be a list of at least 2 [x, y] points")
+    pts = np.array([_vec(src, f"{pre}waypoints[{j}]", p, 2) for j, p in enumerate(wps)])
+    nseg = len(pts) - 1 + (1 if loop else 0)
+    if "speeds" in d:
+        sp = d["speeds"]
+        if not isinstance(sp, list) or len(sp) != nseg:
+            raise ScenarioError(src, pre + "speeds", f"must be a list of {nseg} speeds (one per segment)")
+        speeds = np.array([_num(src, f"{pre}speeds[{j}]", s, lo=0.0, lo_open=True) for j, s in enumerate(sp)])
+    else:
+        speeds = np.full(nseg, _num(src, pre + "speed", d.get("speed", 0.5), lo=0.0, lo_open=True))
+    return ObstacleSpec(oid, radius, pts, speeds, loop, delay, None)
+
+
+def _hidden(src, i, d) -> HiddenSpec:
+    pre = f"hidden[{i}]."
+    _unknown(src, pre, d, {"box", "disc"})
+    if len(d) != 1:
+        raise ScenarioError(src, f"hidden[{i}]", "needs exactly one of box or disc")
+    if "box" in d:
+        b = _vec(src, pre + "box", d["box"], 4)
+        if not (b[0] < b[2] and b[1] < b[3]):
+            raise ScenarioError(src, pre + "box", "needs x_min < x_max and y_min < y_max")
+        return HiddenSpec("box", b)
+    c = _vec(src, pre + "disc", d["disc"], 3)
+    if c[2] <= 0:
+        raise ScenarioError(src, pre + "disc", "radius must be > 0")
+    return HiddenSpec("disc", c)
+
+
+def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None = None) -> Scenario:
+    top = {"name", "description", "duration_s", "seed", "physics_dt_s", "map", "rover", "goal", "sensor",
+           "obstacles", "hidden", "extra"}
+    _unknown(src, "", doc, top)
+    base = base or Path.cwd()
+    m = _table(src, "map", doc.get("map", None) if "map" in doc else _missing(src, "map"))
+    _unknown(src, "map.", m, {"file"})
+    if not isinstance(m.get("file"), str):
+        raise ScenarioError(src, "map.file", "required: a map file path (relative to the scenario)")
+    map_file = (base / m["file"]).resolve()
+    if not map_file.is_file():
+        raise ScenarioError(src, "map.file", f"no such map file: {map_file}")
+    rover = _spec(src, "rover.", RoverSpec, _table(src, "rover", doc.get("rover", {})))
+    if rover.v_max <= 0:
+        raise ScenarioError(src, "rover.v_max", "must be > 0")
+    g = _table(src, "goal", doc.get("goal") if "goal" in doc else _missing(src, "goal"))
+    _unknown(src, "goal.", g, {"xy", "tolerance_m"})
+    if "xy" not in g:
+        raise ScenarioError(src, "goal.xy", "required: [x, y]")
+    goal = _vec(src, "goal.xy", g["xy"], 2)
+    tol = _num(src, "goal.tolerance_m", g.get("tolerance_m", 0.3), lo=0.0, lo_open=True)
+    sensor = _spec(src, "sensor.", SensorSpec, _table(src, "sensor", doc.get("sensor", {})))
+    obs = doc.get("obstacles", [])
+    hid = doc.get("hidden", [])
+    if not isinstance(obs, list):
+        raise ScenarioError(src, "obstacles", "must be an array of tables ([[obstacles]])")
+    if not isinstance(hid, list):
+        raise ScenarioError(src, "hidden", "must be an array of tables ([[hidden]])")
+    obstacles = tuple(_obstacle(src, i, _table(src, f"obstacles[{i}]", d)) for i, d in enumerate(obs))
+    ids = [o.id for o in obstacles]
+    if len(set(ids)) != len(ids):
+        raise ScenarioError(src, "obstacles", f"duplicate ids in {ids}")
+    hidden = tuple(_hidden(src, i, _table(src, f"hidden[{i}]", d)) for i, d in enumerate(hid))
+    name = doc.get("name", Path(str(src)).stem)
+    if not isinstance(name, str):
+        raise ScenarioError(src, "name", "must be a string")
+    seed = doc.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(src, "seed", f"must be an integer >= 0, got {seed!r}")
+    return Scenario(
+        name=name, path=Path(src) if isinstance(src, (str, Path)) and str(src) != "<scenario>" else None,
+        map_file=map_file, rover=rover, goal=goal, goal_tolerance_m=tol, sensor=sensor,
+        obstacles=obstacles, hidden=hidden,
+        duration_s=_num(src, "duration_s", doc.get("duration_s", 120.0), lo=0.0, lo_open=True),
+        seed=seed,
+        physics_dt_s=_num(src, "physics_dt_s", doc.get("physics_dt_s", 0.02), lo=0.0, hi=0.1, lo_open=True),
+        description=str(doc.get("description", "")), extra=dict(doc.get("extra", {})))
+
+
+def _missing(src, key):
+    raise ScenarioError(src, key, "required section is missing")
+
+
+def load_scenario(path: str | os.PathLike) -> Scenario:
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(p, "file", "no such scenario file")
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(p, "file", f"not valid TOML: {e}") from None
+    return parse_scenario(doc, p, p.parent)
