@@ -1,4 +1,4 @@
-"""Command line: ``rovernav plan | paper-table1`` (more subcommands arrive with the service)."""
+"""Command line: ``rovernav plan | paper-table1 | sim | suite``."""
 
 from __future__ import annotations
 
@@ -111,6 +111,56 @@ def cmd_paper_table1(args) -> int:
     return 0
 
 
+def _jsonable(o):
+    import numpy as np
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    raise TypeError(type(o).__name__)
+
+
+def cmd_sim(args) -> int:
+    from rovernav.sim import SimConfig, run
+    from sitl.scenario import load_scenario
+    scn = load_scenario(args.scenario)
+    res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
+    if args.plot:
+        from rovernav.plotting import plot_sim
+        from rovernav.maps import load_map
+        files = plot_sim(res, load_map(scn.map_file), Path(args.plot), scn)
+    out = res.summary()
+    if args.json:
+        print(json.dumps(out, default=_jsonable))
+    else:
+        f = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+        print(f"scenario {out['scenario']}: {'SUCCESS' if out['success'] else 'FAILURE'} ({out['final_state']}: {out['reason']})")
+        print(f"  planner {out['planner']}, DWA {out['dwa']}: time {f(out['time_s'])} s, path {f(out['path_length_m'])} m "
+              f"(global path {f(out['global_path_length_m'])} m, ratio {f(out['path_ratio'])}), replans {out['replans']}")
+        print(f"  collisions: moving {out['collisions_moving']}, stopped {out['collisions_stopped']}, "
+              f"static {out['collisions_static']}; min clearance static {f(out['min_clearance_static'])} m, "
+              f"dynamic {f(out['min_clearance_dynamic'])} m")
+        for t, state, why in out["recoveries"]:
+            print(f"  t={t:6.1f} s {state}: {why}")
+        if args.plot:
+            print("  plots: " + ", ".join(str(p) for p in files))
+    return 0
+
+
+def cmd_suite(args) -> int:
+    from rovernav.suite import ABLATION, format_table, run_suite
+    configs = ABLATION if args.config == "all" else [c for c in ABLATION if c[1:] == ("improved", args.config)]
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress)
+    if args.json:
+        for r in rows:
+            print(json.dumps(r, default=_jsonable))
+    else:
+        print(f"random suite, seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), same seeds for every configuration")
+        print(format_table(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rovernav", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -134,6 +184,25 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--repeat", type=int, default=20, help="timing repetitions (median reported)")
     _planner_args(t)
     t.set_defaults(func=cmd_paper_table1)
+
+    m = sub.add_parser("sim", help="run one scenario in the in-process closed-loop simulator")
+    m.add_argument("scenario", help="scenario file (TOML, see configs/scenarios/)")
+    m.add_argument("--planner", choices=("classic", "improved"), default="improved")
+    m.add_argument("--dwa", choices=("classic", "paper", "full"), default="full")
+    m.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
+    m.add_argument("--json", action="store_true", help="print one JSON object")
+    m.set_defaults(func=cmd_sim)
+
+    u = sub.add_parser("suite", help="seeded random suite with the ablation side by side")
+    u.add_argument("--seeds", type=int, default=200)
+    u.add_argument("--first-seed", type=int, default=0)
+    u.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs, at most 4)")
+    u.add_argument("--config", choices=("all", "classic", "paper", "full"), default="all",
+                   help="all: the four ablation rows; otherwise only the improved A* row with that DWA")
+    u.add_argument("--json", action="store_true", help="one JSON object per configuration")
+    u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
+    u.set_defaults(func=cmd_suite)
     return ap
 
 
@@ -141,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except RovernavError as e:
+    except (RovernavError, ValueError) as e:
         print(f"rovernav {args.cmd}: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

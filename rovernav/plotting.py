@@ -53,3 +53,70 @@ def plot_paths(out: str | Path, grid: OccupancyGrid, paths: Iterable[tuple[str, 
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def plot_sim(res, grid: OccupancyGrid, out_dir: Path, scn=None) -> list[Path]:
+    """The paper's Figures 6-8 for one closed-loop run: trajectories of the rover and the moving
+    obstacles on the grid; linear and angular velocity over time; heading over time."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tr = res.trace
+    t = tr["t"]
+    name = res.scenario
+    files = []
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_grid(ax, grid)
+    for i, p in enumerate(res.paths):
+        ax.plot(p[:, 0], p[:, 1], "--", color="tab:orange" if i == 0 else "tab:olive", lw=1.2,
+                label="global path" if i == 0 else ("replanned path" if i == 1 else None))
+    ax.plot(tr["x"], tr["y"], "-", color="tab:blue", lw=2, label="rover")
+    obs = tr["obstacles"]
+    if obs and obs[0]:
+        arr = np.array(obs)            # (T, K, 2)
+        d = np.hypot(arr[..., 0] - tr["x"][:, None], arr[..., 1] - tr["y"][:, None])
+        for k in range(arr.shape[1]):
+            ax.plot(arr[:, k, 0], arr[:, k, 1], "-", color="tab:red", lw=1, alpha=0.8,
+                    label="moving obstacles" if k == 0 else None)
+            i = int(np.argmin(d[:, k]))
+            ax.plot([tr["x"][i], arr[i, k, 0]], [tr["y"][i], arr[i, k, 1]], ":", color="k", lw=1)
+            ax.add_patch(plt.Circle((arr[i, k, 0], arr[i, k, 1]), 0.35, color="tab:red", alpha=0.4))
+            ax.add_patch(plt.Circle((tr["x"][i], tr["y"][i]), 0.3, color="tab:blue", alpha=0.4))
+    if scn is not None:
+        for h in scn.hidden:
+            if h.kind == "box":
+                x0, y0, x1, y1 = h.shape
+                ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, color="tab:purple", alpha=0.5))
+            else:
+                ax.add_patch(plt.Circle(h.shape[:2], h.shape[2], color="tab:purple", alpha=0.5))
+    ax.plot(tr["x"][0], tr["y"][0], "g^", ms=10, label="start")
+    ax.plot(*res.paths[0][-1], "o", color="tab:red", ms=9, label="goal")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_title(f"{name}: {res.planner} A* + {res.dwa} DWA, {'success' if res.success else 'failure'}, "
+                 f"{res.time_s:.1f} s, {res.path_length_m:.1f} m")
+    ax.legend(loc="upper left", fontsize=8)
+    files.append(out_dir / f"{name}_fig6_trajectories.png")
+    fig.savefig(files[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(t, tr["v"], color="tab:blue", label="linear velocity v (m/s)")
+    ax.plot(t, tr["w"], color="tab:red", label="angular velocity w (rad/s)")
+    ax.set_xlabel("time (s)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{name}: linear and angular velocity")
+    files.append(out_dir / f"{name}_fig7_velocity.png")
+    fig.savefig(files[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    ax.plot(t, np.unwrap(tr["yaw"]), color="tab:green")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("heading (rad, ENU)")
+    ax.grid(alpha=0.3)
+    ax.set_title(f"{name}: heading (attitude angle)")
+    files.append(out_dir / f"{name}_fig8_heading.png")
+    fig.savefig(files[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return files

@@ -29,7 +29,7 @@ class SimConfig:
     planner: str = "improved"
     dwa_mode: str = "full"
     control_dt: float = 0.1
-    plan_margin_m: float = 0.15      # extra inflation for the global plan beyond the radius
+    plan_margin_m: float = 0.4       # extra inflation for the global plan beyond the radius
     replan_min_interval_s: float = 1.0
     max_map_replans: int = 20
     record: bool = True

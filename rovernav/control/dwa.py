@@ -75,7 +75,7 @@ class DWAConfig:
     n_v: int = 25
     n_w: int = 41
     heading: float = 1.0      # alpha
-    clearance: float = 0.6    # beta
+    clearance: float = 0.2    # beta
     velocity: float = 0.4     # gamma
     dynamic: float = 0.8      # delta
     path: float = 0.3         # beyond the paper: closeness of the end point to the global path
@@ -168,7 +168,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), limits.radius,
                 opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
-                limits.v_max * cfg.horizon_s, float(goal[0]), float(goal[1]),
+                float(np.abs(V).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d)
     return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
 

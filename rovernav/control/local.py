@@ -40,9 +40,9 @@ class RecoveryConfig:
     rotate_w: float = 0.8          # rad/s
     backup_m: float = 0.5
     backup_v: float = 0.15         # m/s, magnitude
-    max_replans: int = 3
+    max_replans: int = 5
     lookahead_m: float = 1.5
-    nudge: bool = True             # shift the followed path aside for an obstacle predicted on it
+    nudge: bool = True             # full DWA mode: shift the path aside for an obstacle predicted on it
     nudge_margin_m: float = 0.5
     nudge_max_m: float = 2.0
 
@@ -128,9 +128,9 @@ class LocalController:
             self._best_remaining = fs.remaining_m
             self._best_t = t
         ahead = self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0)
-        carrot = fs.carrot
+        carrot = visible_carrot(self.follower, fs, (st.x, st.y), grid, self.limits.radius, self.lookahead_m)
         self.nudge_m = 0.0
-        if self.rc.nudge and obstacles is not None and len(obstacles.pos) and fs.remaining_m > self.lookahead_m:
+        if self.rc.nudge and self.dwa.mode == "full" and obstacles is not None and len(obstacles.pos) and fs.remaining_m > self.lookahead_m:
             ahead, carrot, self.nudge_m = nudge(ahead, carrot, obstacles, grid, self.limits.radius,
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
@@ -181,6 +181,28 @@ class LocalController:
         ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,
                               self.dwa, obstacles)
         return bool(ev.admissible[0])
+
+
+def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyGrid, radius: float,
+                   lookahead: float) -> tuple[float, float]:
+    """The farthest point of the path within ``lookahead`` that the rover can see, i.e. whose
+    straight line from the rover keeps the footprint off obstacles. A carrot behind an
+    obstacle corner makes the heading critic steer into the corner and stall there."""
+    df = grid.distance_field
+    need = radius + 0.5 * grid.resolution
+    for s in np.arange(fs.progress_m + lookahead, fs.progress_m, -0.25):
+        c = follower.point_at(float(s))
+        n = max(int(math.hypot(c[0] - xy[0], c[1] - xy[1]) / (0.5 * grid.resolution)), 1)
+        f = np.linspace(0.0, 1.0, n + 1)
+        px = xy[0] + f * (c[0] - xy[0])
+        py = xy[1] + f * (c[1] - xy[1])
+        col = np.floor((px - grid.origin[0]) / grid.resolution).astype(np.int64)
+        row = np.floor((py - grid.origin[1]) / grid.resolution).astype(np.int64)
+        if ((row < 0) | (row >= grid.height) | (col < 0) | (col >= grid.width)).any():
+            continue
+        if (df[row, col] > need).all():
+            return c
+    return follower.point_at(fs.progress_m + min(lookahead, 1.0))
 
 
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:

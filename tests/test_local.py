@@ -1,0 +1,107 @@
+"""Path following, recoveries and the U-shaped trap, closed loop on the sitl rover model."""
+
+import math
+
+import numpy as np
+
+from rovernav.control import LocalController, PathFollower, RecoveryConfig, RobotLimits, RobotState
+from rovernav.maps import parse_text_grid
+from rovernav.planning import PlannerConfig, PlanningMap, plan
+from sitl.scenario import RoverSpec
+from sitl.world import Rover
+
+LIM = RobotLimits()
+
+
+def u_trap_grid():
+    """A U open toward the start (west), the goal behind its closed end (east)."""
+    n = 64
+    rows = [["."] * n for _ in range(n)]
+    for i in range(n):
+        rows[0][i] = rows[-1][i] = rows[i][0] = rows[i][-1] = "#"
+    for r in range(20, 44):              # closed end of the U at column 40
+        rows[r][40] = "#"
+    for c in range(24, 41):              # the two arms
+        rows[20][c] = rows[43][c] = "#"
+    text = "; resolution = 0.25\n" + "\n".join("".join(r) for r in rows)
+    return parse_text_grid(text)
+
+
+def drive(ctl, grid, start, t_end=90.0, dt=0.1, replan=None):
+    rover = Rover(RoverSpec(start=start, radius_m=LIM.radius, v_min=LIM.v_min, v_max=LIM.v_max))
+    t, states, min_d = 0.0, [], math.inf
+    while t < t_end:
+        st = RobotState(rover.x, rover.y, rover.yaw, rover.v, rover.w)
+        cmd = ctl.step(t, st, grid)
+        states.append(cmd.state)
+        r, c = grid.world_to_cell(rover.x, rover.y)
+        min_d = min(min_d, float(grid.distance_field[r, c]))
+        if cmd.replan and replan is not None:
+            ctl.set_path(replan((rover.x, rover.y)), t, replanned=True)
+        elif cmd.state in ("arrived", "failed", "replan"):
+            break
+        rover.command(cmd.v, cmd.w)
+        for _ in range(5):
+            rover.step(dt / 5)
+        t += dt
+    return cmd, states, (rover.x, rover.y), min_d
+
+
+def test_u_trap_with_global_path_reaches_goal():
+    grid = u_trap_grid()
+    start, goal = (3.0, 8.0, 0.0), (13.0, 8.0)
+    pmap = PlanningMap(grid, LIM.radius + 0.4)
+    path = plan(pmap, start[:2], goal, PlannerConfig()).waypoints_xy
+    ctl = LocalController(LIM)
+    ctl.set_path(path, 0.0)
+    cmd, states, pos, min_d = drive(ctl, grid, start,
+                                    replan=lambda xy: plan(pmap, xy, goal, PlannerConfig()).waypoints_xy)
+    assert cmd.state == "arrived", (cmd.state, cmd.reason, pos)
+    assert ctl.replans <= 2
+    assert min_d > LIM.radius                      # never touched the U
+
+
+def test_u_trap_without_global_path_is_detected_and_reported():
+    """Pure goal-seeking (a straight path into the U): the classic DWA trap. The controller
+    must not oscillate forever: it detects no progress, runs its bounded recoveries and asks
+    for a replan, without touching the walls."""
+    grid = u_trap_grid()
+    start, goal = (3.0, 8.0, 0.0), (13.0, 8.0)
+    ctl = LocalController(LIM, recovery=RecoveryConfig(stuck_after_s=4.0, wait_s=1.0, rotate_s=2.0))
+    ctl.set_path(np.array([start[:2], goal]), 0.0)
+    cmd, states, pos, min_d = drive(ctl, grid, start)
+    assert cmd.state == "replan" and cmd.replan
+    assert "wait" in states and "backup" in states or "rotate" in states
+    assert min_d > LIM.radius
+    assert [s for _, s, _ in ctl.history][:2] == ["driving", "wait"]
+
+
+def test_gives_up_after_the_replan_budget():
+    grid = u_trap_grid()
+    ctl = LocalController(LIM, recovery=RecoveryConfig(stuck_after_s=2.0, wait_s=0.5, rotate_s=0.5,
+                                                       max_replans=2))
+    straight = np.array([[3.0, 8.0], [13.0, 8.0]])
+    ctl.set_path(straight, 0.0)
+    t, st = 0.0, RobotState(9.0, 8.0, 0.0)        # parked in front of the U's closed end
+    for _ in range(3000):
+        cmd = ctl.step(t, st, grid)
+        if cmd.replan:
+            ctl.set_path(straight, t, replanned=True)
+        if cmd.state == "failed":
+            break
+        t += 0.1
+    assert cmd.state == "failed" and "gave up after 2 replans" in cmd.reason
+    assert cmd.v == 0.0 and cmd.w == 0.0
+
+
+def test_follower_progress_is_monotone_and_carrot_ahead():
+    f = PathFollower(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), lookahead_m=2.0)
+    s1 = f.update(3.0, 0.5)
+    assert abs(s1.progress_m - 3.0) < 1e-9 and abs(s1.cross_track_m - 0.5) < 1e-9
+    assert s1.carrot == (5.0, 0.0)
+    s2 = f.update(1.0, 0.0)                        # drifting back does not undo progress
+    assert s2.progress_m == s1.progress_m
+    f.update(10.0, 3.0)                            # the projection searches search_m ahead
+    s3 = f.update(10.2, 9.0)
+    assert abs(s3.progress_m - 19.0) < 1e-6 and s3.carrot == (10.0, 10.0)
+    assert f.window(2.0, 12.0).tolist() == [[2.0, 0.0], [10.0, 0.0], [10.0, 2.0]]
