@@ -105,3 +105,32 @@ def test_follower_progress_is_monotone_and_carrot_ahead():
     s3 = f.update(10.2, 9.0)
     assert abs(s3.progress_m - 19.0) < 1e-6 and s3.carrot == (10.0, 10.0)
     assert f.window(2.0, 12.0).tolist() == [[2.0, 0.0], [10.0, 0.0], [10.0, 2.0]]
+
+
+def test_goal_approach_slows_and_stays():
+    """Final approach: the rover brakes into the goal tolerance and does not oscillate there."""
+    n = 60
+    occ = np.zeros((n, n), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    from rovernav.maps import OccupancyGrid
+    grid = OccupancyGrid(occ, 0.25)
+    goal = (12.0, 7.5)
+    ctl = LocalController(LIM)
+    ctl.set_path(np.array([[2.0, 7.5], goal]), 0.0)
+    rover = Rover(RoverSpec(start=(2.0, 7.5, 0.0), radius_m=LIM.radius))
+    t, arrived_at, speeds = 0.0, None, []
+    while t < 40.0:
+        cmd = ctl.step(t, RobotState(rover.x, rover.y, rover.yaw, rover.v, rover.w), grid)
+        if cmd.state == "arrived" and arrived_at is None:
+            arrived_at = t
+            speeds.append(rover.v)
+        rover.command(cmd.v, cmd.w)
+        for _ in range(5):
+            rover.step(0.02)
+        t += 0.1
+        if arrived_at is not None and t > arrived_at + 3.0:
+            break
+    assert arrived_at is not None and arrived_at < 20.0
+    assert speeds[0] < 0.3                          # slowed on the final approach
+    assert math.hypot(rover.x - goal[0], rover.y - goal[1]) < 0.3 + 0.15   # stopped, no overshoot
+    assert abs(rover.v) < 1e-3 and ctl.step(t, RobotState(rover.x, rover.y, rover.yaw), grid).v == 0.0

@@ -84,6 +84,7 @@ class DWAConfig:
     dynamic_cap_m: float = 4.0
     sigma_k: float = 2.0
     dynamic_offset_m: float = 1.0
+    separation_time_s: float = 1.5   # full mode: speed <= gap to the nearest track / this
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
@@ -113,6 +114,7 @@ class DWAResult:
     scores: dict = field(default_factory=dict)  # per critic, normalized, of the chosen sample
     admissible: int = 0
     samples: int = 0
+    gap_m: float = math.inf                     # chosen sample: smallest predicted gap to a track (full mode)
 
 
 def rollout(state: RobotState, v: np.ndarray, w: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -196,9 +198,16 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     dt = cfg.control_dt
     if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
         raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
-    # eq. 4 and 5; near the goal the top speed is what can still brake to the goal
-    v_top = min(limits.v_max, math.sqrt(2 * limits.dec_v * max(d_goal - cfg.goal_tolerance_m, 0.0)) + 0.05) \
+    # eq. 4 and 5; near the goal the top speed is what can still brake to the goal at half the
+    # deceleration limit (comfortable, and margin for the actuator lag)
+    v_top = min(limits.v_max, math.sqrt(limits.dec_v * max(d_goal - cfg.goal_tolerance_m, 0.0)) + 0.05) \
         if d_goal < cfg.slow_radius_m else limits.v_max
+    if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
+        # speed and separation monitoring: never faster than closing the present gap to the
+        # nearest track in separation_time_s (predictions can be wrong: a pedestrian turns back)
+        gap = float((np.hypot(np.asarray(obstacles.pos)[:, 0] - state.x, np.asarray(obstacles.pos)[:, 1] - state.y)
+                     - np.asarray(obstacles.radius) - limits.radius).min())
+        v_top = min(v_top, max(gap, 0.0) / cfg.separation_time_s + 0.05)
     v_lo = max(limits.v_min, state.v - limits.dec_v * dt)
     v_hi = min(v_top, state.v + limits.acc_v * dt)
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
@@ -257,4 +266,5 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     best = int(np.argmax(total))
     traj = rollout(state, V[best:best + 1], W[best:best + 1], np.arange(n_t + 1) * cfg.step_s)[0]
     return DWAResult(float(V[best]), float(W[best]), "ok", traj,
-                     {k: float(v[best]) for k, v in normed.items()}, n_adm, len(V))
+                     {k: float(v[best]) for k, v in normed.items()}, n_adm, len(V),
+                     float(dyn[best]) if cfg.mode == "full" else math.inf)

@@ -5,8 +5,10 @@ checks and the predicted tracks, and returns a :class:`Command`. The recovery la
 the rover is stuck, i.e. when no trajectory is admissible or when the path progress has not
 grown by ``min_progress_m`` for ``stuck_after_s``:
 
-1. ``wait``: stop for ``wait_s`` (a moving obstacle may clear the way); normal driving resumes
-   as soon as the DWA finds an admissible trajectory that makes progress again.
+1. ``wait``: stop. When the rover was blocked (nothing admissible) it drives on as soon as an
+   admissible trajectory keeps ``restart_gap_m`` from every track; when only moving obstacles
+   block it (the DWA without tracks finds a way) it yields for up to ``yield_patience_s``,
+   since a replan cannot help against them; otherwise the ladder goes on after ``wait_s``.
 2. ``rotate``: turn in place toward the carrot, only while rotating in place is admissible
    (dynamic obstacles included), for at most ``rotate_s``.
 3. ``backup``: reverse straight for ``backup_m`` if reversing is allowed and admissible.
@@ -42,6 +44,8 @@ class RecoveryConfig:
     backup_v: float = 0.15         # m/s, magnitude
     max_replans: int = 5
     lookahead_m: float = 1.5
+    yield_patience_s: float = 30.0  # how long to wait for moving obstacles before recovering
+    restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
     nudge: bool = True             # full DWA mode: shift the path aside for an obstacle predicted on it
     nudge_margin_m: float = 0.5
     nudge_max_m: float = 2.0
@@ -84,6 +88,8 @@ class LocalController:
         self._best_t = 0.0
         self._backup_from: tuple[float, float] | None = None
         self._stuck_why = ""
+        self._stuck_kind = ""
+        self._wait_start = 0.0
         self.nudge_m = 0.0
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
 
@@ -146,12 +152,24 @@ class LocalController:
             why = res.reason if res.reason != "ok" else \
                 f"no progress for {t - self._best_t:.1f} s"
             self._stuck_why = why
+            self._stuck_kind = "blocked" if res.reason != "ok" else "no_progress"
+            self._wait_start = t
             self._go(t, "wait", why, ev)
         if self.state in ("wait", "rotate", "backup") and res.reason == "ok" and \
-                t - self._best_t <= self.rc.stuck_after_s:
-            self._go(t, "driving", "progress again", ev)
+                self._stuck_kind == "blocked" and res.gap_m >= self.rc.restart_gap_m:
+            # blocked, now free again. Restarting from a stop needs a margin to the tracks, so
+            # that one admissible sample between two inadmissible cycles does not make the
+            # rover twitch into a contact
+            self._best_t = t
+            self._go(t, "driving", "way clear again", ev)
             return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
         if self.state == "wait":
+            if self._stuck_kind == "blocked" and obstacles is not None and len(obstacles.pos) and \
+                    t - self._wait_start < self.rc.yield_patience_s and \
+                    dwa_step(st, carrot, goal, grid, self.limits, self.dwa, None, ahead).reason == "ok":
+                # only moving obstacles block the way: yield (a replan cannot help with them)
+                self._go(t, "wait", "yielding to moving obstacles", ev)
+                return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
             if t - self._since < self.rc.wait_s:
                 return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
             self._go(t, "rotate", "wait did not clear the way", ev)
