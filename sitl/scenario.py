@@ -25,7 +25,8 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
 
     [sensor]
     range_m = 8.0, rate_hz = 10.0, noise_m = 0.05, miss_prob = 0.05, latency_s = 0.05,
-    false_positives_per_scan = 0.0, report_velocity = false, static_spacing_m = 0.2
+    false_positives_per_scan = 0.0, report_velocity = false, report_ids = false,
+    static_spacing_m = 0.2
 
     [[obstacles]]                        # waypoint path ...
     id = "ped1"
@@ -88,6 +89,7 @@ class SensorSpec:
     latency_s: float = 0.05
     false_positives_per_scan: float = 0.0
     report_velocity: bool = False
+    report_ids: bool = False          # true: detections carry the obstacle's id (a tracking sensor)
     static_spacing_m: float = 0.2
 
 

@@ -278,7 +278,7 @@ class World:
             if math.hypot(ox - r.x, oy - r.y) > s.range_m or self.rng.random() < s.miss_prob:
                 continue
             nx, ny = self.rng.normal(0.0, s.noise_m, 2) if s.noise_m > 0 else (0.0, 0.0)
-            d = ObjectDetection(ox + nx, oy + ny, o.radius, o.id)
+            d = ObjectDetection(ox + nx, oy + ny, o.radius, o.id if s.report_ids else None)
             if s.report_velocity:
                 d.vx, d.vy = vx + self.rng.normal(0, 0.1), vy + self.rng.normal(0, 0.1)
             dets.append(d)

@@ -1,0 +1,51 @@
+"""Command line of the SITL stub: ``rovernav-sitl`` / ``python -m sitl``."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from sitl.scenario import ScenarioError, load_scenario
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rovernav-sitl", description="ArduPilot-Rover-compatible MAVLink SITL "
+                                 "stub with a world of moving obstacles")
+    ap.add_argument("--scenario", required=True, help="scenario file (TOML, configs/scenarios/)")
+    ap.add_argument("--mavlink", action="append", default=None, metavar="URL",
+                    help="tcp:HOST:PORT (server), udpin:HOST:PORT or udpout:HOST:PORT; repeatable "
+                         "(default tcp:127.0.0.1:5760)")
+    ap.add_argument("--zenoh", action="append", default=None, metavar="ENDPOINT",
+                    help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (multicast scouting is off)")
+    ap.add_argument("--speedup", type=float, default=1.0, help="simulation speed relative to real time")
+    ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    ap.add_argument("--log", metavar="FILE", help="append ground truth as JSON Lines (1 Hz and at exit)")
+    ap.add_argument("--duration", type=float, default=None, help="stop after this much simulated time (s)")
+    ap.add_argument("--name", default="rover1", help="vehicle name in Zenoh keys sitl/<name>/...")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from sitl.server import LinkError, Server
+    try:
+        scn = load_scenario(args.scenario)
+        srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
+                     log=args.log, zenoh=args.zenoh, vehicle=args.name)
+    except (ScenarioError, LinkError, ValueError, OSError) as e:
+        print(f"rovernav-sitl: {e}", file=sys.stderr)
+        return 2
+
+    def stop(signum, frame):
+        srv.stop_requested = True
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    for kind, host, port in srv.bound:
+        print(f"rovernav-sitl: {kind}:{host}:{port}", flush=True)
+    try:
+        srv.run(args.duration)
+    finally:
+        srv.close()
+    return 0

@@ -1,0 +1,245 @@
+"""The SITL stub as a MAVLink vehicle, driven by pymavlink over loopback TCP and UDP."""
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+SCN = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "cross.toml"
+SPEEDUP = 4.0
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def sitl():
+    t0 = time.monotonic()
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "tcp:127.0.0.1:0",
+                          "--speedup", str(SPEEDUP)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = p.stdout.readline().strip()
+        assert line.startswith("rovernav-sitl: tcp:127.0.0.1:"), (line, p.stderr.read() if p.poll() else "")
+        started = time.monotonic() - t0
+        port = int(line.rsplit(":", 1)[1])
+        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255, source_component=190)
+        m.started_s = started
+        m.proc = p
+        yield m
+        m.close()
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+def recv(m, kind, timeout=3.0, cond=lambda msg: True):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = m.recv_match(type=kind, blocking=True, timeout=max(0.01, end - time.monotonic()))
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def ack(m, command, timeout=3.0):
+    return recv(m, "COMMAND_ACK", timeout, lambda a: a.command == command)
+
+
+def guided_armed(m):
+    assert m.wait_heartbeat(timeout=5) is not None
+    m.set_mode(15)
+    assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0
+    m.arducopter_arm()
+    assert ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == 0
+
+
+def stream(m, mask, vx, yaw_rate, seconds, frame=mavutil.mavlink.MAV_FRAME_BODY_NED, vy=0.0):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        m.mav.set_position_target_local_ned_send(0, 1, 1, frame, mask, 0, 0, 0, vx, vy, 0, 0, 0, 0, 0, yaw_rate)
+        time.sleep(0.05)
+
+
+def latest(m, kind, timeout=2.0):
+    """Drain the queue and return the newest message of a kind."""
+    last = None
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        msg = m.recv_match(type=kind, blocking=last is None, timeout=0.2)
+        if msg is None:
+            if last is not None:
+                return last
+            continue
+        last = msg
+    return last
+
+
+def test_heartbeat_modes_and_commands(sitl):
+    m = sitl
+    hb = m.wait_heartbeat(timeout=5)
+    assert sitl.started_s < 3.0                        # process start incl. imports (the loop itself starts at once)
+    assert hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.custom_mode == 4 and not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    guided_armed(m)
+    hb = recv(m, "HEARTBEAT", 3, lambda h: h.custom_mode == 15)
+    assert hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    # an unsupported command and a bad mode
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0, 10)
+    assert ack(m, mavutil.mavlink.MAV_CMD_NAV_TAKEOFF).result == mavutil.mavlink.MAV_RESULT_UNSUPPORTED
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 99, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == mavutil.mavlink.MAV_RESULT_DENIED
+    # AUTOPILOT_VERSION on request
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 148, 0, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE).result == 0
+    assert recv(m, "AUTOPILOT_VERSION") is not None
+    # a command for another system gets no answer; garbage bytes do not break the link
+    m.mav.command_long_send(7, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+    m.write(b"\xfd\x09\x00garbage\xfe\x00\x01\x02" + os.urandom(64))
+    assert ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout=1.0) is None
+    # (a garbage "frame" may swallow the bytes after it until its declared length: retry, like a GCS)
+    for _ in range(5):
+        m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
+        a = ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout=0.5)
+        if a is not None:
+            break
+    assert a is not None and a.result == 0
+
+
+def test_velocity_and_yaw_rate_drive_the_rover(sitl):
+    m = sitl
+    guided_armed(m)
+    stream(m, 1511, 0.8, 0.2, 3.0)                      # body frame: forward 0.8 m/s, turn 0.2 rad/s (NED: right)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    att = latest(m, "ATTITUDE")
+    assert abs(math.hypot(lp.vx, lp.vy) - 0.8) < 0.05
+    assert abs(att.yawspeed - 0.2) < 0.03
+    # the velocity points along the heading (forward driving)
+    assert abs(math.atan2(lp.vy, lp.vx) - att.yaw) < 0.1
+    # reverse: negative body vx drives backwards
+    stream(m, 1511, -0.3, 0.0, 2.5)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    att = latest(m, "ATTITUDE")
+    assert abs(math.hypot(lp.vx, lp.vy) - 0.3) < 0.05
+    assert abs(abs(math.atan2(lp.vy, lp.vx) - att.yaw) - math.pi) < 0.15
+
+
+def test_guided_timeout_stops_with_statustext(sitl):
+    m = sitl
+    guided_armed(m)
+    stream(m, 1511, 0.8, 0.0, 1.0)
+    t_stop = time.monotonic()
+    txt = recv(m, "STATUSTEXT", 3.0 / SPEEDUP + 3.0, lambda s: "target not received" in s.text)
+    assert txt is not None and txt.text.startswith("target not received last 3secs, stopping")
+    assert time.monotonic() - t_stop >= 3.0 / SPEEDUP - 0.2
+    time.sleep(1.0)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    assert math.hypot(lp.vx, lp.vy) < 0.05
+
+
+def test_masks_frames_and_wp_speed(sitl):
+    m = sitl
+    guided_armed(m)
+    # acceleration bits not set: refused with ArduPilot's text (chunked over two STATUSTEXTs)
+    m.mav.set_position_target_local_ned_send(0, 1, 1, 8, 3079, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0)
+    t1 = recv(m, "STATUSTEXT", 3, lambda s: s.text.startswith("Ignoring"))
+    t2 = recv(m, "STATUSTEXT", 3, lambda s: s.id == t1.id and s.chunk_seq == 1)
+    assert t1.text + t2.text == "Ignoring SET_POSITION_TARGET_LOCAL_NED; set ACC_IGNORE in mask"
+    # WP_SPEED clips the speed
+    m.param_set_send("WP_SPEED", 0.5)
+    pv = recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "WP_SPEED")
+    assert abs(pv.param_value - 0.5) < 1e-6
+    stream(m, 1511, 2.0, 0.0, 2.5)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    assert abs(math.hypot(lp.vx, lp.vy) - 0.5) < 0.05
+    # velocity only (3559) in LOCAL_NED: drives forward toward the velocity vector (here: east)
+    stream(m, 3559, 0.0, 0.0, 2.5, frame=mavutil.mavlink.MAV_FRAME_LOCAL_NED, vy=0.4)
+    att = latest(m, "ATTITUDE")
+    lp = latest(m, "LOCAL_POSITION_NED")
+    assert abs(att.yaw - math.pi / 2) < 0.1              # heading east (NED yaw)
+    assert abs(math.atan2(lp.vy, lp.vx) - att.yaw) < 0.2 and math.hypot(lp.vx, lp.vy) > 0.3
+    # outside GUIDED the setpoints are ignored
+    m.set_mode(4)
+    assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0
+    stream(m, 1511, 0.5, 0.0, 1.5)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    assert math.hypot(lp.vx, lp.vy) < 0.05
+
+
+def test_message_interval_and_params(sitl):
+    m = sitl
+    assert m.wait_heartbeat(timeout=5)
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 50_000, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == 0
+    stamps = []
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end:
+        lp = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.5)
+        if lp is not None:
+            stamps.append(lp.time_boot_ms)
+    gaps = [b - a for a, b in zip(stamps[5:], stamps[6:])]
+    # 20 Hz in simulation time (sent on the 50 Hz physics steps, so single gaps are 40 or 60 ms)
+    assert len(gaps) > 10 and abs(sum(gaps) / len(gaps) - 50) <= 2 and max(gaps) <= 60
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 99999, 1000, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL).result == mavutil.mavlink.MAV_RESULT_DENIED
+    m.mav.param_request_list_send(1, 1)
+    names = set()
+    end = time.monotonic() + 3
+    while time.monotonic() < end and len(names) < 5:
+        p = m.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.5)
+        if p is not None:
+            names.add(p.param_id)
+    assert {"WP_SPEED", "GUID_TIMEOUT", "CRUISE_SPEED", "ARMING_CHECK", "SYSID_THISMAV"} <= names
+    m.mav.param_request_read_send(1, 1, b"GUID_TIMEOUT", -1)
+    assert recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "GUID_TIMEOUT").param_value == 3.0
+
+
+def test_sigterm_stops_cleanly(sitl):
+    assert sitl.wait_heartbeat(timeout=5)
+    sitl.proc.send_signal(signal.SIGTERM)
+    assert sitl.proc.wait(5) == 0
+
+
+def test_udpout_link_and_log(tmp_path):
+    port = free_port(socket.SOCK_DGRAM)
+    log = tmp_path / "truth.jsonl"
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink",
+                          f"udpout:127.0.0.1:{port}", "--speedup", "5", "--log", str(log)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert m.wait_heartbeat(timeout=5) is not None
+        m.set_mode(15)
+        assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0   # replies come back over UDP
+    finally:
+        p.send_signal(signal.SIGINT)
+        assert p.wait(10) == 0
+        m.close()
+    import json
+    rows = [json.loads(x) for x in log.read_text().splitlines()]
+    assert rows and {"collisions_moving", "min_clearance_static", "goal_reached"} <= set(rows[-1])
+
+
+def test_bad_arguments_fail_with_a_reason(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "serial:/dev/x"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "bad MAVLink URL" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(tmp_path / "none.toml")],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "no such scenario file" in r.stderr
