@@ -243,3 +243,77 @@ def test_bad_arguments_fail_with_a_reason(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sitl", "--scenario", str(tmp_path / "none.toml")],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "no such scenario file" in r.stderr
+
+
+def test_mavproxy_accepts_the_stub_sets_guided_and_arms(tmp_path):
+    """MAVProxy (an independent client) connects non-interactively, sees the vehicle, sets GUIDED
+    and arms it. Its terrain module (which downloads tiles) is left out."""
+    mavproxy = Path(sys.executable).with_name("mavproxy.py")
+    assert mavproxy.exists(), "MAVProxy is installed by the Makefile"
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "tcp:127.0.0.1:0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mp = None
+    try:
+        port = int(p.stdout.readline().strip().rsplit(":", 1)[1])
+        mp = subprocess.Popen([sys.executable, str(mavproxy), f"--master=tcp:127.0.0.1:{port}", "--daemon",
+                               "--non-interactive", "--default-modules=param,mode,arm,cmdlong",
+                               f"--state-basedir={tmp_path}", "--cmd=mode GUIDED; arm throttle"],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=254)
+        ok = recv(m, "HEARTBEAT", 20, lambda h: h.get_srcSystem() == 1 and h.custom_mode == 15
+                  and h.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        m.close()
+        assert ok is not None
+    finally:
+        for proc in (mp, p):
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+    out = mp.stdout.read()
+    assert "DO_SET_MODE: ACCEPTED" in out and "COMPONENT_ARM_DISARM: ACCEPTED" in out
+    assert "terrain" not in out.lower()
+
+
+def test_mavsdk_discovers_the_system_and_reads_telemetry():
+    """MAVSDK (4.x native binding, an independent client) discovers the autopilot and reads
+    position and heading; the values agree with the scenario's start pose (map origin = home)."""
+    import asyncio
+
+    from mavsdk import ComponentType, Configuration
+    from mavsdk.asyncio import Mavsdk
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "tcp:127.0.0.1:0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    async def first(gen, ok):
+        async for v in gen:
+            if ok(v):
+                return v
+
+    async def main(port):
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"tcpout://127.0.0.1:{port}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            assert system is not None
+            tel = TelemetryAsync(system)
+            pos = await asyncio.wait_for(first(tel.subscribe_position(), lambda q: math.isfinite(q.latitude_deg)), 15)
+            hdg = await asyncio.wait_for(first(tel.subscribe_heading(), lambda h: math.isfinite(h.heading_deg)), 15)
+            return pos, hdg
+
+    try:
+        port = int(p.stdout.readline().strip().rsplit(":", 1)[1])
+        pos, hdg = asyncio.run(main(port))
+    finally:
+        p.terminate()
+        p.wait(10)
+    # cross.toml starts at x=3 (east), y=4 (north), yaw 0 (facing east): NED heading 90 degrees
+    north = math.radians(pos.latitude_deg - 47.397742) * 6378137.0
+    east = math.radians(pos.longitude_deg - 8.545594) * 6378137.0 * math.cos(math.radians(47.397742))
+    assert abs(north - 4.0) < 0.05 and abs(east - 3.0) < 0.05
+    assert abs(hdg.heading_deg - 90.0) < 0.5
