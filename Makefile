@@ -34,6 +34,7 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.dwa
+	$(BIN)/python -m bench.sitl
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

@@ -101,8 +101,10 @@ def main() -> int:
     dwa_step(states[0], goal, goal, grid, LIM, CFG, obs)          # compile / load the cache
     samples = 0
     out = {}
-    for mode in ("full", "paper"):
-        cfg = DWAConfig(**{**CFG.__dict__, "mode": mode})
+    variants = {"full": {"mode": "full"}, "full, no speed limit near tracks": {"mode": "full", "separation_time_s": 0.0},
+                "paper": {"mode": "paper"}}
+    for mode, over in variants.items():
+        cfg = DWAConfig(**{**CFG.__dict__, **over})
         for st in states[:20]:
             dwa_step(st, goal, goal, grid, LIM, cfg, obs)
         ts, cpu = [], []
@@ -135,7 +137,7 @@ def main() -> int:
     print(f"scene: {grid.width}x{grid.height} cells at {grid.resolution} m, {len(obs.pos)} tracks, "
           f"{samples} samples x {n_t} steps")
     for mode, (ts, cpu) in out.items():
-        print(f"dwa_step mode={mode:5s}: wall median {np.median(ts):.3f} ms, p99 {np.percentile(ts, 99):.3f} ms; "
+        print(f"dwa_step {mode:33s}: wall median {np.median(ts):.3f} ms, p99 {np.percentile(ts, 99):.3f} ms; "
               f"thread CPU median {np.median(cpu):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms; "
               f"{np.median(ts) * 1e3 / samples:.3f} us per rollout")
     print(f"numpy tensor evaluation (admissibility only): median {np.median(tn):.3f} ms "

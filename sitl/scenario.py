@@ -24,7 +24,7 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     tolerance_m = 0.3
 
     [sensor]
-    range_m = 8.0, rate_hz = 10.0, noise_m = 0.05, miss_prob = 0.05, latency_s = 0.05,
+    range_m = 8.0, fov_deg = 360.0, rate_hz = 10.0, noise_m = 0.05, miss_prob = 0.05, latency_s = 0.05,
     false_positives_per_scan = 0.0, report_velocity = false, report_ids = false,
     static_spacing_m = 0.2
 
@@ -83,6 +83,7 @@ class RoverSpec:
 @dataclass(frozen=True)
 class SensorSpec:
     range_m: float = 8.0
+    fov_deg: float = 360.0            # field of view, centred on the rover's heading
     rate_hz: float = 10.0
     noise_m: float = 0.05
     miss_prob: float = 0.05
@@ -157,7 +158,7 @@ def _unknown(src, prefix, d: dict, allowed) -> None:
             raise ScenarioError(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
-_POSITIVE = {"radius_m", "v_max", "w_max", "acc_v", "dec_v", "acc_w", "dec_w", "lag_s", "range_m",
+_POSITIVE = {"fov_deg", "radius_m", "v_max", "w_max", "acc_v", "dec_v", "acc_w", "dec_w", "lag_s", "range_m",
              "rate_hz", "static_spacing_m"}
 
 

@@ -207,8 +207,8 @@ class Server:
         conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
         conf.insert_json5("listen/endpoints", json.dumps([]))
         self._zs = zenoh.open(conf)
-        for k in ("detections", "truth", "state"):
-            self._pubs[k] = self._zs.declare_publisher(f"sitl/{self.name}/{k}")
+        self._pubs["detections"] = self._zs.declare_publisher(f"rovernav/{self.name}/obstacles/detections")
+        self._pubs["truth"] = self._zs.declare_publisher(f"sitl/{self.name}/truth")
 
     def _publish(self, key: str, obj: dict) -> None:
         if key in self._pubs:
@@ -226,7 +226,11 @@ class Server:
                 "collisions_moving": tr.collisions_moving, "collisions_stopped": tr.collisions_stopped,
                 "collisions_static": tr.collisions_static, "min_clearance_static": f(tr.min_clearance_static),
                 "min_clearance_dynamic": f(tr.min_clearance_dynamic), "path_length_m": round(tr.path_length_m, 3),
-                "mode": self.vehicle.mode, "armed": self.vehicle.armed}
+                "mode": self.vehicle.mode, "armed": self.vehicle.armed,
+                "mavlink": {"received": sum(self.vehicle.counters.received.values()),
+                            "bad_data": self.vehicle.counters.bad_data,
+                            "other_system": self.vehicle.counters.other_system,
+                            "unknown": self.vehicle.counters.unknown, "late_steps": self.stats.late_steps}}
 
     def _emit_truth(self) -> None:
         rec = self.truth()
@@ -246,11 +250,14 @@ class Server:
         self.stats.steps += 1
         for m in self.vehicle.periodic(self.world.t):
             self._send(m)
+        var = max(self.scn.sensor.noise_m, 0.01) ** 2
         for ob in self.world.observations():
+            # schema: docs/messages.md ("obstacle detections")
             self._publish("detections", {
                 "stamp": round(ob.t_meas, 4), "frame": "map",
                 "detections": [{k: v for k, v in (("id", d.id), ("x", round(d.x, 4)), ("y", round(d.y, 4)),
-                                                  ("radius", d.radius), ("vx", d.vx), ("vy", d.vy)) if v is not None}
+                                                  ("vx", d.vx), ("vy", d.vy), ("radius", d.radius),
+                                                  ("cov", [[var, 0.0], [0.0, var]])) if v is not None}
                                for d in ob.detections],
                 "static_points": [[round(float(a), 3), round(float(b), 3)] for a, b in ob.static_points]})
 

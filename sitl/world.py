@@ -273,9 +273,12 @@ class World:
         s: SensorSpec = self.scn.sensor
         r = self.rover
         dets = []
+        half_fov = math.radians(min(s.fov_deg, 360.0)) / 2
         for o in self.obstacles:
             ox, oy, vx, vy = o.state(t)
             if math.hypot(ox - r.x, oy - r.y) > s.range_m or self.rng.random() < s.miss_prob:
+                continue
+            if half_fov < math.pi and abs(_wrap(math.atan2(oy - r.y, ox - r.x) - r.yaw)) > half_fov:
                 continue
             nx, ny = self.rng.normal(0.0, s.noise_m, 2) if s.noise_m > 0 else (0.0, 0.0)
             d = ObjectDetection(ox + nx, oy + ny, o.radius, o.id if s.report_ids else None)
@@ -286,8 +289,13 @@ class World:
         for _ in range(n_fp):
             a = self.rng.uniform(-math.pi, math.pi)
             rr = s.range_m * math.sqrt(self.rng.uniform())
+            if half_fov < math.pi:
+                a = r.yaw + self.rng.uniform(-half_fov, half_fov)
             dets.append(ObjectDetection(r.x + rr * math.cos(a), r.y + rr * math.sin(a), 0.3, None))
-        pts = [p[np.hypot(p[:, 0] - r.x, p[:, 1] - r.y) <= s.range_m] for p in self._hidden_pts]
+        pts = [p[(np.hypot(p[:, 0] - r.x, p[:, 1] - r.y) <= s.range_m)
+                 & ((half_fov >= math.pi) | (np.abs((np.arctan2(p[:, 1] - r.y, p[:, 0] - r.x) - r.yaw + math.pi)
+                                                    % (2 * math.pi) - math.pi) <= half_fov))]
+               for p in self._hidden_pts]
         pts = np.vstack(pts) if pts else np.zeros((0, 2))
         if len(pts) and s.noise_m > 0:
             pts = pts + self.rng.normal(0.0, s.noise_m / 2, pts.shape)

@@ -317,3 +317,63 @@ def test_mavsdk_discovers_the_system_and_reads_telemetry():
     east = math.radians(pos.longitude_deg - 8.545594) * 6378137.0 * math.cos(math.radians(47.397742))
     assert abs(north - 4.0) < 0.05 and abs(east - 3.0) < 0.05
     assert abs(hdg.heading_deg - 90.0) < 0.5
+
+
+def _zenoh_session(listen_port):
+    import json as _json
+
+    import zenoh
+    conf = zenoh.Config()
+    conf.insert_json5("mode", _json.dumps("peer"))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", _json.dumps([f"tcp/127.0.0.1:{listen_port}"]))
+    conf.insert_json5("connect/endpoints", "[]")
+    return zenoh.open(conf)
+
+
+def test_detections_and_truth_arrive_on_zenoh(tmp_path):
+    """A scenario run where the obstacle moves and its detections reach a Zenoh subscriber in the
+    test (peer mode on loopback, multicast scouting off)."""
+    import json as _json
+    import threading
+
+    zport = free_port()
+    session = _zenoh_session(zport)
+    got, truth, lock = [], [], threading.Lock()
+
+    def on_det(sample):
+        with lock:
+            got.append(_json.loads(sample.payload.to_string()))
+
+    def on_truth(sample):
+        with lock:
+            truth.append(_json.loads(sample.payload.to_string()))
+
+    subs = [session.declare_subscriber("rovernav/rover1/obstacles/detections", on_det),
+            session.declare_subscriber("sitl/rover1/truth", on_truth)]
+    # an obstacle walking past the parked rover, inside sensor range
+    scn = tmp_path / "walker.toml"
+    scn.write_text(SCN.read_text().replace('file = "../maps/field30.txt"',
+                                           f'file = "{(SCN.parents[1] / "maps" / "field30.txt").as_posix()}"')
+                   .split("[[obstacles]]")[0]
+                   + '[[obstacles]]\nid = "walker"\nwaypoints = [[6.0, 1.5], [6.0, 9.0]]\nspeed = 0.5\nloop = true\n')
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn), "--mavlink", "tcp:127.0.0.1:0",
+                          "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "10", "--duration", "40"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.wait(60) == 0, p.stderr.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+        time.sleep(0.3)
+        for s in subs:
+            s.undeclare()
+        session.close()
+    with lock:
+        dets = [d for msg in got for d in msg["detections"]]
+        stamps = [msg["stamp"] for msg in got]
+    assert len(got) > 100 and stamps == sorted(stamps)           # 10 Hz scans, in order
+    assert all(msg["frame"] == "map" for msg in got)
+    ys = [d["y"] for d in dets]
+    assert len(dets) > 20 and max(ys) - min(ys) > 3.0              # the obstacle walked north
+    assert truth and {"collisions_moving", "min_clearance_dynamic", "x", "y"} <= set(truth[-1])
