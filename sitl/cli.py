@@ -22,6 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     ap.add_argument("--log", metavar="FILE", help="append ground truth as JSON Lines (1 Hz and at exit)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this much simulated time (s)")
+    ap.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                    help="which autopilot to behave like on the wire")
     ap.add_argument("--name", default="rover1", help="vehicle name in Zenoh keys sitl/<name>/...")
     return ap
 
@@ -32,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scn = load_scenario(args.scenario)
         srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
-                     log=args.log, zenoh=args.zenoh, vehicle=args.name)
+                     log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot)
     except (ScenarioError, LinkError, ValueError, OSError) as e:
         print(f"rovernav-sitl: {e}", file=sys.stderr)
         return 2

@@ -73,13 +73,17 @@ def _parser() -> mav.MAVLink:
 class Server:
     def __init__(self, scn: Scenario, urls: list[str], *, speedup: float = 1.0, seed: int | None = None,
                  log: str | Path | None = None, zenoh: list[str] | None = None, vehicle: str = "rover1",
-                 home=(47.397742, 8.545594, 488.0)) -> None:
+                 home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot") -> None:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.scn = scn
         self.world = World(scn, seed)
         r = scn.rover
-        self.vehicle = ArduRover(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max)
+        if autopilot not in ("ardupilot", "px4"):
+            raise ValueError(f"autopilot must be ardupilot or px4, got {autopilot!r}")
+        from sitl.px4 import Px4Rover
+        cls = Px4Rover if autopilot == "px4" else ArduRover
+        self.vehicle = cls(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max)
         self.speedup = speedup
         self.enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self.sel = selectors.DefaultSelector()

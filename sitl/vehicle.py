@@ -249,8 +249,10 @@ class ArduRover:
 
     def _command(self, cmd: int, p: list, t: float) -> list:
         A, D, F, U = mav.MAV_RESULT_ACCEPTED, mav.MAV_RESULT_DENIED, mav.MAV_RESULT_FAILED, mav.MAV_RESULT_UNSUPPORTED
-        if any(isinstance(x, float) and math.isnan(x) for x in p[:2]) and cmd not in (
-                mav.MAV_CMD_REQUEST_MESSAGE, mav.MAV_CMD_SET_MESSAGE_INTERVAL):
+        # unused parameters may be NaN (MAVSDK sends them so); used ones must be finite
+        used = {mav.MAV_CMD_DO_SET_MODE: 2, mav.MAV_CMD_SET_MESSAGE_INTERVAL: 2, mav.MAV_CMD_GET_MESSAGE_INTERVAL: 1,
+                mav.MAV_CMD_REQUEST_MESSAGE: 1, mav.MAV_CMD_COMPONENT_ARM_DISARM: 1}.get(cmd, 0)
+        if not all(math.isfinite(x) for x in p[:used]):
             return [self._ack(cmd, D)]
         if cmd == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:

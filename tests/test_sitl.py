@@ -377,3 +377,87 @@ def test_detections_and_truth_arrive_on_zenoh(tmp_path):
     ys = [d["y"] for d in dets]
     assert len(dets) > 20 and max(ys) - min(ys) > 3.0              # the obstacle walked north
     assert truth and {"collisions_moving", "min_clearance_dynamic", "x", "y"} <= set(truth[-1])
+
+
+@pytest.fixture
+def px4():
+    p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "tcp:127.0.0.1:0",
+                          "--autopilot", "px4"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        port = int(p.stdout.readline().strip().rsplit(":", 1)[1])
+        yield port
+    finally:
+        p.terminate()
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+
+
+def test_px4_offboard_rules(px4):
+    m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{px4}", source_system=255)
+    hb = m.wait_heartbeat(timeout=5)
+    assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
+    assert (hb.custom_mode >> 16) & 0xFF == 4 and (hb.custom_mode >> 24) & 0xFF == 3     # AUTO.LOITER (hold)
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM).result == 0
+    # OFFBOARD without a setpoint stream is refused
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == mavutil.mavlink.MAV_RESULT_DENIED
+    # with setpoints streaming at 20 Hz it is accepted and the rover drives along the velocity
+    for _ in range(5):
+        m.mav.set_position_target_local_ned_send(0, 1, 1, 8, 3527, 0, 0, 0, 0.5, 0, 0, 0, 0, 0, 0, 0)
+        time.sleep(0.05)
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
+    stream(m, 3527, 0.5, 0.0, 2.0)
+    # right after the stream stops the vehicle is still in OFFBOARD (asked for a heartbeat now)
+    m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
+    hb = recv(m, "HEARTBEAT", 0.5, lambda h: h.get_srcSystem() == 1 and ack is not None)
+    assert hb is not None and (hb.custom_mode >> 16) & 0xFF == 6
+    lp = latest(m, "LOCAL_POSITION_NED", timeout=0.3)
+    assert abs(math.hypot(lp.vx, lp.vy) - 0.5) < 0.05
+    # setpoints stopped: after COM_OF_LOSS_T (1 s) the vehicle holds and says so
+    txt = recv(m, "STATUSTEXT", 5, lambda s: "Offboard lost" in s.text)
+    assert txt is not None
+    hb = recv(m, "HEARTBEAT", 3, lambda h: (h.custom_mode >> 16) & 0xFF == 4)
+    assert hb is not None
+    time.sleep(1.0)
+    assert math.hypot(latest(m, "LOCAL_POSITION_NED").vx, latest(m, "LOCAL_POSITION_NED").vy) < 0.05
+    m.close()
+
+
+def test_mavsdk_offboard_drives_the_px4_flavour(px4):
+    """MAVSDK's offboard plugin starts OFFBOARD (after its first setpoint) and drives the rover
+    with body velocity setpoints."""
+    import asyncio
+
+    from mavsdk import ComponentType, Configuration
+    from mavsdk.asyncio import Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    async def pos(tel):
+        async for pv in tel.subscribe_position_velocity_ned():
+            return pv
+
+    async def main():
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"tcpout://127.0.0.1:{px4}")
+            system = await m.first_autopilot(timeout_s=10.0)
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            await act.arm()
+            await off.set_velocity_body(VelocityBodyYawspeed(0.6, 0.0, 0.0, 0.0))
+            await off.start()
+            a = await asyncio.wait_for(pos(tel), 5)
+            await asyncio.sleep(3.0)
+            b = await asyncio.wait_for(pos(tel), 5)
+            await off.stop()
+            return a, b
+
+    a, b = asyncio.run(main())
+    moved = math.hypot(b.position.north_m - a.position.north_m, b.position.east_m - a.position.east_m)
+    assert 1.2 < moved < 2.2                                        # ~0.6 m/s for ~3 s
+    assert abs(b.position.east_m - a.position.east_m) > 0.9 * moved  # straight ahead: east (yaw 0 in ENU)
