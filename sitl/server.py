@@ -83,7 +83,9 @@ class Server:
             raise ValueError(f"autopilot must be ardupilot or px4, got {autopilot!r}")
         from sitl.px4 import Px4Rover
         cls = Px4Rover if autopilot == "px4" else ArduRover
-        self.vehicle = cls(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max)
+        noisy = r.pose_noise_m > 0 or r.yaw_noise_rad > 0
+        self.vehicle = cls(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max,
+                           pose_fn=self.world.pose if noisy else None)
         self.speedup = speedup
         self.enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self.sel = selectors.DefaultSelector()

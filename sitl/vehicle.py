@@ -96,8 +96,9 @@ class ArduRover:
     """The vehicle as a MAVLink peer. ``rover`` is the world's rover (x, y, yaw, v, w in ENU)."""
 
     def __init__(self, rover, *, home=(47.397742, 8.545594, 488.0), sysid: int = 1, compid: int = 1,
-                 v_max: float = 1.0, w_max: float = 1.5) -> None:
+                 v_max: float = 1.0, w_max: float = 1.5, pose_fn=None) -> None:
         self.rover = rover
+        self.pose_fn = pose_fn          # () -> (x, y, yaw, v, w), e.g. the world's noisy pose
         self.home = home
         self.sysid, self.compid = sysid, compid
         self.v_max, self.w_max = v_max, w_max
@@ -138,12 +139,12 @@ class ArduRover:
                                                len(names), names.index(name))
 
     def ned(self) -> tuple[float, float, float, float, float, float]:
-        """north, east, yaw_ned, vn, ve, yaw rate (NED) of the rover."""
+        """north, east, yaw_ned, vn, ve, yaw rate (NED) of the rover (as measured when a
+        ``pose_fn`` is given: the scenario's pose noise)."""
         r = self.rover
-        yaw_ned = _wrap(math.pi / 2 - r.yaw)
-        vn = r.v * math.sin(r.yaw)
-        ve = r.v * math.cos(r.yaw)
-        return r.y, r.x, yaw_ned, vn, ve, -r.w
+        x, y, yaw, v, w = self.pose_fn() if self.pose_fn else (r.x, r.y, r.yaw, r.v, r.w)
+        yaw_ned = _wrap(math.pi / 2 - yaw)
+        return y, x, yaw_ned, v * math.sin(yaw), v * math.cos(yaw), -w
 
     def latlon(self, north: float, east: float) -> tuple[float, float]:
         lat0, lon0, _ = self.home

@@ -161,3 +161,30 @@ def test_sitl_never_imports_the_navigation_stack():
             "bad = [m for m in sys.modules if m.startswith(('rovernav.planning', 'rovernav.control', "
             "'rovernav.tracking', 'rovernav.sim'))]; print(bad); sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60).returncode == 0
+
+
+def test_perception_field_of_view_and_false_positives():
+    # an obstacle behind the rover (which faces east) is outside a 120-degree field of view
+    scn = _scn(obstacles=[{"start": [1.5, 4.0], "velocity": [0.0, 0.0]}, {"start": [6.0, 4.0], "velocity": [0.0, 0.0]}],
+               sensor={"fov_deg": 120.0, "miss_prob": 0.0, "noise_m": 0.0, "latency_s": 0.0,
+                       "false_positives_per_scan": 1.0, "report_ids": True})
+    w = World(scn, seed=1)
+    dets = []
+    for _ in range(100):
+        w.step()
+        dets += [d for ob in w.observations() for d in ob.detections]
+    real = [d for d in dets if d.id is not None]
+    fps = [d for d in dets if d.id is None]
+    assert real and {d.id for d in real} == {"obs1"}            # only the one in front
+    assert len(fps) > 5                                          # about one false positive per scan
+    for d in fps:                                                # ... also inside the field of view
+        assert abs(math.atan2(d.y - 4.0, d.x - 3.0)) <= math.radians(60) + 1e-9
+
+
+def test_pose_noise_reaches_the_mavlink_position():
+    from sitl.vehicle import ArduRover
+    w = World(_scn(rover={"start": [3.0, 4.0, 0.0], "pose_noise_m": 0.1}), seed=2)
+    v = ArduRover(w.rover, pose_fn=w.pose)
+    ne = np.array([v.ned()[:2] for _ in range(2000)])
+    assert np.allclose(ne.mean(axis=0), [4.0, 3.0], atol=0.01)          # north = y, east = x
+    assert np.allclose(ne.std(axis=0), 0.1, atol=0.01)

@@ -227,6 +227,11 @@ def test_udpout_link_and_log(tmp_path):
         assert m.wait_heartbeat(timeout=5) is not None
         m.set_mode(15)
         assert ack(m, mavutil.mavlink.MAV_CMD_DO_SET_MODE).result == 0   # replies come back over UDP
+        # counted, not applied: a command for system 9, a malformed datagram, an unknown message
+        m.mav.command_long_send(9, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        m.write(b"\xfd\x05\x00\x00\x00\xff\xbe\x00\x00\x00junk!\x00\x00")
+        m.mav.named_value_float_send(0, b"hello", 1.0)
+        time.sleep(0.5)
     finally:
         p.send_signal(signal.SIGINT)
         assert p.wait(10) == 0
@@ -234,6 +239,9 @@ def test_udpout_link_and_log(tmp_path):
     import json
     rows = [json.loads(x) for x in log.read_text().splitlines()]
     assert rows and {"collisions_moving", "min_clearance_static", "goal_reached"} <= set(rows[-1])
+    c = rows[-1]["mavlink"]
+    assert c["other_system"] >= 1 and c["bad_data"] >= 1 and c["unknown"] >= 1
+    assert rows[-1]["armed"] is False                     # the command for system 9 was not applied
 
 
 def test_bad_arguments_fail_with_a_reason(tmp_path):
@@ -461,3 +469,45 @@ def test_mavsdk_offboard_drives_the_px4_flavour(px4):
     moved = math.hypot(b.position.north_m - a.position.north_m, b.position.east_m - a.position.east_m)
     assert 1.2 < moved < 2.2                                        # ~0.6 m/s for ~3 s
     assert abs(b.position.east_m - a.position.east_m) > 0.9 * moved  # straight ahead: east (yaw 0 in ENU)
+
+
+def test_request_data_stream_and_set_mode_message(sitl):
+    m = sitl
+    assert m.wait_heartbeat(timeout=5)
+    # stop the position group, then ask for it at 10 Hz
+    m.mav.request_data_stream_send(1, 1, mavutil.mavlink.MAV_DATA_STREAM_POSITION, 0, 0)
+    time.sleep(0.5)
+    m.recv_match(type="LOCAL_POSITION_NED", blocking=False)
+    while m.recv_match(type="LOCAL_POSITION_NED", blocking=False) is not None:
+        pass
+    assert recv(m, "LOCAL_POSITION_NED", 1.0) is None
+    m.mav.request_data_stream_send(1, 1, mavutil.mavlink.MAV_DATA_STREAM_POSITION, 10, 1)
+    stamps = []
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        lp = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.3)
+        if lp is not None:
+            stamps.append(lp.time_boot_ms)
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    assert len(gaps) > 5 and abs(sum(gaps) / len(gaps) - 100) <= 3
+    # the SET_MODE message (not the command) also changes the mode
+    m.mav.set_mode_send(1, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 15)
+    assert recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1 and h.custom_mode == 15) is not None
+
+
+def test_position_and_yaw_targets(sitl):
+    m = sitl
+    guided_armed(m)
+    n0 = latest(m, "LOCAL_POSITION_NED")
+    # position in LOCAL_OFFSET_NED: 2 m north of here (mask 3580: position only)
+    m.mav.set_position_target_local_ned_send(0, 1, 1, 7, 3580, 2.0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    time.sleep(12.0 / SPEEDUP)
+    lp = latest(m, "LOCAL_POSITION_NED")
+    assert math.hypot(lp.x - (n0.x + 2.0), lp.y - n0.y) < 0.4 and math.hypot(lp.vx, lp.vy) < 0.1
+    # yaw only (mask 2559: yaw used, rate ignored) turns in place to the heading (NED 180 deg: south)
+    end = time.monotonic() + 8.0 / SPEEDUP
+    while time.monotonic() < end:
+        m.mav.set_position_target_local_ned_send(0, 1, 1, 1, 2559, 0, 0, 0, 0, 0, 0, 0, 0, 0, math.pi, 0)
+        time.sleep(0.05)
+    att = latest(m, "ATTITUDE")
+    assert abs((att.yaw - math.pi + math.pi) % (2 * math.pi) - math.pi) < 0.1
