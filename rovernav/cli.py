@@ -1,4 +1,4 @@
-"""Command line: ``rovernav plan | paper-table1 | sim | suite``."""
+"""Command line: ``rovernav plan | paper-table1 | sim | suite | run``."""
 
 from __future__ import annotations
 
@@ -161,6 +161,11 @@ def cmd_suite(args) -> int:
     return 0
 
 
+def cmd_run(args) -> int:
+    from rovernav.service.run import main as run_main
+    return run_main(args.config, args.goal)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rovernav", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -203,6 +208,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)
+
+    r = sub.add_parser("run", help="run the navigation service (MAVLink + Zenoh)")
+    r.add_argument("--config", required=True, help="service config (TOML, configs/rover.toml or configs/sitl.toml)")
+    r.add_argument("--goal", type=_xy, default=None, metavar="X,Y", help="an initial goal in the map frame")
+    r.set_defaults(func=cmd_run)
     return ap
 
 

@@ -13,10 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState, first_blocked
-from rovernav.errors import InObstacle, PlanningError
-from rovernav.maps import OccupancyGrid
-from rovernav.planning import PlannerConfig, PlanningMap, plan
+from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.errors import PlanningError
+from rovernav.navmap import NavMap
 from rovernav.tracking import Detection, Tracker, TrackerConfig
 from sitl.scenario import Scenario
 from sitl.world import World
@@ -88,64 +87,12 @@ def _polyline_length(p: np.ndarray) -> float:
     return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
 
 
-class _Navigator:
-    """The map, global planning and replanning part of the loop."""
-
-    def __init__(self, grid: OccupancyGrid, scn: Scenario, cfg: SimConfig) -> None:
-        self.scn, self.cfg = scn, cfg
-        self.occ = grid.occupied.copy()
-        self.base = grid
-        self.pcfg = PlannerConfig(planner=cfg.planner, smooth=cfg.planner == "improved")
-        self._rebuild()
-
-    def _rebuild(self) -> None:
-        g = self.base
-        self.grid = OccupancyGrid(self.occ.copy(), g.resolution, g.origin, source=g.source)
-        self.pmap = PlanningMap(self.grid, self.scn.rover.radius_m + self.cfg.plan_margin_m)
-        self._tight = None
-
-    def add_static_points(self, pts: np.ndarray) -> bool:
-        """Mark cells hit by sensed points; True when the map changed."""
-        if not len(pts):
-            return False
-        g = self.grid
-        col = np.floor((pts[:, 0] - g.origin[0]) / g.resolution).astype(np.int64)
-        row = np.floor((pts[:, 1] - g.origin[1]) / g.resolution).astype(np.int64)
-        ok = (row >= 0) & (row < g.height) & (col >= 0) & (col < g.width)
-        row, col = row[ok], col[ok]
-        new = ~self.occ[row, col]
-        if not new.any():
-            return False
-        self.occ[row[new], col[new]] = True
-        self._rebuild()
-        return True
-
-    def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray:
-        try:
-            res = plan(self.pmap, start, goal, self.pcfg)
-        except InObstacle as e:
-            if "start" not in str(e):
-                raise
-            # the rover is inside the planning margin (e.g. close to a newly seen obstacle):
-            # plan with the bare footprint instead
-            if self._tight is None:
-                self._tight = PlanningMap(self.grid, self.scn.rover.radius_m)
-            res = plan(self._tight, start, goal, self.pcfg)
-        path = np.array(res.waypoints_xy, float)
-        path[0] = start
-        path[-1] = goal
-        return path
-
-    def blocked_ahead(self, follower) -> bool:
-        pts = follower.samples_ahead(self.grid.resolution / 2)
-        return first_blocked(pts, self.pmap.blocked, self.grid.origin, self.grid.resolution) >= 0
-
-
 def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, probe=None) -> SimResult:
     """Run one scenario. ``probe(t, nav, ctl, cmd)`` (optional) is called every control tick."""
     world = World(scn, seed)
     lim = limits_of(scn)
-    nav = _Navigator(world.grid, scn, cfg)     # the rover's map: the scenario map, without hidden obstacles
+    # the rover's map: the scenario map, without the hidden obstacles
+    nav = NavMap(world.grid, scn.rover.radius_m, cfg.plan_margin_m, cfg.planner)
     dcfg = DWAConfig(mode=cfg.dwa_mode, control_dt=cfg.control_dt,
                      goal_tolerance_m=scn.goal_tolerance_m, **dict(cfg.dwa_overrides))
     ctl = LocalController(lim, dcfg, RecoveryConfig())

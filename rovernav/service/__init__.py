@@ -1,0 +1,1 @@
+"""The navigation service: config, MAVLink and Zenoh adapters, the navigator, systemd notify."""

@@ -1,0 +1,199 @@
+"""Service configuration: TOML -> typed, validated dataclasses.
+
+Every problem fails at start with the key path and the reason (:class:`ConfigError`): unknown
+keys, wrong types, out-of-range values, missing required keys. Ranges live next to the fields
+(``field(metadata={"min": ..., "max": ..., "choices": ...})``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import MISSING, dataclass, field, fields, is_dataclass
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    def __init__(self, key: str, problem: str, path: str | None = None) -> None:
+        self.key, self.problem = key, problem
+        super().__init__(f"{path + ': ' if path else ''}{key}: {problem}")
+
+
+def _f(default, **meta):
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    name: str = _f("rover1")
+    autopilot: str = _f("ardupilot", choices=("ardupilot", "px4"))
+    mavlink: str = _f("udpin:0.0.0.0:14550")
+    source_system: int = _f(1, min=1, max=255)           # our system id: the vehicle's, as companions do
+    source_component: int = _f(191, min=1, max=255)      # MAV_COMP_ID_ONBOARD_COMPUTER
+    control_rate_hz: float = _f(20.0, min=10.0, max=50.0)
+    pose_timeout_s: float = _f(0.5, min=0.05, max=5.0)
+    heartbeat_timeout_s: float = _f(3.0, min=0.5, max=30.0)
+    allow_mode_change: bool = _f(False)
+    allow_arm: bool = _f(False)
+    # map frame (ENU) vs the autopilot's local NED frame: map = R(yaw) * (east - e0, north - n0)
+    ned_origin_north_m: float = _f(0.0)
+    ned_origin_east_m: float = _f(0.0)
+    map_yaw_rad: float = _f(0.0, min=-math.pi, max=math.pi)
+
+
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: str = _f("peer", choices=("peer", "client"))
+    connect: list = _f([])
+    listen: list = _f([])
+    multicast_scouting: bool = _f(False)
+    config_file: str = _f("")                             # a zenoh json5 file (TLS, ACL); overrides the above
+
+
+@dataclass(frozen=True)
+class MapConfig:
+    file: str = _f("", required=True)
+    robot_radius_m: float = _f(0.3, min=0.01, max=5.0)
+    plan_margin_m: float = _f(0.4, min=0.0, max=5.0)
+
+
+@dataclass(frozen=True)
+class PlannerSection:
+    planner: str = _f("improved", choices=("classic", "improved"))
+    replan_deviation_m: float = _f(2.0, min=0.2, max=50.0)
+    max_goal_distance_m: float = _f(500.0, min=1.0, max=1e5)
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    v_min: float = _f(-0.3, min=-10.0, max=0.0)
+    v_max: float = _f(1.0, min=0.01, max=20.0)
+    w_max: float = _f(1.5, min=0.01, max=10.0)
+    acc_v: float = _f(1.0, min=0.01, max=20.0)
+    dec_v: float = _f(1.5, min=0.01, max=20.0)
+    acc_w: float = _f(3.0, min=0.01, max=50.0)
+    dec_w: float = _f(3.0, min=0.01, max=50.0)
+
+
+@dataclass(frozen=True)
+class DwaSection:
+    mode: str = _f("full", choices=("classic", "paper", "full"))
+    goal_tolerance_m: float = _f(0.3, min=0.05, max=10.0)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    detections_timeout_s: float = _f(1.0, min=0.1, max=30.0)
+    safe_speed: float = _f(0.3, min=0.0, max=5.0)
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    planner: PlannerSection = field(default_factory=PlannerSection)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    dwa: DwaSection = field(default_factory=DwaSection)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    source: str = ""
+
+    def as_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = {g.name: getattr(v, g.name) for g in fields(v)} if is_dataclass(v) else v
+        return out
+
+
+def _check(key: str, f, v, path):
+    t = {"bool": bool, "int": int, "float": float, "str": str, "list": list}.get(f.type, f.type)
+    meta = f.metadata
+    if t is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(key, f"must be true or false, got {v!r}", path)
+    elif t is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(key, f"must be an integer, got {v!r}", path)
+    elif t is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(key, f"must be a finite number, got {v!r}", path)
+        v = float(v)
+    elif t is str:
+        if not isinstance(v, str):
+            raise ConfigError(key, f"must be a string, got {v!r}", path)
+    elif t is list:
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise ConfigError(key, f"must be a list of strings, got {v!r}", path)
+    if "min" in meta and v < meta["min"]:
+        raise ConfigError(key, f"must be >= {meta['min']}, got {v}", path)
+    if "max" in meta and v > meta["max"]:
+        raise ConfigError(key, f"must be <= {meta['max']}, got {v}", path)
+    if "choices" in meta and v not in meta["choices"]:
+        raise ConfigError(key, f"must be one of {', '.join(meta['choices'])}, got {v!r}", path)
+    return v
+
+
+def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -> ServiceConfig:
+    sections = {f.name: f for f in fields(ServiceConfig) if f.name != "source"}
+    for k in doc:
+        if k not in sections:
+            raise ConfigError(k, f"unknown section (allowed: {', '.join(sections)})", path)
+    built = {}
+    for name, sf in sections.items():
+        cls = sf.default_factory().__class__
+        sec = doc.get(name, {})
+        if not isinstance(sec, dict):
+            raise ConfigError(name, "must be a table", path)
+        allowed = {f.name: f for f in fields(cls)}
+        for k in sec:
+            if k not in allowed:
+                raise ConfigError(f"{name}.{k}", f"unknown key (allowed: {', '.join(allowed)})", path)
+        kw = {}
+        for k, f in allowed.items():
+            if k in sec:
+                kw[k] = _check(f"{name}.{k}", f, sec[k], path)
+            elif f.metadata.get("required"):
+                raise ConfigError(f"{name}.{k}", "required", path)
+            elif f.default is MISSING and f.default_factory is MISSING:
+                raise ConfigError(f"{name}.{k}", "required", path)
+        built[name] = cls(**kw)
+    cfg = ServiceConfig(**built, source=path or "")
+    # cross-field checks and file references
+    lim = cfg.limits
+    if lim.dec_v * 3.0 < lim.v_max / 2:      # the DWA horizon (3 s) must cover the braking time
+        raise ConfigError("limits.dec_v", f"too small to brake from v_max={lim.v_max} within the 3 s horizon", path)
+    if cfg.safety.safe_speed > lim.v_max:
+        raise ConfigError("safety.safe_speed", f"must be <= limits.v_max ({lim.v_max})", path)
+    mp = Path(cfg.map.file)
+    if not mp.is_absolute() and base is not None:
+        mp = (base / mp).resolve()
+    if not mp.is_file():
+        raise ConfigError("map.file", f"no such map file: {mp}", path)
+    object.__setattr__(cfg.map, "file", str(mp))
+    if cfg.zenoh.config_file:
+        zp = Path(cfg.zenoh.config_file)
+        if not zp.is_absolute() and base is not None:
+            zp = (base / zp).resolve()
+        if not zp.is_file():
+            raise ConfigError("zenoh.config_file", f"no such file: {zp}", path)
+        object.__setattr__(cfg.zenoh, "config_file", str(zp))
+    for i, ep in enumerate(cfg.zenoh.connect + cfg.zenoh.listen):
+        if "/" not in ep:
+            raise ConfigError("zenoh.connect" if i < len(cfg.zenoh.connect) else "zenoh.listen",
+                              f"endpoint {ep!r} must look like tcp/127.0.0.1:7447", path)
+    return cfg
+
+
+def load_config(path: str | os.PathLike) -> ServiceConfig:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("file", f"no such config file: {p}")
+    try:
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError("file", f"not valid TOML: {e}", str(p)) from None
+    return parse_config(doc, str(p), p.parent)

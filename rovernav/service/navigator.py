@@ -1,0 +1,354 @@
+"""The navigation service: one asyncio loop that owns every decision to command motion.
+
+Inputs arrive on other threads (the MAVLink reader, Zenoh callbacks) and are posted into the loop.
+A control step runs for every fresh pose (so its rate follows the vehicle's stream, and SITL
+speed-up is honoured); global planning runs in an executor so the loop never stalls; a watchdog
+task stops the rover when the pose goes stale.
+
+States: waiting_vehicle, waiting_guided, idle, planning, driving, holding, arrived, fault. Every
+transition carries a reason and is published on ``status``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+from collections import Counter
+from dataclasses import replace
+
+import numpy as np
+
+from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.errors import PlanningError, RovernavError
+from rovernav.maps import load_map
+from rovernav.navmap import NavMap
+from rovernav.service.config import ServiceConfig
+from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
+from rovernav.tracking import Detection, Tracker, TrackerConfig
+
+MAX_DETECTIONS = 512
+MAX_PAYLOAD = 256 * 1024
+
+
+class Navigator:
+    def __init__(self, cfg: ServiceConfig, *, notify=None, clock=time.monotonic) -> None:
+        if cfg.vehicle.autopilot != "ardupilot":
+            raise RovernavError("vehicle.autopilot = px4 is not supported by the service yet "
+                                "(the SITL stub has a PX4 flavour; the MAVSDK offboard adapter is still to come)")
+        self.cfg = cfg
+        self.clock = clock
+        self.notify = notify
+        self.grid = load_map(cfg.map.file)
+        self.nav = NavMap(self.grid, cfg.map.robot_radius_m, cfg.map.plan_margin_m, cfg.planner.planner)
+        lim = cfg.limits
+        self.limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
+                                  dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m)
+        self.dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
+                             goal_tolerance_m=cfg.dwa.goal_tolerance_m)
+        self.ctl = LocalController(self.limits, self.dwa, RecoveryConfig())
+        x0, x1, y0, y1 = self.grid.extent
+        self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+        self.state = "waiting_vehicle"
+        self.reason = "no heartbeat yet"
+        self.goal: tuple[float, float] | None = None
+        self.path: np.ndarray | None = None
+        self.pose: Pose | None = None
+        self.last_detections_local: float | None = None
+        self.last_cmd = (0.0, 0.0)
+        self.rejected = Counter()
+        self.counters = Counter()
+        self.loop_ms: list[float] = []
+        self._planning: asyncio.Task | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
+                                source_component=cfg.vehicle.source_component,
+                                ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
+                                map_yaw=cfg.vehicle.map_yaw_rad, on_pose=self._post_pose, clock=clock)
+        self.zenoh = None
+        self.first_setpoint_s: float | None = None
+        self._t_start = clock()
+
+    # -- thread -> loop ---------------------------------------------------------------------
+    def _post_pose(self, pose: Pose) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_pose, pose)
+
+    def _post_detections(self, payload: bytes) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_detections, payload, self.clock())
+
+    def _post_goal(self, payload: bytes) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_goal, payload)
+
+    # -- state ------------------------------------------------------------------------------
+    def _go(self, state: str, reason: str) -> None:
+        if state == self.state and reason == self.reason:
+            return
+        self.state, self.reason = state, reason
+        self.publish_status()
+
+    def status(self) -> dict:
+        ms = sorted(self.loop_ms[-200:])
+        return {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map", "state": self.state,
+                "reason": self.reason, "goal": list(self.goal) if self.goal else None,
+                "vehicle": {"connected": self.link.state.connected, "mode": self.link.state.mode,
+                            "armed": self.link.state.armed},
+                "loop_ms": {"p50": ms[len(ms) // 2] if ms else None, "max": ms[-1] if ms else None},
+                "dropped": dict(self.rejected), "counters": dict(self.counters),
+                "mavlink": dict(self.link.state.counters), "controller": self.ctl.state}
+
+    def publish_status(self) -> None:
+        if self.zenoh:
+            self.zenoh.publish("status", self.status())
+        if self.notify:
+            self.notify.status(f"{self.state}: {self.reason}")
+
+    # -- inputs -----------------------------------------------------------------------------
+    def _on_goal(self, payload: bytes) -> None:
+        try:
+            msg = json.loads(payload)
+            if not isinstance(msg, dict):
+                raise ValueError("goal must be a JSON object")
+            if "lat" in msg or "lon" in msg:
+                org = self.link.state.ekf_origin
+                if org is None:
+                    raise ValueError("lat/lon goal but the vehicle's EKF origin is not known yet")
+                lat, lon = float(msg["lat"]), float(msg["lon"])
+                n = math.radians(lat - org[0]) * 6378137.0
+                e = math.radians(lon - org[1]) * 6378137.0 * math.cos(math.radians(org[0]))
+                x, y, _ = self.link.ned_to_map(n, e, 0.0)
+            else:
+                if msg.get("frame", "map") != "map":
+                    raise ValueError(f"frame must be 'map', got {msg.get('frame')!r}")
+                x, y = float(msg["x"]), float(msg["y"])
+            if not (math.isfinite(x) and math.isfinite(y)):
+                raise ValueError("goal coordinates must be finite")
+        except (ValueError, KeyError, TypeError) as e:
+            self.rejected["goal_malformed"] += 1
+            self._go(self.state, f"goal refused: {e}")
+            return
+        if self.pose is not None and math.hypot(x - self.pose.x, y - self.pose.y) > self.cfg.planner.max_goal_distance_m:
+            self.rejected["goal_too_far"] += 1
+            self._go(self.state, f"goal refused: farther than planner.max_goal_distance_m")
+            return
+        try:
+            self.nav.pmap.cell_of((x, y), "goal")
+        except PlanningError as e:
+            self.rejected["goal_invalid"] += 1
+            self._go(self.state, f"goal refused: {e}")
+            return
+        self.goal = (x, y)
+        self.path = None
+        self.counters["goals"] += 1
+        self._start_plan("new goal")
+
+    def _on_detections(self, payload: bytes, t_local: float) -> None:
+        if len(payload) > MAX_PAYLOAD:
+            self.rejected["detections_too_large"] += 1
+            return
+        try:
+            msg = json.loads(payload)
+            stamp = float(msg["stamp"])
+            if msg.get("frame") != "map":
+                raise ValueError("frame")
+            dets_in = msg["detections"]
+            if not isinstance(dets_in, list):
+                raise ValueError("detections")
+        except (ValueError, KeyError, TypeError):
+            self.rejected["detections_malformed"] += 1
+            return
+        if not math.isfinite(stamp):
+            self.rejected["detections_malformed"] += 1
+            return
+        dets = []
+        for d in dets_in[:MAX_DETECTIONS]:
+            try:
+                cov = d.get("cov")
+                dets.append(Detection(float(d["x"]), float(d["y"]), d.get("vx"), d.get("vy"), d.get("radius"),
+                                      tuple(map(tuple, cov)) if cov is not None else None,
+                                      str(d["id"]) if d.get("id") is not None else None))
+            except (KeyError, TypeError, ValueError, AttributeError):
+                self.rejected["detection_malformed"] += 1
+        if len(dets_in) > MAX_DETECTIONS:
+            self.rejected["too_many"] += len(dets_in) - MAX_DETECTIONS
+        rep = self.tracker.update(stamp, dets)
+        for k, n in rep.rejected.items():
+            self.rejected[f"detection_{k}"] += n
+        self.last_detections_local = t_local
+        pts = msg.get("static_points") or []
+        try:
+            pts = np.asarray(pts, float).reshape(-1, 2)
+            pts = pts[np.isfinite(pts).all(axis=1)]
+        except (ValueError, TypeError):
+            self.rejected["static_points_malformed"] += 1
+            pts = np.zeros((0, 2))
+        if self.nav.add_static_points(pts) and self.state == "driving" and self.ctl.follower is not None \
+                and self.nav.blocked_ahead(self.ctl.follower):
+            self._start_plan("path blocked by a newly seen obstacle")
+
+    # -- planning ---------------------------------------------------------------------------
+    def _start_plan(self, why: str) -> None:
+        if self.pose is None:
+            self._go("waiting_vehicle", f"{why}: waiting for a pose to plan from")
+            return
+        if self._planning is not None and not self._planning.done():
+            self._planning.cancel()
+        self._go("planning", why)
+        start = (self.pose.x, self.pose.y)
+        goal = self.goal
+        self._planning = asyncio.ensure_future(self._plan(start, goal, why))
+
+    async def _plan(self, start, goal, why) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            path = await loop.run_in_executor(None, self.nav.plan, start, goal)
+        except PlanningError as e:
+            self.goal = None
+            self._go("idle", f"goal refused: {e}")
+            self.rejected["goal_unreachable"] += 1
+            return
+        if goal != self.goal:
+            return
+        self.path = path
+        self.ctl.set_path(path, self.pose.t_vehicle if self.pose else 0.0, replanned=why != "new goal")
+        self.counters["plans"] += 1
+        if self.zenoh:
+            self.zenoh.publish("path", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map",
+                                        "points": path.tolist(), "reason": why})
+        self._go("driving", why)
+
+    # -- control ----------------------------------------------------------------------------
+    def _send(self, v: float, w: float) -> None:
+        self.link.send_velocity(v, w)
+        self.last_cmd = (v, w)
+        if self.first_setpoint_s is None and (v != 0.0 or w != 0.0):
+            self.first_setpoint_s = self.clock() - self._t_start
+        if self.zenoh:
+            self.zenoh.publish("cmd", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "base_link",
+                                       "v": v, "w": w, "state": self.state})
+
+    def _stop_rover(self, state: str, reason: str) -> None:
+        was_moving = self.last_cmd != (0.0, 0.0)
+        self._go(state, reason)
+        if was_moving or state in ("arrived", "fault"):
+            self._send(0.0, 0.0)
+
+    def _on_pose(self, pose: Pose) -> None:
+        t0 = self.clock()
+        prev = self.pose
+        if prev is not None and pose.t_vehicle < prev.t_vehicle - 1.0:
+            self.counters["vehicle_time_reset"] += 1       # the autopilot restarted
+        if prev is not None and prev.t_vehicle < pose.t_vehicle and \
+                math.hypot(pose.x - prev.x, pose.y - prev.y) > 50.0 * max(pose.t_vehicle - prev.t_vehicle, 0.02):
+            self.rejected["pose_jump"] += 1
+            return
+        self.pose = pose
+        vs = self.link.state
+        if self.zenoh and (prev is None or pose.t_vehicle - getattr(self, "_last_pose_pub", -1) >= 0.1):
+            self._last_pose_pub = pose.t_vehicle
+            self.zenoh.publish("pose", {"stamp": pose.t_vehicle, "frame": "map", "x": pose.x, "y": pose.y,
+                                        "yaw": pose.yaw, "v": pose.v, "w": pose.w})
+        if not vs.connected:
+            return
+        guided = vs.mode == ARDUPILOT_GUIDED and vs.armed
+        if not guided:
+            if self.cfg.vehicle.allow_mode_change and vs.mode != ARDUPILOT_GUIDED and self.goal is not None:
+                self.link.set_mode(ARDUPILOT_GUIDED)
+            if self.cfg.vehicle.allow_arm and not vs.armed and self.goal is not None:
+                self.link.arm()
+            if self.state not in ("waiting_guided",):
+                self._stop_rover("waiting_guided", f"vehicle mode {vs.mode}, armed {vs.armed}: motion only in GUIDED and armed")
+            return
+        if self.state in ("waiting_vehicle", "waiting_guided", "holding"):
+            if self.goal is None:
+                self._go("idle", "no goal")
+            elif self.path is None:
+                self._start_plan("vehicle ready")
+            else:
+                self._go("driving", "fresh pose again" if self.state == "holding" else "vehicle ready")
+        if self.state != "driving":
+            return
+        tracks = self.tracker.predict(pose.t_vehicle)
+        ctl = self.ctl
+        silent = self.last_detections_local is None or \
+            self.clock() - self.last_detections_local > self.cfg.safety.detections_timeout_s
+        if silent:
+            ctl.limits = replace(self.limits, v_max=max(self.cfg.safety.safe_speed, 0.01),
+                                 v_min=max(self.limits.v_min, -self.cfg.safety.safe_speed))
+            self.counters["slow_no_detections"] += 1
+        else:
+            ctl.limits = self.limits
+        cmd = ctl.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), self.nav.grid, tracks)
+        if cmd.replan:
+            self._start_plan("local planner asked for a replan")
+            self._send(0.0, 0.0)
+        elif cmd.state == "arrived":
+            self._stop_rover("arrived", "within goal tolerance")
+            self.goal = None
+        elif cmd.state == "failed":
+            self._stop_rover("fault", cmd.reason)
+            self.goal = None
+        else:
+            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m:
+                self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
+            self._send(cmd.v, cmd.w)
+        if self.zenoh and (pose.t_vehicle - getattr(self, "_last_tracks_pub", -1) >= 0.1):
+            self._last_tracks_pub = pose.t_vehicle
+            self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [
+                {"id": int(i), "x": float(p[0]), "y": float(p[1]), "vx": float(v[0]), "vy": float(v[1]),
+                 "radius": float(r)} for i, p, v, r in zip(tracks.ids, tracks.pos, tracks.vel, tracks.radius)]})
+        self.loop_ms.append((self.clock() - t0) * 1e3)
+        if len(self.loop_ms) > 2000:
+            del self.loop_ms[:1000]
+
+    async def _watchdog(self) -> None:
+        """Stale pose or lost link: stop and hold (wall clock), resume only on fresh data."""
+        period = 0.05
+        while True:
+            await asyncio.sleep(period)
+            now = self.clock()
+            vs = self.link.state
+            if self.state == "waiting_vehicle" and vs.connected and self.pose is not None:
+                self._go("waiting_guided", "vehicle heartbeat and pose received")
+            if self.state in ("driving", "planning"):
+                if not vs.connected:
+                    self._stop_rover("holding", "MAVLink link lost: no heartbeat")
+                elif self.pose is None or now - self.pose.t_local > self.cfg.vehicle.pose_timeout_s:
+                    self._stop_rover("holding", f"pose older than {self.cfg.vehicle.pose_timeout_s} s")
+            if self.notify and (self.state != "fault") and self.pose is not None \
+                    and now - self.pose.t_local <= max(1.0, self.cfg.vehicle.pose_timeout_s * 2):
+                self.notify.watchdog()
+            if now - getattr(self, "_last_status", 0.0) >= 1.0:
+                self._last_status = now
+                self.publish_status()
+
+    # -- lifecycle --------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event) -> None:
+        from rovernav.service.zenoh_link import ZenohLink
+        self._loop = asyncio.get_running_loop()
+        self.zenoh = ZenohLink(self.cfg.zenoh, self.cfg.vehicle.name, on_detections=self._post_detections,
+                               on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict)
+        self.link.start()
+        wd = asyncio.ensure_future(self._watchdog())
+        ready_sent = False
+        try:
+            while not stop.is_set():
+                if not ready_sent and self.link.state.connected and self.notify:
+                    self.notify.ready()
+                    ready_sent = True
+                try:
+                    await asyncio.wait_for(stop.wait(), 0.1)
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            wd.cancel()
+            # a clean stop stops the rover first
+            if self.link.state.connected and self.last_cmd != (0.0, 0.0):
+                self._send(0.0, 0.0)
+            self.link.send_velocity(0.0, 0.0)
+            self._go(self.state, "service stopping")
+            self.link.stop()
+            self.zenoh.close()
