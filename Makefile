@@ -24,8 +24,11 @@ $(BENCH_STAMP): $(STAMP)
 
 venv: $(STAMP)
 
+SCENARIO ?= configs/scenarios/head_on.toml
+
+# the service driving the SITL rover through a paper scenario (make demo SCENARIO=configs/scenarios/cross.toml)
 demo: $(STAMP)
-	$(BIN)/rovernav paper-table1 --plot-dir $(OUT)/paper
+	$(BIN)/python -m rovernav.demo $(SCENARIO) --plot-dir $(OUT)/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

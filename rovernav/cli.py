@@ -1,4 +1,4 @@
-"""Command line: ``rovernav plan | paper-table1 | sim | suite | run``."""
+"""Command line: ``rovernav plan | paper-table1 | sim | suite | run | demo``."""
 
 from __future__ import annotations
 
@@ -213,6 +213,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--config", required=True, help="service config (TOML, configs/rover.toml or configs/sitl.toml)")
     r.add_argument("--goal", type=_xy, default=None, metavar="X,Y", help="an initial goal in the map frame")
     r.set_defaults(func=cmd_run)
+
+    d = sub.add_parser("demo", help="the SITL stub and the service end to end on a scenario", add_help=False)
+    d.add_argument("rest", nargs=argparse.REMAINDER)
+    d.set_defaults(func=lambda a: __import__("rovernav.demo", fromlist=["main"]).main(a.rest))
     return ap
 
 

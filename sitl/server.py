@@ -73,7 +73,7 @@ def _parser() -> mav.MAVLink:
 class Server:
     def __init__(self, scn: Scenario, urls: list[str], *, speedup: float = 1.0, seed: int | None = None,
                  log: str | Path | None = None, zenoh: list[str] | None = None, vehicle: str = "rover1",
-                 home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot") -> None:
+                 home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot", truth_hz: float = 1.0) -> None:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.scn = scn
@@ -87,6 +87,9 @@ class Server:
         self.vehicle = cls(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max,
                            pose_fn=self.world.pose if noisy else None)
         self.speedup = speedup
+        if not (math.isfinite(truth_hz) and truth_hz > 0):
+            raise ValueError(f"truth rate must be > 0 Hz, got {truth_hz}")
+        self.truth_period = 1.0 / truth_hz
         self.enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self.sel = selectors.DefaultSelector()
         self.listeners: list[socket.socket] = []
@@ -233,6 +236,7 @@ class Server:
                 "collisions_static": tr.collisions_static, "min_clearance_static": f(tr.min_clearance_static),
                 "min_clearance_dynamic": f(tr.min_clearance_dynamic), "path_length_m": round(tr.path_length_m, 3),
                 "mode": self.vehicle.mode, "armed": self.vehicle.armed,
+                "obstacles": [[round(o[1], 3), round(o[2], 3)] for o in self.world.obstacle_states()],
                 "mavlink": {"received": sum(self.vehicle.counters.received.values()),
                             "bad_data": self.vehicle.counters.bad_data,
                             "other_system": self.vehicle.counters.other_system,
@@ -285,7 +289,7 @@ class Server:
                 self.step()
                 if self.world.t >= next_truth:
                     self._emit_truth()
-                    next_truth += 1.0
+                    next_truth += self.truth_period
         finally:
             self._emit_truth()
 

@@ -1,0 +1,242 @@
+"""The end-to-end demo (``make demo``, ``rovernav demo``): the SITL stub, the service and an
+operator on loopback, judged by the SITL's ground truth.
+
+Starts ``python -m sitl`` (MAVLink TCP server, detections on Zenoh, truth log) and
+``rovernav run`` (the service, with configs/sitl.toml on free ports) as separate processes,
+sends the scenario's goal over Zenoh like an operator would, shows progress, and ends with a
+report from ground truth and the Figure 6-8 plots. It stops every process it started, by PID.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(type(v))
+
+
+def write_toml(doc: dict, path: Path) -> None:
+    lines = []
+    for sec, table in doc.items():
+        lines.append(f"[{sec}]")
+        lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
+        lines.append("")
+    path.write_text("\n".join(lines))
+
+
+def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
+    if proc is None:
+        return None
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    return proc.returncode
+
+
+def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path | None = None,
+             plot_dir: str | Path | None = None, progress=print, workdir: str | Path | None = None,
+             goal: tuple[float, float] | None = None, timeout_s: float | None = None) -> dict:
+    from sitl.scenario import load_scenario
+    import zenoh
+
+    from rovernav.service.zenoh_link import make_config
+    from rovernav.service.config import ZenohConfig
+
+    scn = load_scenario(scenario)
+    goal = goal or scn.goal
+    work = Path(workdir or tempfile.mkdtemp(prefix="rovernav-demo-"))
+    work.mkdir(parents=True, exist_ok=True)
+    mport, zport = free_port(), free_port()
+    doc = tomllib.loads(Path(config or ROOT / "configs" / "sitl.toml").read_text())
+    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{mport}"
+    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"], "multicast_scouting": False})
+    doc["map"]["file"] = str(scn.map_file)
+    doc.setdefault("limits", {}).update({"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max})
+    doc["map"]["robot_radius_m"] = scn.rover.radius_m
+    write_toml(doc, work / "service.toml")
+    truth_log = work / "truth.jsonl"
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    sitl = svc = None
+    session = None
+    statuses: list[dict] = []
+    lock = threading.Lock()
+    t_wall0 = time.monotonic()
+    try:
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
+                               stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
+        _wait_port(zport, 30.0, svc)          # the service's Zenoh listener is the meeting point
+        sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn.path), "--mavlink",
+                                 f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup",
+                                 str(speedup), "--log", str(truth_log), "--truth-hz", "10"],
+                                stdout=open(work / "sitl.log", "w"), stderr=subprocess.STDOUT, env=env)
+        _wait_port(zport, 20.0, svc)
+        session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
+
+        def on_status(sample):
+            with lock:
+                statuses.append(json.loads(sample.payload.to_string()))
+
+        sub = session.declare_subscriber("rovernav/rover1/status", on_status)
+        # the operator: send the goal once the service reports a vehicle, re-send until it plans
+        deadline = t_wall0 + (timeout_s or (scn.duration_s / speedup + 30.0))
+        sent = 0.0
+        last_print = 0.0
+        result = None
+        while time.monotonic() < deadline:
+            time.sleep(0.1)
+            for p, name in ((svc, "service"), (sitl, "sitl")):
+                if p.poll() is not None:
+                    raise RuntimeError(f"{name} exited with {p.returncode}; see {work}/{name}.log")
+            with lock:
+                st = statuses[-1] if statuses else None
+            if st and st.get("goal") is None and st["state"] in ("waiting_guided", "idle", "waiting_vehicle") \
+                    and time.monotonic() - sent > 2.0 and result is None:
+                session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1], "frame": "map"}))
+                sent = time.monotonic()
+            rows = _read_truth(truth_log)
+            if rows and time.monotonic() - last_print > 1.0 and progress:
+                r = rows[-1]
+                last_print = time.monotonic()
+                progress(f"  t={r['t']:6.1f} s  rover ({r['x']:5.1f}, {r['y']:5.1f})  v={r['v']:4.2f} m/s  "
+                         f"to goal {math.hypot(goal[0] - r['x'], goal[1] - r['y']):5.1f} m  "
+                         f"service: {st['state'] if st else '-'} ({st['reason'] if st else ''})")
+            if rows and st and st["state"] in ("arrived", "fault"):
+                result = st["state"]
+                time.sleep(0.3)
+                break
+        sub.undeclare()
+    finally:
+        rc_svc = _stop(svc)
+        rc_sitl = _stop(sitl)
+        if session is not None:
+            session.close()
+    rows = _read_truth(truth_log)
+    last = rows[-1] if rows else {}
+    t_goal = next((r["t"] for r in rows if r["goal_reached"]), None)
+    report = {
+        "scenario": scn.name, "success": bool(last.get("goal_reached")) and last.get("collisions_moving", 1) == 0
+        and last.get("collisions_static", 1) == 0, "service_state": result or "timeout",
+        "time_s": t_goal, "path_length_m": last.get("path_length_m"),
+        "collisions_moving": last.get("collisions_moving"), "collisions_stopped": last.get("collisions_stopped"),
+        "collisions_static": last.get("collisions_static"), "min_clearance_static": last.get("min_clearance_static"),
+        "min_clearance_dynamic": last.get("min_clearance_dynamic"), "wall_s": round(time.monotonic() - t_wall0, 1),
+        "exit_codes": {"service": rc_svc, "sitl": rc_sitl}, "workdir": str(work),
+        "statuses": [s["state"] for s in statuses][-1:] if statuses else [],
+    }
+    if plot_dir and rows:
+        report["plots"] = [str(p) for p in plot_truth(rows, scn, Path(plot_dir))]
+    return report
+
+
+def _wait_port(port: int, timeout: float, proc: subprocess.Popen) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"service exited with {proc.returncode} before listening")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.1)
+    raise RuntimeError(f"nothing listens on 127.0.0.1:{port} after {timeout} s")
+
+
+def _read_truth(path: Path) -> list[dict]:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return []
+    rows = []
+    for line in text.splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass          # a line being written
+    return rows
+
+
+def plot_truth(rows: list[dict], scn, out_dir: Path) -> list[Path]:
+    """Figures 6-8 from the SITL's ground truth (not from the service's own view)."""
+    import numpy as np
+
+    from rovernav.maps import load_map
+    from rovernav.plotting import plot_sim
+
+    class _Res:  # the fields plot_sim reads
+        pass
+
+    res = _Res()
+    res.scenario = f"{scn.name}_sitl"
+    res.planner, res.dwa = "improved", "full (service)"
+    res.success = bool(rows[-1]["goal_reached"]) and rows[-1]["collisions_moving"] == 0
+    res.time_s = next((r["t"] for r in rows if r["goal_reached"]), rows[-1]["t"])
+    res.path_length_m = rows[-1]["path_length_m"]
+    res.paths = [np.array([[rows[0]["x"], rows[0]["y"]], list(scn.goal)])]   # start and goal markers
+    res.trace = {"t": np.array([r["t"] for r in rows]), "x": np.array([r["x"] for r in rows]),
+                 "y": np.array([r["y"] for r in rows]), "v": np.array([r["v"] for r in rows]),
+                 "w": np.array([r["w"] for r in rows]), "yaw": np.array([r["yaw"] for r in rows]),
+                 "obstacles": [r.get("obstacles", []) for r in rows]}
+    return plot_sim(res, load_map(scn.map_file), out_dir, scn)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog="rovernav demo", description=__doc__.split("\n")[0])
+    ap.add_argument("scenario", nargs="?", default=str(ROOT / "configs" / "scenarios" / "head_on.toml"))
+    ap.add_argument("--speedup", type=float, default=4.0)
+    ap.add_argument("--plot-dir", default="out/demo")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    print(f"rovernav demo: {args.scenario} at {args.speedup:g}x real time (SITL stub + service on loopback)")
+    rep = run_demo(args.scenario, speedup=args.speedup, plot_dir=args.plot_dir,
+                   progress=None if args.json else print)
+    if args.json:
+        print(json.dumps(rep))
+        return 0 if rep["success"] else 1
+    f = lambda v, u="": "-" if v is None else f"{v:.2f}{u}"  # noqa: E731
+    print(f"\nreport (from the SITL's ground truth): {'SUCCESS' if rep['success'] else 'FAILURE'}")
+    print(f"  service ended in: {rep['service_state']}")
+    print(f"  time to goal {f(rep['time_s'], ' s')}, path length {f(rep['path_length_m'], ' m')}")
+    print(f"  collisions: moving {rep['collisions_moving']}, stopped {rep['collisions_stopped']}, "
+          f"static {rep['collisions_static']}")
+    print(f"  min clearance: static {f(rep['min_clearance_static'], ' m')}, dynamic {f(rep['min_clearance_dynamic'], ' m')}")
+    if rep.get("plots"):
+        print("  plots: " + ", ".join(rep["plots"]))
+    print(f"  logs: {rep['workdir']}")
+    return 0 if rep["success"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

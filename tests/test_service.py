@@ -1,0 +1,185 @@
+"""The service: config validation, the systemd unit and notify protocol, and end-to-end runs
+against the SITL stub (separate processes on loopback, judged by the SITL's ground truth)."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from rovernav.demo import free_port, run_demo, write_toml
+from rovernav.service.config import ConfigError, load_config, parse_config
+
+ROOT = Path(__file__).resolve().parents[1]
+SCN = ROOT / "configs" / "scenarios"
+MAP = str(ROOT / "configs" / "maps" / "field30.txt")
+
+
+def test_shipped_configs_load():
+    for name in ("sitl.toml", "rover.toml"):
+        cfg = load_config(ROOT / "configs" / name)
+        assert cfg.vehicle.autopilot == "ardupilot" and Path(cfg.map.file).is_file()
+    assert load_config(ROOT / "configs" / "rover.toml").vehicle.allow_arm is False
+
+
+@pytest.mark.parametrize("doc, key, why", [
+    ({"vehicle": {"colour": "red"}}, "vehicle.colour", "unknown key"),
+    ({"radio": {}}, "radio", "unknown section"),
+    ({"vehicle": {"control_rate_hz": "fast"}}, "vehicle.control_rate_hz", "finite number"),
+    ({"vehicle": {"control_rate_hz": 2.0}}, "vehicle.control_rate_hz", ">= 10"),
+    ({"vehicle": {"autopilot": "inav"}}, "vehicle.autopilot", "one of ardupilot, px4"),
+    ({"vehicle": {"allow_arm": 1}}, "vehicle.allow_arm", "true or false"),
+    ({"limits": {"v_max": float("nan")}}, "limits.v_max", "finite"),
+    ({"safety": {"safe_speed": 3.0}}, "safety.safe_speed", "<= limits.v_max"),
+    ({"zenoh": {"connect": ["127.0.0.1:7447"]}}, "zenoh.connect", "tcp/127.0.0.1:7447"),
+    ({"map": {"file": "nope.txt"}}, "map.file", "no such map file"),
+])
+def test_bad_config_names_the_key(doc, key, why):
+    doc.setdefault("map", {}).setdefault("file", MAP)
+    with pytest.raises(ConfigError) as e:
+        parse_config(doc, "test.toml", ROOT)
+    assert e.value.key == key and why in str(e.value)
+
+
+def test_bad_config_fails_the_command_at_start(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(f'[map]\nfile = "{MAP}"\n[vehicle]\ncontrol_rate_hz = 500\n')
+    r = subprocess.run([sys.executable, "-m", "rovernav", "run", "--config", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "vehicle.control_rate_hz: must be <= 50" in r.stderr
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_unit_verifies(tmp_path):
+    unit = (ROOT / "systemd" / "rovernav.service").read_text()
+    exe = Path(sys.executable).with_name("rovernav")
+    assert "Type=notify" in unit and "WatchdogSec=" in unit and "Restart=on-failure" in unit
+    for k in ("NoNewPrivileges=yes", "ProtectSystem=strict", "ProtectHome=yes", "PrivateTmp=yes", "DevicePolicy=closed"):
+        assert k in unit
+    local = tmp_path / "rovernav.service"
+    local.write_text(unit.replace("/opt/rovernav/.venv/bin/rovernav", str(exe)))
+    r = subprocess.run(["systemd-analyze", "verify", str(local)], capture_output=True, text=True, timeout=60)
+    problems = [ln for ln in (r.stdout + r.stderr).splitlines() if "rovernav.service" in ln]
+    assert not problems, problems
+
+
+@pytest.mark.parametrize("name", ["cross", "oblique", "head_on"])
+def test_paper_scenarios_end_to_end(name, tmp_path):
+    """SITL stub and service as separate processes (MAVLink TCP, Zenoh peer-to-peer on loopback);
+    the goal goes over Zenoh; success and collisions come from the SITL's ground truth."""
+    rep = run_demo(SCN / f"{name}.toml", speedup=4.0, progress=None, workdir=tmp_path)
+    assert rep["service_state"] == "arrived", rep
+    assert rep["success"], rep
+    assert rep["collisions_moving"] == 0 and rep["collisions_stopped"] == 0 and rep["collisions_static"] == 0
+    assert rep["min_clearance_dynamic"] > 0 and rep["min_clearance_static"] > 0
+    assert rep["exit_codes"] == {"service": 0, "sitl": 0}
+
+
+@pytest.fixture
+def stack(tmp_path):
+    """SITL + service + an independent Zenoh peer of the test; yields (session, recorder, procs)."""
+    import zenoh
+
+    from rovernav.service.config import ZenohConfig
+    from rovernav.service.zenoh_link import make_config
+    mport, zport = free_port(), free_port()
+    import tomllib
+    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
+    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{mport}"
+    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"]})
+    doc["map"]["file"] = MAP
+    write_toml(doc, tmp_path / "svc.toml")
+    notify = tmp_path / "notify.sock"
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(str(notify))
+    ns.settimeout(0.2)
+    env = dict(os.environ, NOTIFY_SOCKET=str(notify))
+    svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml")],
+                           stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT, env=env)
+    from rovernav.demo import _wait_port
+    _wait_port(zport, 30, svc)
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "cross.toml"), "--mavlink",
+                             f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "4",
+                             "--log", str(tmp_path / "truth.jsonl")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
+    got: dict[str, list] = {}
+    lock = threading.Lock()
+
+    def rec(sample):
+        topic = str(sample.key_expr).rsplit("/", 1)[1]
+        with lock:
+            got.setdefault(topic, []).append(json.loads(sample.payload.to_string()))
+
+    sub = session.declare_subscriber("rovernav/rover1/*", rec)
+    notes: list[str] = []
+
+    def read_notify():
+        while svc.poll() is None:
+            try:
+                notes.append(ns.recv(4096).decode())
+            except (socket.timeout, OSError):
+                pass
+
+    th = threading.Thread(target=read_notify, daemon=True)
+    th.start()
+    yield session, got, lock, notes, svc, sitl
+    sub.undeclare()
+    for p in (svc, sitl):
+        if p.poll() is None:
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    session.close()
+    th.join(2)
+    ns.close()
+
+
+def _wait(cond, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_zenoh_topics_goals_and_notify(stack):
+    session, got, lock, notes, svc, sitl = stack
+    status = lambda: got.get("status", [{}])[-1]  # noqa: E731
+    assert _wait(lambda: "status" in got and status().get("state") in ("waiting_guided", "idle"), 30)
+    # a goal inside an obstacle is refused with a reason (block box(13, 11, 16, 15) of field30)
+    session.put("rovernav/rover1/goal", json.dumps({"x": 14.5, "y": 13.0}))
+    assert _wait(lambda: "goal refused" in status().get("reason", ""), 10)
+    assert "obstacle" in status()["reason"]
+    session.put("rovernav/rover1/goal", "not json")
+    assert _wait(lambda: status().get("dropped", {}).get("goal_malformed", 0) >= 1, 10)
+    # a valid goal is followed
+    session.put("rovernav/rover1/goal", json.dumps({"x": 10.0, "y": 7.0, "frame": "map"}))
+    assert _wait(lambda: status().get("state") == "arrived", 60), status()
+    with lock:
+        for topic in ("pose", "path", "tracks", "cmd", "status"):
+            assert got.get(topic), topic
+            for m in got[topic][-5:]:
+                assert "stamp" in m and "frame" in m
+        p = got["pose"][-1]
+        assert {"x", "y", "yaw", "v", "w"} <= set(p) and abs(p["x"] - 10.0) < 0.5 and abs(p["y"] - 7.0) < 0.5
+        assert got["path"][-1]["points"][-1] == [10.0, 7.0]
+        assert {"v", "w"} <= set(got["cmd"][-1]) and got["cmd"][-1]["v"] == 0.0    # stopped explicitly
+    # the queryables answer
+    replies = list(session.get("rovernav/rover1/config"))
+    cfg = json.loads(replies[0].ok.payload.to_string())
+    assert cfg["vehicle"]["name"] == "rover1"
+    # systemd notify: READY after the link, STATUS lines, WATCHDOG pings
+    assert any(n == "READY=1" for n in notes)
+    assert any(n.startswith("STATUS=") for n in notes) and notes.count("WATCHDOG=1") > 5
+    svc.terminate()
+    assert svc.wait(10) == 0
