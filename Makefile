@@ -38,6 +38,7 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.dwa
 	$(BIN)/python -m bench.sitl
+	$(BIN)/python -m bench.service
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

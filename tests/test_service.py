@@ -183,3 +183,53 @@ def test_zenoh_topics_goals_and_notify(stack):
     assert any(n.startswith("STATUS=") for n in notes) and notes.count("WATCHDOG=1") > 5
     svc.terminate()
     assert svc.wait(10) == 0
+
+
+def test_sitl_killed_and_restarted_mid_run(stack, tmp_path):
+    """Kill the SITL while driving: the service holds and says why, sends nothing computed from
+    stale data; the SITL comes back on the same port (a fresh vehicle at the start, disarmed):
+    the service reconnects, sets it up again as its config allows, replans and reaches the goal."""
+    session, got, lock, notes, svc, sitl = stack
+    status = lambda: got.get("status", [{}])[-1]  # noqa: E731
+    assert _wait(lambda: status().get("state") in ("waiting_guided", "idle"), 30)
+    session.put("rovernav/rover1/goal", json.dumps({"x": 12.0, "y": 7.0}))
+    assert _wait(lambda: status().get("state") == "driving" and got.get("cmd") and got["cmd"][-1]["v"] > 0.3, 30)
+    sitl.kill()
+    sitl.wait(5)
+    t_kill = time.monotonic()
+    assert _wait(lambda: status().get("state") == "holding", 5), status()
+    assert "pose older than" in status()["reason"] or "link lost" in status()["reason"]
+    with lock:
+        n_cmd = len(got["cmd"])
+    time.sleep(1.5)
+    with lock:
+        later = got["cmd"][n_cmd:]
+    assert all(c["v"] == 0.0 and c["w"] == 0.0 for c in later)       # only stops while the vehicle is gone
+    # restart the SITL on the same MAVLink port
+    mport = _svc_mavlink_port(tmp_path)
+    zport = _svc_zenoh_port(tmp_path)
+    sitl2 = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "cross.toml"), "--mavlink",
+                              f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "4",
+                              "--log", str(tmp_path / "truth2.jsonl")],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert _wait(lambda: status().get("state") == "arrived", 90), status()
+        rows = [json.loads(x) for x in (tmp_path / "truth2.jsonl").read_text().splitlines()]
+        assert rows[-1]["collisions_moving"] == 0 and abs(rows[-1]["x"] - 12.0) < 0.5
+        assert time.monotonic() - t_kill > 1.0
+    finally:
+        sitl2.terminate()
+        sitl2.wait(10)
+
+
+def _svc_cfg(tmp_path):
+    import tomllib
+    return tomllib.loads((tmp_path / "svc.toml").read_text())
+
+
+def _svc_mavlink_port(tmp_path):
+    return int(_svc_cfg(tmp_path)["vehicle"]["mavlink"].rsplit(":", 1)[1])
+
+
+def _svc_zenoh_port(tmp_path):
+    return int(_svc_cfg(tmp_path)["zenoh"]["listen"][0].rsplit(":", 1)[1])

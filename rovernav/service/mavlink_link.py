@@ -48,7 +48,8 @@ class VehicleState:
 
 class MavlinkLink:
     def __init__(self, url: str, *, source_system: int = 1, source_component: int = 191,
-                 ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic):
+                 ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
+                 pose_hz: float = 20.0):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -63,7 +64,7 @@ class MavlinkLink:
         self._stop = threading.Event()
         self._conn = None
         self._thread: threading.Thread | None = None
-        self.intervals_ok: dict[int, bool] = {}
+        self.streams = {**STREAMS, 32: pose_hz, 30: pose_hz}
 
     # -- frames -----------------------------------------------------------------------------
     def ned_to_map(self, north: float, east: float, yaw_ned: float) -> tuple[float, float, float]:
@@ -184,7 +185,7 @@ class MavlinkLink:
 
     # -- outbound ---------------------------------------------------------------------------
     def request_streams(self) -> None:
-        for mid, hz in STREAMS.items():
+        for mid, hz in self.streams.items():
             self._send(lambda m, mid=mid, hz=hz: m.command_long_send(
                 self.target[0], self.target[1], mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                 mid, int(1e6 / hz), 0, 0, 0, 0, 0))

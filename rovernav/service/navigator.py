@@ -60,12 +60,16 @@ class Navigator:
         self.rejected = Counter()
         self.counters = Counter()
         self.loop_ms: list[float] = []
+        self.latency_ms: list[float] = []
+        self._slow = False
+        self._pose_times: list[float] = []
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
                                 source_component=cfg.vehicle.source_component,
                                 ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
-                                map_yaw=cfg.vehicle.map_yaw_rad, on_pose=self._post_pose, clock=clock)
+                                map_yaw=cfg.vehicle.map_yaw_rad, on_pose=self._post_pose, clock=clock,
+                                pose_hz=cfg.vehicle.control_rate_hz)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
@@ -97,8 +101,33 @@ class Navigator:
                 "vehicle": {"connected": self.link.state.connected, "mode": self.link.state.mode,
                             "armed": self.link.state.armed},
                 "loop_ms": {"p50": ms[len(ms) // 2] if ms else None, "max": ms[-1] if ms else None},
+                "latency_ms": self._pct(self.latency_ms[-400:]),
+                "pose_rate_hz": self.pose_rate(),
+                "warnings": self.warnings(),
+                "first_setpoint_s": self.first_setpoint_s,
+                "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
                 "dropped": dict(self.rejected), "counters": dict(self.counters),
                 "mavlink": dict(self.link.state.counters), "controller": self.ctl.state}
+
+    @staticmethod
+    def _pct(xs: list[float]) -> dict:
+        if not xs:
+            return {"p50": None, "p99": None}
+        s = sorted(xs)
+        return {"p50": round(s[len(s) // 2], 3), "p99": round(s[min(len(s) - 1, int(0.99 * len(s)))], 3)}
+
+    def pose_rate(self) -> float | None:
+        """Poses per second of vehicle time (the stream rate actually received)."""
+        ts = self._pose_times
+        return round((len(ts) - 1) / (ts[-1] - ts[0]), 2) if len(ts) > 5 and ts[-1] > ts[0] else None
+
+    def warnings(self) -> list[str]:
+        w = []
+        r = self.pose_rate()
+        want = self.cfg.vehicle.control_rate_hz
+        if r is not None and r < 0.5 * want:
+            w.append(f"pose stream at {r} Hz of vehicle time, requested {want} Hz")
+        return w
 
     def publish_status(self) -> None:
         if self.zenoh:
@@ -240,12 +269,20 @@ class Navigator:
         t0 = self.clock()
         prev = self.pose
         if prev is not None and pose.t_vehicle < prev.t_vehicle - 1.0:
-            self.counters["vehicle_time_reset"] += 1       # the autopilot restarted
+            # the autopilot restarted: its clock (and the detections' stamps) start again
+            self.counters["vehicle_time_reset"] += 1
+            x0, x1, y0, y1 = self.grid.extent
+            self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+            prev = None
+            if self.goal is not None and self.state in ("driving", "holding", "planning"):
+                self.pose = pose
+                self._start_plan("vehicle restarted")
         if prev is not None and prev.t_vehicle < pose.t_vehicle and \
                 math.hypot(pose.x - prev.x, pose.y - prev.y) > 50.0 * max(pose.t_vehicle - prev.t_vehicle, 0.02):
             self.rejected["pose_jump"] += 1
             return
         self.pose = pose
+        self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
         vs = self.link.state
         if self.zenoh and (prev is None or pose.t_vehicle - getattr(self, "_last_pose_pub", -1) >= 0.1):
             self._last_pose_pub = pose.t_vehicle
@@ -276,10 +313,17 @@ class Navigator:
         silent = self.last_detections_local is None or \
             self.clock() - self.last_detections_local > self.cfg.safety.detections_timeout_s
         if silent:
+            if not self._slow:
+                self._slow = True
+                self._go("driving", f"no obstacle detections for {self.cfg.safety.detections_timeout_s} s: "
+                                    f"speed limited to {self.cfg.safety.safe_speed} m/s")
             ctl.limits = replace(self.limits, v_max=max(self.cfg.safety.safe_speed, 0.01),
                                  v_min=max(self.limits.v_min, -self.cfg.safety.safe_speed))
             self.counters["slow_no_detections"] += 1
         else:
+            if self._slow:
+                self._slow = False
+                self._go("driving", "obstacle detections again")
             ctl.limits = self.limits
         cmd = ctl.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), self.nav.grid, tracks)
         if cmd.replan:
@@ -300,9 +344,14 @@ class Navigator:
             self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [
                 {"id": int(i), "x": float(p[0]), "y": float(p[1]), "vx": float(v[0]), "vy": float(v[1]),
                  "radius": float(r)} for i, p, v, r in zip(tracks.ids, tracks.pos, tracks.vel, tracks.radius)]})
-        self.loop_ms.append((self.clock() - t0) * 1e3)
+        done = self.clock()
+        self.loop_ms.append((done - t0) * 1e3)
+        self.latency_ms.append((done - pose.t_local) * 1e3)      # pose arrival -> setpoint sent
+        if done - t0 > 1.0 / self.cfg.vehicle.control_rate_hz:
+            self.counters["overruns"] += 1
         if len(self.loop_ms) > 2000:
             del self.loop_ms[:1000]
+            del self.latency_ms[:1000]
 
     async def _watchdog(self) -> None:
         """Stale pose or lost link: stop and hold (wall clock), resume only on fresh data."""
