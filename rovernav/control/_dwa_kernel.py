@@ -190,3 +190,27 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         endy[s] = y
         endyaw[s] = yaw0 + w * horizon
         goal_d[s] = math.sqrt(gd2)
+
+
+@njit(cache=True, nogil=True)
+def polyline_distance(x, y, path, out):
+    """out[i] = distance from (x[i], y[i]) to the polyline ``path`` (M, 2)."""
+    M = path.shape[0]
+    for i in range(x.shape[0]):
+        best = 1e30
+        for j in range(M - 1):
+            ax = path[j, 0]
+            ay = path[j, 1]
+            dx = path[j + 1, 0] - ax
+            dy = path[j + 1, 1] - ay
+            L2 = dx * dx + dy * dy
+            f = 0.0
+            if L2 > 1e-18:
+                f = ((x[i] - ax) * dx + (y[i] - ay) * dy) / L2
+                f = min(max(f, 0.0), 1.0)
+            ex = x[i] - ax - f * dx
+            ey = y[i] - ay - f * dy
+            d2 = ex * ex + ey * ey
+            if d2 < best:
+                best = d2
+        out[i] = math.sqrt(best)

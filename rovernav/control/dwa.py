@@ -176,14 +176,11 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
 
 
 def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.ndarray:
-    """Distance from each point (x[i], y[i]) to a polyline (M, 2)."""
-    a = path[:-1][None]
-    d = (path[1:] - path[:-1])[None]
-    px = np.stack([x, y], axis=1)[:, None]
-    L2 = np.maximum((d ** 2).sum(-1), 1e-18)
-    f = np.clip(((px - a) * d).sum(-1) / L2, 0.0, 1.0)
-    q = a + f[..., None] * d
-    return np.sqrt(((px - q) ** 2).sum(-1)).min(axis=1)
+    """Distance from each point (x[i], y[i]) to a polyline (M, 2) (compiled)."""
+    out = np.empty(len(x))
+    _k.polyline_distance(np.ascontiguousarray(x, float), np.ascontiguousarray(y, float),
+                         np.ascontiguousarray(path, float), out)
+    return out
 
 
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],

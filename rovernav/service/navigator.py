@@ -46,7 +46,7 @@ class Navigator:
         self.limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
                                   dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m)
         self.dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
-                             goal_tolerance_m=cfg.dwa.goal_tolerance_m)
+                             goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
         self.ctl = LocalController(self.limits, self.dwa, RecoveryConfig())
         x0, x1, y0, y1 = self.grid.extent
         self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
@@ -73,6 +73,26 @@ class Navigator:
         self.zenoh = None
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Load (or compile) every numba kernel before the link comes up: a first call while
+        driving would stall the control loop for up to a second."""
+        from types import SimpleNamespace
+        free = np.argwhere(~self.nav.pmap.blocked.astype(bool))
+        if len(free) < 2:
+            return
+        a = self.grid.cell_to_world(*free[0])
+        b = self.grid.cell_to_world(*free[-1])
+        try:
+            self.nav.plan(a, b)
+        except PlanningError:
+            pass
+        obs = SimpleNamespace(ids=np.array([0]), pos=np.array([[a[0] + 1.0, a[1]]]), vel=np.array([[0.1, 0.0]]),
+                              radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
+        warm = LocalController(self.limits, self.dwa, RecoveryConfig())
+        warm.set_path(np.array([a, b]), 0.0)
+        warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.grid, obs)
 
     # -- thread -> loop ---------------------------------------------------------------------
     def _post_pose(self, pose: Pose) -> None:
