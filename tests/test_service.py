@@ -233,3 +233,45 @@ def _svc_mavlink_port(tmp_path):
 
 def _svc_zenoh_port(tmp_path):
     return int(_svc_cfg(tmp_path)["zenoh"]["listen"][0].rsplit(":", 1)[1])
+
+
+def test_px4_offboard_end_to_end(tmp_path):
+    """The service drives the stub's PX4 flavour through MAVSDK's offboard plugin (real time:
+    MAVSDK's telemetry has no vehicle timestamps)."""
+    import tomllib
+
+    import zenoh
+
+    from rovernav.demo import _wait_port
+    from rovernav.service.config import ZenohConfig
+    from rovernav.service.zenoh_link import make_config
+    mport, zport = free_port(), free_port()
+    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
+    doc["vehicle"].update({"autopilot": "px4", "mavlink": f"tcp:127.0.0.1:{mport}"})
+    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"]})
+    doc["map"]["file"] = MAP
+    write_toml(doc, tmp_path / "svc.toml")
+    sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "cross.toml"), "--mavlink",
+                             f"tcp:127.0.0.1:{mport}", "--autopilot", "px4", "--log", str(tmp_path / "truth.jsonl")],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    sitl.stdout.readline()
+    svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml"),
+                            "--goal", "10,7"], stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
+    got = []
+    try:
+        _wait_port(zport, 30, svc)
+        session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
+        sub = session.declare_subscriber("rovernav/rover1/status", lambda s: got.append(json.loads(s.payload.to_string())))
+        assert _wait(lambda: got and got[-1]["state"] == "arrived", 60), got[-1] if got else None
+        sub.undeclare()
+        session.close()
+    finally:
+        for p in (svc, sitl):
+            p.terminate()
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+    rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
+    assert abs(rows[-1]["x"] - 10.0) < 0.6 and abs(rows[-1]["y"] - 7.0) < 0.6
+    assert rows[-1]["collisions_moving"] == 0 and rows[-1]["collisions_static"] == 0

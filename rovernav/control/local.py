@@ -261,17 +261,23 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     if sides is not None:
         for k in [k for k in sides if k not in ids]:
             del sides[k]
-    for tid, p, v, r, s in zip(ids, np.asarray(obstacles.pos, float), np.asarray(obstacles.vel, float),
-                               np.asarray(obstacles.radius, float), sig):
-        need = r + robot_r + sigma_k * s + margin
-        d = v * look_s
-        L2 = float(d @ d)
-        f = np.clip(((pts - p) @ d) / L2, 0.0, 1.0) if L2 > 1e-9 else np.zeros(len(pts))
-        q = p + f[:, None] * d
-        dist = np.hypot(*(pts - q).T)
-        i = int(np.argmin(dist))
-        if dist[i] >= need:
-            continue
+    P = np.asarray(obstacles.pos, float).reshape(-1, 2)
+    Vv = np.asarray(obstacles.vel, float).reshape(-1, 2)
+    rad = np.asarray(obstacles.radius, float).reshape(-1)
+    need_all = rad + robot_r + sigma_k * sig + margin
+    D = Vv * look_s                                                   # (K, 2) predicted course
+    L2all = (D ** 2).sum(axis=1)
+    # all tracks at once: closest point of each course to each path sample (K, n)
+    F = np.clip(np.einsum("knc,kc->kn", pts[None] - P[:, None], D) / np.maximum(L2all, 1e-9)[:, None], 0.0, 1.0)
+    F[L2all <= 1e-9] = 0.0
+    Q = P[:, None] + F[..., None] * D[:, None]
+    dist_all = np.hypot(pts[None, :, 0] - Q[..., 0], pts[None, :, 1] - Q[..., 1])
+    imin = dist_all.argmin(axis=1)
+    conflict = dist_all[np.arange(len(P)), imin] < need_all
+    for k in np.flatnonzero(conflict):
+        tid, p, v, need, d, L2 = ids[k], P[k], Vv[k], need_all[k], D[k], float(L2all[k])
+        i = int(imin[k])
+        q = Q[k]
         sp = math.sqrt(L2) / look_s
         tangent = seg[i] / max(math.hypot(*seg[i]), 1e-9)
         if sp < 0.1 or abs(float(v @ tangent)) < 0.7 * sp:

@@ -82,10 +82,10 @@ class LimitsConfig:
 class DwaSection:
     mode: str = _f("full", choices=("classic", "paper", "full"))
     goal_tolerance_m: float = _f(0.3, min=0.05, max=10.0)
-    # samples of the dynamic window: at 20 Hz the window is only (acc + dec) / 20 wide, so 15 x 31
-    # samples already space v by < 0.01 m/s and w by 0.01 rad/s
-    n_v: int = _f(15, min=3, max=101)
-    n_w: int = _f(31, min=3, max=201)
+    # samples of the dynamic window: at 20 Hz the window is only (acc + dec) / 20 wide, so 11 x 25
+    # samples already space v by 0.0125 m/s and w by 0.025 rad/s
+    n_v: int = _f(11, min=3, max=101)
+    n_w: int = _f(25, min=3, max=201)
 
 
 @dataclass(frozen=True)

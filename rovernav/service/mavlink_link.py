@@ -72,6 +72,11 @@ class MavlinkLink:
         c, s = math.cos(self.map_yaw), math.sin(self.map_yaw)
         return c * de - s * dn, s * de + c * dn, wrap_angle(math.pi / 2 - yaw_ned + self.map_yaw)
 
+    @property
+    def motion_allowed(self) -> bool:
+        st = self.state
+        return st.connected and st.armed and st.mode == ARDUPILOT_GUIDED
+
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="mavlink", daemon=True)
@@ -112,7 +117,7 @@ class MavlinkLink:
                                                       mavutil.mavlink.MAV_STATE_ACTIVE))
                 next_hb = now + 1.0
             try:
-                msg = self._conn.recv_match(blocking=True, timeout=0.05)
+                msg = self._conn.recv_match(blocking=True, timeout=0.2)
             except (OSError, ValueError):
                 with self._lock:
                     try:

@@ -21,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.errors import PlanningError, RovernavError
+from rovernav.errors import PlanningError
 from rovernav.maps import load_map
 from rovernav.navmap import NavMap
 from rovernav.service.config import ServiceConfig
@@ -34,9 +34,6 @@ MAX_PAYLOAD = 256 * 1024
 
 class Navigator:
     def __init__(self, cfg: ServiceConfig, *, notify=None, clock=time.monotonic) -> None:
-        if cfg.vehicle.autopilot != "ardupilot":
-            raise RovernavError("vehicle.autopilot = px4 is not supported by the service yet "
-                                "(the SITL stub has a PX4 flavour; the MAVSDK offboard adapter is still to come)")
         self.cfg = cfg
         self.clock = clock
         self.notify = notify
@@ -65,11 +62,17 @@ class Navigator:
         self._pose_times: list[float] = []
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
-                                source_component=cfg.vehicle.source_component,
-                                ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
-                                map_yaw=cfg.vehicle.map_yaw_rad, on_pose=self._post_pose, clock=clock,
-                                pose_hz=cfg.vehicle.control_rate_hz)
+        common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
+                      map_yaw=cfg.vehicle.map_yaw_rad, clock=clock)
+        if cfg.vehicle.autopilot == "px4":
+            from rovernav.service.px4_link import Px4Link
+            # MAVSDK callbacks run in this event loop already: no thread hop for poses
+            self.link = Px4Link(cfg.vehicle.mavlink, on_pose=self._on_pose, allow_mode_change=cfg.vehicle.allow_mode_change,
+                                allow_arm=cfg.vehicle.allow_arm, **common)
+        else:
+            self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
+                                    source_component=cfg.vehicle.source_component, on_pose=self._post_pose,
+                                    pose_hz=cfg.vehicle.control_rate_hz, **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
@@ -310,14 +313,13 @@ class Navigator:
                                         "yaw": pose.yaw, "v": pose.v, "w": pose.w})
         if not vs.connected:
             return
-        guided = vs.mode == ARDUPILOT_GUIDED and vs.armed
-        if not guided:
+        if not self.link.motion_allowed:
             if self.cfg.vehicle.allow_mode_change and vs.mode != ARDUPILOT_GUIDED and self.goal is not None:
                 self.link.set_mode(ARDUPILOT_GUIDED)
             if self.cfg.vehicle.allow_arm and not vs.armed and self.goal is not None:
                 self.link.arm()
             if self.state not in ("waiting_guided",):
-                self._stop_rover("waiting_guided", f"vehicle mode {vs.mode}, armed {vs.armed}: motion only in GUIDED and armed")
+                self._stop_rover("waiting_guided", f"vehicle mode {vs.mode}, armed {vs.armed}: motion only in GUIDED (PX4: OFFBOARD) and armed")
             return
         if self.state in ("waiting_vehicle", "waiting_guided", "holding"):
             if self.goal is None:
@@ -418,6 +420,7 @@ class Navigator:
             if self.link.state.connected and self.last_cmd != (0.0, 0.0):
                 self._send(0.0, 0.0)
             self.link.send_velocity(0.0, 0.0)
+            await asyncio.sleep(0.2)                 # let the zero setpoint leave (PX4: async send)
             self._go(self.state, "service stopping")
             self.link.stop()
             self.zenoh.close()
