@@ -20,7 +20,9 @@ from rovernav.geometry import wrap_angle
 
 ARDUPILOT_GUIDED = 15
 VEL_YAWRATE_MASK = 1511        # BODY_NED: use vx and yaw_rate; ignore position, vy/vz, accelerations, yaw
-STREAMS = {32: 20.0, 30: 20.0, 33: 2.0, 1: 1.0}   # LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS
+# LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYS_STATUS; streams the service does not read
+# (VFR_HUD 74, GPS_RAW_INT 24) are switched off (-1) to save the parsing
+STREAMS = {32: 20.0, 30: 20.0, 33: 2.0, 1: 1.0, 74: -1, 24: -1}
 
 
 @dataclass
@@ -193,7 +195,7 @@ class MavlinkLink:
         for mid, hz in self.streams.items():
             self._send(lambda m, mid=mid, hz=hz: m.command_long_send(
                 self.target[0], self.target[1], mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                mid, int(1e6 / hz), 0, 0, 0, 0, 0))
+                mid, int(1e6 / hz) if hz > 0 else -1, 0, 0, 0, 0, 0))
         self._send(lambda m: m.command_long_send(self.target[0], self.target[1],
                                                  mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0, 49, 0, 0, 0, 0, 0, 0))
 

@@ -59,6 +59,8 @@ class Navigator:
         self.loop_ms: list[float] = []
         self.latency_ms: list[float] = []
         self._slow = False
+        self._last_cmd_pub = -1.0
+        self._last_cmd_state = ""
         self._pose_times: list[float] = []
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -278,9 +280,11 @@ class Navigator:
         self.last_cmd = (v, w)
         if self.first_setpoint_s is None and (v != 0.0 or w != 0.0):
             self.first_setpoint_s = self.clock() - self._t_start
-        if self.zenoh:
-            self.zenoh.publish("cmd", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "base_link",
-                                       "v": v, "w": w, "state": self.state})
+        t = self.pose.t_vehicle if self.pose else 0.0
+        # every stop, every change of state, else at most 10 Hz of vehicle time
+        if self.zenoh and (v == 0.0 or t - self._last_cmd_pub >= 0.1 or self.state != self._last_cmd_state):
+            self._last_cmd_pub, self._last_cmd_state = t, self.state
+            self.zenoh.publish("cmd", {"stamp": t, "frame": "base_link", "v": v, "w": w, "state": self.state})
 
     def _stop_rover(self, state: str, reason: str) -> None:
         was_moving = self.last_cmd != (0.0, 0.0)
@@ -377,7 +381,7 @@ class Navigator:
 
     async def _watchdog(self) -> None:
         """Stale pose or lost link: stop and hold (wall clock), resume only on fresh data."""
-        period = 0.05
+        period = 0.1
         while True:
             await asyncio.sleep(period)
             now = self.clock()
