@@ -34,3 +34,14 @@ def yaw_ned_to_enu(yaw_ned: float) -> float:
 def yaw_enu_to_ned(yaw_enu: float) -> float:
     """Yaw counter-clockwise from east -> heading clockwise from north (wrapped)."""
     return wrap_angle(math.pi / 2.0 - yaw_enu)
+
+
+def local_ned_to_map(north: float, east: float, yaw_ned: float, north0: float = 0.0, east0: float = 0.0,
+                     map_yaw: float = 0.0) -> tuple[float, float, float]:
+    """An autopilot's local NED pose to the map frame (ENU): the map origin sits at (north0,
+    east0) of the NED frame, and map coordinates are the ENU offsets rotated by ``map_yaw``
+    (CCW): map = R(map_yaw) (east - east0, north - north0), yaw_map = yaw_enu + map_yaw. (So
+    the map's x axis points ``-map_yaw`` from east.)"""
+    de, dn = east - east0, north - north0
+    c, s = math.cos(map_yaw), math.sin(map_yaw)
+    return c * de - s * dn, s * de + c * dn, wrap_angle(math.pi / 2 - yaw_ned + map_yaw)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from pymavlink import mavutil
 
-from rovernav.geometry import wrap_angle
+from rovernav.geometry import local_ned_to_map
 
 ARDUPILOT_GUIDED = 15
 VEL_YAWRATE_MASK = 1511        # BODY_NED: use vx and yaw_rate; ignore position, vy/vz, accelerations, yaw
@@ -70,9 +70,7 @@ class MavlinkLink:
 
     # -- frames -----------------------------------------------------------------------------
     def ned_to_map(self, north: float, east: float, yaw_ned: float) -> tuple[float, float, float]:
-        de, dn = east - self.e0, north - self.n0
-        c, s = math.cos(self.map_yaw), math.sin(self.map_yaw)
-        return c * de - s * dn, s * de + c * dn, wrap_angle(math.pi / 2 - yaw_ned + self.map_yaw)
+        return local_ned_to_map(north, east, yaw_ned, self.n0, self.e0, self.map_yaw)
 
     @property
     def motion_allowed(self) -> bool:

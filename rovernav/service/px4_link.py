@@ -16,7 +16,7 @@ import asyncio
 import math
 import time
 
-from rovernav.geometry import wrap_angle
+from rovernav.geometry import local_ned_to_map, wrap_angle
 from rovernav.service.mavlink_link import Pose, VehicleState
 
 OFFBOARD_MAIN = 6
@@ -44,10 +44,8 @@ class Px4Link:
         self._offboard_active = False
         self._yaw_rate = 0.0
 
-    def ned_to_map(self, north: float, east: float, yaw_ned: float):
-        de, dn = east - self.e0, north - self.n0
-        c, s = math.cos(self.map_yaw), math.sin(self.map_yaw)
-        return c * de - s * dn, s * de + c * dn, wrap_angle(math.pi / 2 - yaw_ned + self.map_yaw)
+    def ned_to_map(self, north: float, east: float, yaw_ned: float) -> tuple[float, float, float]:
+        return local_ned_to_map(north, east, yaw_ned, self.n0, self.e0, self.map_yaw)
 
     @property
     def motion_allowed(self) -> bool:
