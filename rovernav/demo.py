@@ -91,6 +91,7 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     sitl = svc = None
     session = None
     statuses: list[dict] = []
+    paths: list = []
     lock = threading.Lock()
     t_wall0 = time.monotonic()
     try:
@@ -108,7 +109,12 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
             with lock:
                 statuses.append(json.loads(sample.payload.to_string()))
 
+        def on_path(sample):
+            with lock:
+                paths.append(json.loads(sample.payload.to_string())["points"])
+
         sub = session.declare_subscriber("rovernav/rover1/status", on_status)
+        sub_path = session.declare_subscriber("rovernav/rover1/path", on_path)
         # the operator: send the goal once the service reports a vehicle, re-send until it plans
         deadline = t_wall0 + (timeout_s or (scn.duration_s / speedup + 30.0))
         sent = 0.0
@@ -137,6 +143,7 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
                 time.sleep(0.3)
                 break
         sub.undeclare()
+        sub_path.undeclare()
     finally:
         rc_svc = _stop(svc)
         rc_sitl = _stop(sitl)
@@ -154,9 +161,10 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
         "min_clearance_dynamic": last.get("min_clearance_dynamic"), "wall_s": round(time.monotonic() - t_wall0, 1),
         "exit_codes": {"service": rc_svc, "sitl": rc_sitl}, "workdir": str(work),
         "statuses": [s["state"] for s in statuses][-1:] if statuses else [],
+        "plans": len(paths),
     }
     if plot_dir and rows:
-        report["plots"] = [str(p) for p in plot_truth(rows, scn, Path(plot_dir))]
+        report["plots"] = [str(p) for p in plot_truth(rows, scn, Path(plot_dir), paths)]
     return report
 
 
@@ -187,7 +195,7 @@ def _read_truth(path: Path) -> list[dict]:
     return rows
 
 
-def plot_truth(rows: list[dict], scn, out_dir: Path) -> list[Path]:
+def plot_truth(rows: list[dict], scn, out_dir: Path, paths: list | None = None) -> list[Path]:
     """Figures 6-8 from the SITL's ground truth (not from the service's own view)."""
     import numpy as np
 
@@ -203,7 +211,8 @@ def plot_truth(rows: list[dict], scn, out_dir: Path) -> list[Path]:
     res.success = bool(rows[-1]["goal_reached"]) and rows[-1]["collisions_moving"] == 0
     res.time_s = next((r["t"] for r in rows if r["goal_reached"]), rows[-1]["t"])
     res.path_length_m = rows[-1]["path_length_m"]
-    res.paths = [np.array([[rows[0]["x"], rows[0]["y"]], list(scn.goal)])]   # start and goal markers
+    # the service's global paths as it published them (first plan, then replans)
+    res.paths = [np.asarray(p, float) for p in (paths or [])] or [np.array([[rows[0]["x"], rows[0]["y"]], list(scn.goal)])]
     res.trace = {"t": np.array([r["t"] for r in rows]), "x": np.array([r["x"] for r in rows]),
                  "y": np.array([r["y"] for r in rows]), "v": np.array([r["v"] for r in rows]),
                  "w": np.array([r["w"] for r in rows]), "yaw": np.array([r["yaw"] for r in rows]),
