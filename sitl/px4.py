@@ -66,10 +66,12 @@ class Px4Rover(ArduRover):
                                              self.mode_number, state, 3)
 
     def _streaming(self, t: float) -> bool:
-        """Setpoints arrive faster than 2 Hz right now (PX4's offboard precondition): at least two,
-        less than 0.5 s apart, the last one less than 0.5 s old."""
+        """Setpoints arrive at more than 2 Hz right now (PX4's offboard precondition): the last one
+        is less than 0.5 s old. (MAVSDK sends one setpoint, then the mode command, then streams:
+        requiring two before the switch would refuse that real, PX4-accepted sequence whenever
+        the second setpoint is late.)"""
         sp = self._sp_times
-        return len(sp) >= 2 and sp[-1] - sp[-2] < 0.5 and t - sp[-1] < 0.5
+        return bool(sp) and t - sp[-1] < 0.5
 
     def _try_mode(self, main: int, sub: int, t: float) -> int:
         want = (main, sub if main == MAIN["AUTO"] else 0)

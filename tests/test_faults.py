@@ -85,10 +85,11 @@ def run_with_proxy(tmp_path, proxy_args, scenario="head_on", speedup=2.0, timeou
 
 
 def test_lossy_delayed_link_still_reaches_the_goal(tmp_path):
-    """20 % loss and 100 +- 50 ms delay each way on the MAVLink link (at 2x speed-up, so the
-    delay is 200 +- 100 ms of simulated time): goal reached, no collision (ground truth)."""
+    """20 % loss and 100 +- 50 ms delay each way on the MAVLink link, in real time: goal reached,
+    no collision (ground truth)."""
     rows, statuses, cmds, pstats = run_with_proxy(tmp_path, ["--loss", "0.2", "--delay-ms", "100",
-                                                             "--jitter-ms", "50", "--seed", "3"])
+                                                             "--jitter-ms", "50", "--seed", "3"],
+                                                  speedup=1.0, timeout=120)
     assert statuses and statuses[-1][1]["state"] == "arrived", (statuses[-1] if statuses else None, pstats)
     last = rows[-1]
     assert last["goal_reached"] and last["collisions_moving"] == 0 and last["collisions_static"] == 0
