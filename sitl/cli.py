@@ -22,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     ap.add_argument("--log", metavar="FILE", help="append ground truth as JSON Lines (1 Hz and at exit)")
     ap.add_argument("--truth-hz", type=float, default=1.0, help="ground-truth record rate (log and Zenoh)")
+    ap.add_argument("--stall-detections", action="append", default=[], metavar="START:DURATION",
+                    type=lambda v: tuple(float(x) for x in v.split(":")),
+                    help="publish no detections during this window of simulation time (repeatable)")
     ap.add_argument("--duration", type=float, default=None, help="stop after this much simulated time (s)")
     ap.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
                     help="which autopilot to behave like on the wire")
@@ -35,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         scn = load_scenario(args.scenario)
         srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
-                     log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot, truth_hz=args.truth_hz)
+                     log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot, truth_hz=args.truth_hz,
+                     detection_stalls=args.stall_detections)
     except (ScenarioError, LinkError, ValueError, OSError) as e:
         print(f"rovernav-sitl: {e}", file=sys.stderr)
         return 2

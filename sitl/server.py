@@ -73,7 +73,8 @@ def _parser() -> mav.MAVLink:
 class Server:
     def __init__(self, scn: Scenario, urls: list[str], *, speedup: float = 1.0, seed: int | None = None,
                  log: str | Path | None = None, zenoh: list[str] | None = None, vehicle: str = "rover1",
-                 home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot", truth_hz: float = 1.0) -> None:
+                 home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot", truth_hz: float = 1.0,
+                 detection_stalls: list | None = None) -> None:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.scn = scn
@@ -90,6 +91,8 @@ class Server:
         if not (math.isfinite(truth_hz) and truth_hz > 0):
             raise ValueError(f"truth rate must be > 0 Hz, got {truth_hz}")
         self.truth_period = 1.0 / truth_hz
+        self.detection_stalls = list(detection_stalls or [])      # [(start_s, duration_s)] of sim time
+        self.stalled_scans = 0
         self.enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
         self.sel = selectors.DefaultSelector()
         self.listeners: list[socket.socket] = []
@@ -262,6 +265,9 @@ class Server:
             self._send(m)
         var = max(self.scn.sensor.noise_m, 0.01) ** 2
         for ob in self.world.observations():
+            if any(a <= ob.t_meas < a + d for a, d in self.detection_stalls):
+                self.stalled_scans += 1          # an injected stall of the detection feed
+                continue
             # schema: docs/messages.md ("obstacle detections")
             self._publish("detections", {
                 "stamp": round(ob.t_meas, 4), "frame": "map",

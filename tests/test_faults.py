@@ -114,3 +114,52 @@ def test_outage_stops_the_rover_then_it_resumes(tmp_path):
     last = rows[-1]
     assert last["goal_reached"] and last["collisions_moving"] == 0
     assert "outage_dropped" in pstats and int(pstats.split("outage_dropped ")[1].split(",")[0]) > 10
+
+
+def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
+    """The detection feed stalls for 3 s while the oncoming obstacle approaches: the service
+    limits the speed to safety.safe_speed and says why, then drives on when detections return."""
+    import zenoh
+
+    from rovernav.service.config import ZenohConfig
+    from rovernav.service.zenoh_link import make_config
+    m, z = free_port(), free_port()
+    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
+    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{m}"
+    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{z}"]})
+    doc["map"]["file"] = str(ROOT / "configs" / "maps" / "field30.txt")
+    write_toml(doc, tmp_path / "svc.toml")
+    statuses, procs = [], []
+    try:
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml"),
+                                "--goal", "26,23"], stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(svc)
+        _wait_port(z, 30, svc)
+        session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z}"])))
+        sub = session.declare_subscriber("rovernav/rover1/status",
+                                         lambda s: statuses.append(json.loads(s.payload.to_string())))
+        sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "head_on.toml"), "--mavlink",
+                                 f"tcp:127.0.0.1:{m}", "--zenoh", f"tcp/127.0.0.1:{z}", "--speedup", "2",
+                                 "--log", str(tmp_path / "truth.jsonl"), "--truth-hz", "10",
+                                 "--stall-detections", "18:3"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        procs.append(sitl)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 90 and not (statuses and statuses[-1]["state"] in ("arrived", "fault")):
+            time.sleep(0.2)
+        sub.undeclare()
+        session.close()
+    finally:
+        for pr in reversed(procs):
+            if pr.poll() is None:
+                pr.terminate()
+                pr.wait(10)
+    reasons = [s["reason"] for s in statuses]
+    slow = [r for r in reasons if r.startswith("no obstacle detections")]
+    assert slow and "speed limited to 0.3 m/s" in slow[0]
+    assert "obstacle detections again" in reasons
+    assert statuses[-1]["state"] == "arrived"
+    rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
+    # from 1.5 s into the stall (timeout 1 s of wall = 2 s of simulation at 2x, plus braking) to its end
+    during = [r for r in rows if 18.0 + 2.0 + 1.0 <= r["t"] < 21.0]
+    assert all(abs(r["v"]) <= 0.3 + 0.05 for r in during)
+    assert rows[-1]["collisions_moving"] == 0

@@ -92,21 +92,26 @@ class MavlinkLink:
                 self._conn = None
 
     def _open(self):
+        # one connection attempt, no pymavlink-internal reconnects (they block the thread with
+        # sleeps and can leave a closed port behind): this loop reconnects with backoff instead
         conn = mavutil.mavlink_connection(self.url, source_system=self.src[0], source_component=self.src[1],
-                                          autoreconnect=True, dialect="ardupilotmega")
+                                          autoreconnect=False, retries=0, dialect="ardupilotmega")
         conn.mav.robust_parsing = True
         return conn
 
     def _run(self) -> None:
         backoff = 0.2
         next_hb = 0.0
+        opened_at = self.clock()
         while not self._stop.is_set():
             if self._conn is None:
                 try:
+                    conn = self._open()
                     with self._lock:
-                        self._conn = self._open()
+                        self._conn = conn
+                    opened_at = self.clock()
                     backoff = 0.2
-                except OSError:
+                except (OSError, ValueError):
                     self._stop.wait(backoff)
                     backoff = min(backoff * 2, 5.0)
                     continue
@@ -129,8 +134,17 @@ class MavlinkLink:
                 continue
             if msg is not None:
                 self._handle(msg)
-            if self.state.connected and self.clock() - self.state.last_heartbeat > 3.0:
+            silent = self.clock() - max(self.state.last_heartbeat, opened_at)
+            if self.state.connected and silent > 3.0:
                 self.state.connected = False
+            if silent > 3.0:
+                # nothing from the vehicle for 3 s (peer gone, TCP EOF, port closed): reopen
+                with self._lock:
+                    try:
+                        self._conn.close()
+                    except Exception:
+                        pass
+                    self._conn = None
 
     def _send(self, fn) -> bool:
         with self._lock:
