@@ -25,7 +25,7 @@ from pathlib import Path
 
 import zenoh
 
-from rovernav.demo import _wait_port, free_port, write_toml
+from rovernav.demo import _wait_port, free_port, write_service_config
 from rovernav.service.config import ZenohConfig
 from rovernav.service.zenoh_link import make_config
 
@@ -60,12 +60,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="rovernav-bench-"))
     mport, zport = free_port(), free_port()
-    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{mport}"
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"]})
-    doc["map"]["file"] = str(ROOT / "configs" / "maps" / "field30.txt")
-    write_toml(doc, tmp / "svc.toml")
-    t0 = time.monotonic()
+    write_service_config(tmp / "svc.toml", f"tcp:127.0.0.1:{mport}", zport)
+    rate = tomllib.loads((tmp / "svc.toml").read_text())["vehicle"]["control_rate_hz"]
     svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp / "svc.toml")],
                            stdout=open(tmp / "svc.log", "w"), stderr=subprocess.STDOUT)
     sitl = None
@@ -101,13 +97,13 @@ def main(argv=None) -> int:
         p50 = sorted(x["p50"] for x in lat)[len(lat) // 2] if lat else float("nan")
         p99 = max(x["p99"] for x in lat) if lat else float("nan")
         tracks = sorted(s.get("tracks", 0) for s in samples)
-        print(f"service at {doc['vehicle']['control_rate_hz']:g} Hz, {args.seconds:g} s sampled, confirmed tracks "
+        print(f"service at {rate:g} Hz, {args.seconds:g} s sampled, confirmed tracks "
               f"median {tracks[len(tracks) // 2]} (min {tracks[0]}, max {tracks[-1]}), pose stream {last.get('pose_rate_hz')} Hz")
         print(f"pose -> setpoint latency: p50 {p50:.2f} ms, worst per-second p99 {p99:.2f} ms "
               f"-> p99 / 10 ms target {p99 / 10:.2f}")
         print(f"service CPU: {100 * cpu:.1f} % of one core -> / 10 % target {cpu / 0.10:.2f}")
         print(f"start to first setpoint: {last.get('first_setpoint_s')} s after the service started "
-              f"(the SITL was started {0:.0f} s later once the service listened; goal sent when it saw the vehicle)")
+              f"(the SITL starts once the service listens; the goal is sent when the service sees the vehicle)")
         print(f"overruns: {last.get('counters', {}).get('overruns', 0)}, state {last.get('state')} ({last.get('reason')})")
     finally:
         if session is not None:
@@ -116,7 +112,6 @@ def main(argv=None) -> int:
             if p is not None and p.poll() is None:
                 p.terminate()
                 p.wait(10)
-    _ = t0
     return 0
 
 

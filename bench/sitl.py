@@ -30,12 +30,15 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--seconds", type=float, default=60.0, help="simulation seconds to run")
     args = ap.parse_args(argv)
+    t_start = time.monotonic()
     p = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN), "--mavlink", "tcp:127.0.0.1:0",
                           "--speedup", str(args.speedup)], stdout=subprocess.PIPE, text=True)
     try:
         port = int(p.stdout.readline().strip().rsplit(":", 1)[1])
+        t_listen = time.monotonic() - t_start
         m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=255)
         m.wait_heartbeat(timeout=10)
+        print(f"process start to listening {t_listen:.3f} s, to first heartbeat {time.monotonic() - t_start:.3f} s")
         for mid in (32, 30):
             m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 50_000, 0, 0, 0, 0, 0)
         m.set_mode(15)

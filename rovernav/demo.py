@@ -52,6 +52,21 @@ def write_toml(doc: dict, path: Path) -> None:
     path.write_text("\n".join(lines))
 
 
+def write_service_config(path: Path, mavlink: str, zenoh_port: int, map_file: str | Path | None = None,
+                         base: str | Path | None = None, vehicle: dict | None = None, **sections) -> Path:
+    """configs/sitl.toml (or ``base``) with the MAVLink URL, a Zenoh listener on
+    tcp/127.0.0.1:``zenoh_port`` (the meeting point of the run), an absolute map path and the
+    given overrides, written to ``path``."""
+    doc = tomllib.loads(Path(base or ROOT / "configs" / "sitl.toml").read_text())
+    doc["vehicle"].update({"mavlink": mavlink, **(vehicle or {})})
+    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zenoh_port}"], "multicast_scouting": False})
+    doc["map"]["file"] = str(map_file or ROOT / "configs" / "maps" / "field30.txt")
+    for sec, over in sections.items():
+        doc.setdefault(sec, {}).update(over)
+    write_toml(doc, path)
+    return path
+
+
 def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
     if proc is None:
         return None
@@ -79,13 +94,9 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     work = Path(workdir or tempfile.mkdtemp(prefix="rovernav-demo-"))
     work.mkdir(parents=True, exist_ok=True)
     mport, zport = free_port(), free_port()
-    doc = tomllib.loads(Path(config or ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{mport}"
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"], "multicast_scouting": False})
-    doc["map"]["file"] = str(scn.map_file)
-    doc.setdefault("limits", {}).update({"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max})
-    doc["map"]["robot_radius_m"] = scn.rover.radius_m
-    write_toml(doc, work / "service.toml")
+    write_service_config(work / "service.toml", f"tcp:127.0.0.1:{mport}", zport, scn.map_file, config,
+                         limits={"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max},
+                         map={"robot_radius_m": scn.rover.radius_m})
     truth_log = work / "truth.jsonl"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sitl = svc = None

@@ -6,12 +6,11 @@ import subprocess
 import sys
 import threading
 import time
-import tomllib
 from pathlib import Path
 
 import pytest
 
-from rovernav.demo import _wait_port, free_port, write_toml
+from rovernav.demo import _wait_port, free_port, write_service_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SCN = ROOT / "configs" / "scenarios"
@@ -30,11 +29,7 @@ def run_with_proxy(tmp_path, proxy_args, scenario="head_on", speedup=2.0, timeou
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
     q, p, z = free_udp(), free_udp(), free_port()
-    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"]["mavlink"] = f"udpout:127.0.0.1:{p}"
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{z}"]})
-    doc["map"]["file"] = str(ROOT / "configs" / "maps" / "field30.txt")
-    write_toml(doc, tmp_path / "svc.toml")
+    write_service_config(tmp_path / "svc.toml", f"udpout:127.0.0.1:{p}", z)
     procs = []
     statuses, cmds, lock = [], [], threading.Lock()
     try:
@@ -124,11 +119,7 @@ def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
     m, z = free_port(), free_port()
-    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{m}"
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{z}"]})
-    doc["map"]["file"] = str(ROOT / "configs" / "maps" / "field30.txt")
-    write_toml(doc, tmp_path / "svc.toml")
+    write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{m}", z)
     statuses, procs = [], []
     try:
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml"),

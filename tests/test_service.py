@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from rovernav.demo import free_port, run_demo, write_toml
+from rovernav.demo import free_port, run_demo, write_service_config
 from rovernav.service.config import ConfigError, load_config, parse_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,12 +89,7 @@ def stack(tmp_path):
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
     mport, zport = free_port(), free_port()
-    import tomllib
-    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"]["mavlink"] = f"tcp:127.0.0.1:{mport}"
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"]})
-    doc["map"]["file"] = MAP
-    write_toml(doc, tmp_path / "svc.toml")
+    write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{mport}", zport, MAP)
     notify = tmp_path / "notify.sock"
     ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     ns.bind(str(notify))
@@ -238,19 +233,13 @@ def _svc_zenoh_port(tmp_path):
 def test_px4_offboard_end_to_end(tmp_path):
     """The service drives the stub's PX4 flavour through MAVSDK's offboard plugin (real time:
     MAVSDK's telemetry has no vehicle timestamps)."""
-    import tomllib
-
     import zenoh
 
     from rovernav.demo import _wait_port
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
     mport, zport = free_port(), free_port()
-    doc = tomllib.loads((ROOT / "configs" / "sitl.toml").read_text())
-    doc["vehicle"].update({"autopilot": "px4", "mavlink": f"tcp:127.0.0.1:{mport}"})
-    doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zport}"]})
-    doc["map"]["file"] = MAP
-    write_toml(doc, tmp_path / "svc.toml")
+    write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{mport}", zport, MAP, vehicle={"autopilot": "px4"})
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "cross.toml"), "--mavlink",
                              f"tcp:127.0.0.1:{mport}", "--autopilot", "px4", "--log", str(tmp_path / "truth.jsonl")],
                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

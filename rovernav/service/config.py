@@ -173,24 +173,24 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
         raise ConfigError("limits.dec_v", f"too small to brake from v_max={lim.v_max} within the 3 s horizon", path)
     if cfg.safety.safe_speed > lim.v_max:
         raise ConfigError("safety.safe_speed", f"must be <= limits.v_max ({lim.v_max})", path)
-    mp = Path(cfg.map.file)
-    if not mp.is_absolute() and base is not None:
-        mp = (base / mp).resolve()
-    if not mp.is_file():
-        raise ConfigError("map.file", f"no such map file: {mp}", path)
-    object.__setattr__(cfg.map, "file", str(mp))
+    _resolve_file(cfg.map, "file", "map.file", base, path, "no such map file")
     if cfg.zenoh.config_file:
-        zp = Path(cfg.zenoh.config_file)
-        if not zp.is_absolute() and base is not None:
-            zp = (base / zp).resolve()
-        if not zp.is_file():
-            raise ConfigError("zenoh.config_file", f"no such file: {zp}", path)
-        object.__setattr__(cfg.zenoh, "config_file", str(zp))
+        _resolve_file(cfg.zenoh, "config_file", "zenoh.config_file", base, path, "no such file")
     for i, ep in enumerate(cfg.zenoh.connect + cfg.zenoh.listen):
         if "/" not in ep:
             raise ConfigError("zenoh.connect" if i < len(cfg.zenoh.connect) else "zenoh.listen",
                               f"endpoint {ep!r} must look like tcp/127.0.0.1:7447", path)
     return cfg
+
+
+def _resolve_file(section, attr: str, key: str, base: Path | None, path, missing: str) -> None:
+    """Make a file reference absolute (relative to the config file) and require it to exist."""
+    p = Path(getattr(section, attr))
+    if not p.is_absolute() and base is not None:
+        p = (base / p).resolve()
+    if not p.is_file():
+        raise ConfigError(key, f"{missing}: {p}", path)
+    object.__setattr__(section, attr, str(p))
 
 
 def load_config(path: str | os.PathLike) -> ServiceConfig:

@@ -51,7 +51,7 @@ class VehicleState:
 class MavlinkLink:
     def __init__(self, url: str, *, source_system: int = 1, source_component: int = 191,
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
-                 pose_hz: float = 20.0):
+                 pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -67,6 +67,7 @@ class MavlinkLink:
         self._conn = None
         self._thread: threading.Thread | None = None
         self.streams = {**STREAMS, 32: pose_hz, 30: pose_hz}
+        self.heartbeat_timeout = heartbeat_timeout_s
 
     # -- frames -----------------------------------------------------------------------------
     def ned_to_map(self, north: float, east: float, yaw_ned: float) -> tuple[float, float, float]:
@@ -86,10 +87,7 @@ class MavlinkLink:
         self._stop.set()
         if self._thread:
             self._thread.join(3)
-        with self._lock:
-            if self._conn is not None:
-                self._conn.close()
-                self._conn = None
+        self._close()
 
     def _open(self):
         # one connection attempt, no pymavlink-internal reconnects (they block the thread with
@@ -124,27 +122,24 @@ class MavlinkLink:
             try:
                 msg = self._conn.recv_match(blocking=True, timeout=0.2)
             except (OSError, ValueError):
-                with self._lock:
-                    try:
-                        self._conn.close()
-                    except Exception:
-                        pass
-                    self._conn = None
+                self._close()
                 self.state.connected = False
                 continue
             if msg is not None:
                 self._handle(msg)
-            silent = self.clock() - max(self.state.last_heartbeat, opened_at)
-            if self.state.connected and silent > 3.0:
+            if self.clock() - max(self.state.last_heartbeat, opened_at) > self.heartbeat_timeout:
+                # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
-            if silent > 3.0:
-                # nothing from the vehicle for 3 s (peer gone, TCP EOF, port closed): reopen
-                with self._lock:
-                    try:
-                        self._conn.close()
-                    except Exception:
-                        pass
-                    self._conn = None
+                self._close()
+
+    def _close(self) -> None:
+        with self._lock:
+            if self._conn is not None:
+                try:
+                    self._conn.close()
+                except Exception:
+                    pass
+                self._conn = None
 
     def _send(self, fn) -> bool:
         with self._lock:

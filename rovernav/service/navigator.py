@@ -60,12 +60,16 @@ class Navigator:
         self.latency_ms: list[float] = []
         self._slow = False
         self._last_cmd_pub = -1.0
+        self._last_pose_pub = -1.0
+        self._last_tracks_pub = -1.0
+        self._last_status = 0.0
         self._last_cmd_state = ""
         self._pose_times: list[float] = []
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
-                      map_yaw=cfg.vehicle.map_yaw_rad, clock=clock)
+                      map_yaw=cfg.vehicle.map_yaw_rad, clock=clock,
+                      heartbeat_timeout_s=cfg.vehicle.heartbeat_timeout_s)
         if cfg.vehicle.autopilot == "px4":
             from rovernav.service.px4_link import Px4Link
             # MAVSDK callbacks run in this event loop already: no thread hop for poses
@@ -311,7 +315,7 @@ class Navigator:
         self.pose = pose
         self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
         vs = self.link.state
-        if self.zenoh and (prev is None or pose.t_vehicle - getattr(self, "_last_pose_pub", -1) >= 0.1):
+        if self.zenoh and (prev is None or pose.t_vehicle - self._last_pose_pub >= 0.1):
             self._last_pose_pub = pose.t_vehicle
             self.zenoh.publish("pose", {"stamp": pose.t_vehicle, "frame": "map", "x": pose.x, "y": pose.y,
                                         "yaw": pose.yaw, "v": pose.v, "w": pose.w})
@@ -365,7 +369,7 @@ class Navigator:
             if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m:
                 self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
             self._send(cmd.v, cmd.w)
-        if self.zenoh and (pose.t_vehicle - getattr(self, "_last_tracks_pub", -1) >= 0.1):
+        if self.zenoh and (pose.t_vehicle - self._last_tracks_pub >= 0.1):
             self._last_tracks_pub = pose.t_vehicle
             self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [
                 {"id": int(i), "x": float(p[0]), "y": float(p[1]), "vx": float(v[0]), "vy": float(v[1]),
@@ -390,13 +394,14 @@ class Navigator:
                 self._go("waiting_guided", "vehicle heartbeat and pose received")
             if self.state in ("driving", "planning"):
                 if not vs.connected:
-                    self._stop_rover("holding", "MAVLink link lost: no heartbeat")
+                    self._stop_rover("holding", f"MAVLink link lost: nothing from the vehicle for "
+                                                f"{self.cfg.vehicle.heartbeat_timeout_s} s")
                 elif self.pose is None or now - self.pose.t_local > self.cfg.vehicle.pose_timeout_s:
                     self._stop_rover("holding", f"pose older than {self.cfg.vehicle.pose_timeout_s} s")
             if self.notify and (self.state != "fault") and self.pose is not None \
                     and now - self.pose.t_local <= max(1.0, self.cfg.vehicle.pose_timeout_s * 2):
                 self.notify.watchdog()
-            if now - getattr(self, "_last_status", 0.0) >= 1.0:
+            if now - self._last_status >= 1.0:
                 self._last_status = now
                 self.publish_status()
 

@@ -25,13 +25,14 @@ OFFBOARD_MAIN = 6
 class Px4Link:
     def __init__(self, url: str, *, ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None,
                  clock=time.monotonic, steer_lookahead_s: float = 0.5, allow_mode_change: bool = False,
-                 allow_arm: bool = False, **_ignored) -> None:
+                 allow_arm: bool = False, heartbeat_timeout_s: float = 3.0) -> None:
         self.url = url if "://" in url else "tcpout://" + url.split(":", 1)[1] if url.startswith("tcp:") else url
         self.n0, self.e0 = ned_origin
         self.map_yaw = map_yaw
         self.on_pose = on_pose
         self.clock = clock
         self.tau = steer_lookahead_s
+        self.heartbeat_timeout = heartbeat_timeout_s
         self.allow_mode_change, self.allow_arm = allow_mode_change, allow_arm
         self.state = VehicleState()
         self._yaw_ned = None
@@ -127,7 +128,7 @@ class Px4Link:
     async def _stream(self) -> None:
         """Keep a setpoint stream at 10 Hz (PX4 drops OFFBOARD without one)."""
         while True:
-            if self.clock() - self.state.last_heartbeat > 3.0:
+            if self.clock() - self.state.last_heartbeat > self.heartbeat_timeout:
                 self.state.connected = False
             try:
                 await self._offboard.set_velocity_body(self._body(*self._want))
