@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from rovernav.control import first_blocked
-from rovernav.errors import InObstacle
+from rovernav.errors import InObstacle, PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.planning import PlannerConfig, PlanningMap, plan
 
@@ -44,18 +44,45 @@ class NavMap:
         self._rebuild()
         return True
 
-    def plan(self, start: tuple[float, float], goal: tuple[float, float]) -> np.ndarray:
-        """Polyline from start to goal (raises PlanningError subclasses with a reason)."""
+    def plan(self, start: tuple[float, float], goal: tuple[float, float], keep_out=None) -> np.ndarray:
+        """Polyline from start to goal (raises PlanningError subclasses with a reason).
+
+        ``keep_out``: discs (x, y, radius) planned around for this plan only, e.g. obstacles that
+        were tracked as moving and have stopped on the path. When no path avoids them (a disc
+        covers the goal, or closes the only passage) the plan ignores them: the local planner
+        still keeps the rover off them."""
+        discs = np.asarray(keep_out if keep_out is not None else np.zeros((0, 3)), float).reshape(-1, 3)
+        if len(discs):
+            occ = self.occ.copy()
+            g = self.base
+            infl = self.radius + self.margin + g.resolution
+            for x, y, r in discs:
+                # the rover often stands closer to the obstacle than the inflated disc: shrink
+                # the disc so that the start stays free (the local planner guards the rest)
+                r = min(r, np.hypot(start[0] - x, start[1] - y) - infl, np.hypot(goal[0] - x, goal[1] - y) - infl)
+                if r > 0:
+                    _mark_disc(occ, g, x, y, r)
+            grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source)
+            try:
+                return self._plan_on(PlanningMap(grid, self.radius + self.margin), grid, start, goal)
+            except PlanningError:
+                pass
+        return self._plan_on(self.pmap, self.grid, start, goal)
+
+    def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal) -> np.ndarray:
         try:
-            res = plan(self.pmap, start, goal, self.pcfg)
+            res = plan(pmap, start, goal, self.pcfg)
         except InObstacle as e:
             if "start" not in str(e):
                 raise
             # the rover is inside the planning margin (e.g. close to a newly seen obstacle):
             # plan with the bare footprint instead
-            if self._tight is None:
-                self._tight = PlanningMap(self.grid, self.radius)
-            res = plan(self._tight, start, goal, self.pcfg)
+            tight = PlanningMap(grid, self.radius)
+            if pmap is self.pmap:
+                if self._tight is None:
+                    self._tight = tight
+                tight = self._tight
+            res = plan(tight, start, goal, self.pcfg)
         path = np.array(res.waypoints_xy, float)
         path[0] = start
         path[-1] = goal
@@ -64,3 +91,17 @@ class NavMap:
     def blocked_ahead(self, follower) -> bool:
         pts = follower.samples_ahead(self.grid.resolution / 2)
         return first_blocked(pts, self.pmap.blocked, self.grid.origin, self.grid.resolution) >= 0
+
+
+def _mark_disc(occ: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) -> None:
+    """Mark the cells whose centres lie in the disc (only its bounding box is visited)."""
+    res = g.resolution
+    c0 = max(int(np.floor((x - r - g.origin[0]) / res)), 0)
+    c1 = min(int(np.ceil((x + r - g.origin[0]) / res)), g.width)
+    r0 = max(int(np.floor((y - r - g.origin[1]) / res)), 0)
+    r1 = min(int(np.ceil((y + r - g.origin[1]) / res)), g.height)
+    if c0 >= c1 or r0 >= r1:
+        return
+    cy = g.origin[1] + (np.arange(r0, r1) + 0.5) * res
+    cx = g.origin[0] + (np.arange(c0, c1) + 0.5) * res
+    occ[r0:r1, c0:c1] |= (cx[None, :] - x) ** 2 + (cy[:, None] - y) ** 2 <= r * r

@@ -136,7 +136,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         cmd = ctl.step(t, RobotState(x, y, yaw, v, w), nav.grid, tracks)
         if cmd.replan and t - last_replan >= cfg.replan_min_interval_s:
             try:
-                path = nav.plan((x, y), scn.goal)
+                path = nav.plan((x, y), scn.goal, ctl.parked_discs())
                 ctl.set_path(path, t, replanned=True)
                 paths.append(path)
             except PlanningError as e:

@@ -79,13 +79,24 @@ def run_with_proxy(tmp_path, proxy_args, scenario="head_on", speedup=2.0, timeou
     return rows, statuses, cmds, proxy.stdout.read()
 
 
+def timeline(statuses) -> list:
+    """(vehicle time, state, reason, controller state) at every change: what a failure shows."""
+    out, prev = [], None
+    for _, s in statuses:
+        k = (s["state"], s["reason"], s.get("controller"))
+        if k != prev:
+            out.append((s.get("stamp"),) + k)
+            prev = k
+    return out
+
+
 def test_lossy_delayed_link_still_reaches_the_goal(tmp_path):
     """20 % loss and 100 +- 50 ms delay each way on the MAVLink link, in real time: goal reached,
     no collision (ground truth)."""
     rows, statuses, cmds, pstats = run_with_proxy(tmp_path, ["--loss", "0.2", "--delay-ms", "100",
                                                              "--jitter-ms", "50", "--seed", "3"],
                                                   speedup=1.0, timeout=120)
-    assert statuses and statuses[-1][1]["state"] == "arrived", (statuses[-1] if statuses else None, pstats)
+    assert statuses and statuses[-1][1]["state"] == "arrived", (timeline(statuses), rows[-1], pstats)
     last = rows[-1]
     assert last["goal_reached"] and last["collisions_moving"] == 0 and last["collisions_static"] == 0
     assert "dropped" in pstats and int(pstats.split("dropped ")[1].split(",")[0]) > 50   # faults happened

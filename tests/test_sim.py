@@ -188,3 +188,13 @@ def test_pose_noise_reaches_the_mavlink_position():
     ne = np.array([v.ned()[:2] for _ in range(2000)])
     assert np.allclose(ne.mean(axis=0), [4.0, 3.0], atol=0.01)          # north = y, east = x
     assert np.allclose(ne.std(axis=0), 0.1, atol=0.01)
+
+
+def test_an_obstacle_parked_on_the_path_is_driven_around():
+    """The oncoming obstacle parks on the path's corner before the rover arrives: the rover
+    neither waits for it nor creeps up to it; it replans around it at once and arrives."""
+    r = run(load_scenario(SCN / "parked.toml"), SimConfig(record=False))
+    assert r.success and r.collisions == 0, r.summary()
+    assert any(why.startswith("path blocked by parked obstacle") for _, _, why in r.recoveries), r.recoveries
+    assert not any(st in ("rotate", "backup") for _, st, _ in r.recoveries), r.recoveries
+    assert r.time_s < 60.0, r.summary()

@@ -21,7 +21,7 @@ After ``max_replans`` replans that did not bring progress the controller gives u
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -45,6 +45,13 @@ class RecoveryConfig:
     max_replans: int = 5
     lookahead_m: float = 1.5
     yield_patience_s: float = 30.0  # how long to wait for moving obstacles before recovering
+    # a track that stays within parked_radius_m of one spot for parked_after_s is parked: it is
+    # predicted where it stands (a Kalman velocity estimate of a standing target jitters by a few
+    # tenths of a m/s, which sweeps its predicted disc across the rover's way), it is not waited
+    # for, and a replan goes around it as a static obstacle (see ``parked_discs``)
+    parked_after_s: float = 2.0
+    parked_radius_m: float = 0.4
+    parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
     restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
     nudge: bool = True             # full DWA mode: shift the path aside for an obstacle predicted on it
     nudge_margin_m: float = 0.5
@@ -92,6 +99,10 @@ class LocalController:
         self._wait_start = 0.0
         self.nudge_m = 0.0
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
+        self._anchors: dict = {}    # track id -> (t, x, y): where and since when it stands
+        self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
+        self._parked_discs = np.zeros((0, 3))
+        self._replanned_for: set = set()     # parked track ids a replan already went around
 
     @property
     def lookahead_m(self) -> float:
@@ -125,6 +136,7 @@ class LocalController:
     # -- one control period -----------------------------------------------------------------
     def step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
         ev: list = []
+        obstacles = self._settle(t, obstacles)
         if self.follower is None or self.state in ("idle", "failed", "arrived"):
             return Command(0.0, 0.0, self.state, self.reason, events=ev)
         fs = self.follower.update(st.x, st.y)
@@ -141,6 +153,14 @@ class LocalController:
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
                                                 (st.x, st.y))
+        if self.state == "driving":
+            who = self._parked_on_path(fs, obstacles)
+            if who is not None:
+                # an obstacle stopped on the way: plan around it now (as a static one) instead of
+                # creeping up to it under the separation limit until the stuck timer fires
+                self._replanned_for.add(who)
+                self._go(t, "replan", f"path blocked by parked obstacle {who}", ev)
+                return Command(0.0, 0.0, "replan", self.reason, fs, None, replan=True, events=ev)
         res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead)
         if res.reason == "arrived":
             self._go(t, "arrived", "within goal tolerance", ev)
@@ -164,7 +184,7 @@ class LocalController:
             self._go(t, "driving", "way clear again", ev)
             return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
         if self.state == "wait":
-            if self._stuck_kind == "blocked" and obstacles is not None and len(obstacles.pos) and \
+            if self._stuck_kind == "blocked" and self._moving_near(st, obstacles) and \
                     t - self._wait_start < self.rc.yield_patience_s and \
                     dwa_step(st, carrot, goal, grid, self.limits, self.dwa, None, ahead).reason == "ok":
                 # only moving obstacles block the way: yield (a replan cannot help with them)
@@ -194,6 +214,69 @@ class LocalController:
             self._go(t, "replan", f"recoveries exhausted, replan {self.replans}/{self.rc.max_replans}", ev)
         # state replan: keep asking (stopped) until the caller provides a path via set_path
         return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
+
+    def _settle(self, t: float, obstacles):
+        """Mark parked tracks (and predict them standing); forget anchors of vanished tracks."""
+        if obstacles is None or not len(obstacles.pos):
+            self._anchors.clear()
+            self.parked = np.zeros(0, bool)
+            self._parked_discs = np.zeros((0, 3))
+            return obstacles
+        parked = np.zeros(len(obstacles.pos), bool)
+        anchors = {}
+        for k, (i, p) in enumerate(zip(obstacles.ids.tolist(), obstacles.pos)):
+            a = self._anchors.get(i)
+            if a is None or math.hypot(p[0] - a[1], p[1] - a[2]) > self.rc.parked_radius_m:
+                a = (t, float(p[0]), float(p[1]))
+            anchors[i] = a
+            parked[k] = t - a[0] >= self.rc.parked_after_s
+        self._anchors = anchors
+        self.parked = parked
+        sel = parked
+        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(obstacles.pos_cov[sel])[:, -1], 0.0)) if sel.any() else np.zeros(0)
+        self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
+                                              + self.rc.parked_radius_m])
+        if not parked.any():
+            return obstacles
+        vel = obstacles.vel.copy()
+        vel[parked] = 0.0
+        return replace(obstacles, vel=vel)
+
+    def parked_discs(self) -> np.ndarray:
+        """The parked tracks of the last step as (x, y, radius) discs, for a replan to go around
+        them as static obstacles (radius + 2 sigma + the parked radius)."""
+        return self._parked_discs
+
+    def _parked_on_path(self, fs: FollowState, obstacles) -> int | None:
+        """Id of a parked track (not replanned for yet) whose disc touches the path within the
+        next ``parked_check_m``, else None."""
+        if obstacles is None or not self.parked.any():
+            return None
+        pts = self.follower.window(fs.progress_m, fs.progress_m + self.rc.parked_check_m)
+        if len(pts) < 2:
+            return None
+        seg = np.diff(pts, axis=0)
+        n = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 0.1).astype(int), 1)
+        samples = np.vstack([a + np.linspace(0, 1, k, endpoint=False)[:, None] * d for a, d, k in zip(pts[:-1], seg, n)]
+                            + [pts[-1:]])
+        for k in np.flatnonzero(self.parked):
+            i = int(obstacles.ids[k])
+            if i in self._replanned_for:
+                continue
+            d = np.hypot(samples[:, 0] - obstacles.pos[k, 0], samples[:, 1] - obstacles.pos[k, 1]).min()
+            if d < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
+                return i
+        return None
+
+    def _moving_near(self, st: RobotState, obstacles) -> bool:
+        """A track that is not parked, near enough to block the horizon: worth yielding to."""
+        if obstacles is None or not len(obstacles.pos) or self.parked.all():
+            return False
+        mv = ~self.parked
+        reach = self.limits.v_max * (self.dwa.horizon_s + self.dwa.extend_s) + 2.0
+        d = np.hypot(obstacles.pos[mv, 0] - st.x, obstacles.pos[mv, 1] - st.y)
+        s = np.hypot(obstacles.vel[mv, 0], obstacles.vel[mv, 1])
+        return bool((d < reach + s * self.dwa.horizon_s).any())
 
     def _admissible(self, st: RobotState, v: float, w: float, grid, obstacles) -> bool:
         ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,

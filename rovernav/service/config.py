@@ -38,6 +38,13 @@ class VehicleConfig:
     heartbeat_timeout_s: float = _f(3.0, min=0.5, max=30.0)
     allow_mode_change: bool = _f(False)
     allow_arm: bool = _f(False)
+    # the autopilot's system id; 0: the first autopilot heard (then kept: a second autopilot that
+    # appears later is counted and ignored, never followed)
+    target_system: int = _f(0, min=0, max=255)
+    # MAVLink 2 signing (rovernav.signing): with a key, unsigned and wrongly signed messages are
+    # rejected and counted, and everything sent is signed
+    signing_key_file: str = _f("")
+    signing_key_format: str = _f("passphrase", choices=("passphrase", "hex", "raw"))
     # map frame (ENU) vs the autopilot's local NED frame: map = R(map_yaw) (east - e0, north - n0)
     # (rovernav.geometry.local_ned_to_map)
     ned_origin_north_m: float = _f(0.0)
@@ -66,6 +73,8 @@ class PlannerSection:
     planner: str = _f("improved", choices=("classic", "improved"))
     replan_deviation_m: float = _f(2.0, min=0.2, max=50.0)
     max_goal_distance_m: float = _f(500.0, min=1.0, max=1e5)
+    # goals closer together in time are refused (counted): a flood must not keep the planner busy
+    goal_min_interval_s: float = _f(1.0, min=0.0, max=3600.0)
 
 
 @dataclass(frozen=True)
@@ -174,6 +183,15 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
     if cfg.safety.safe_speed > lim.v_max:
         raise ConfigError("safety.safe_speed", f"must be <= limits.v_max ({lim.v_max})", path)
     _resolve_file(cfg.map, "file", "map.file", base, path, "no such map file")
+    if cfg.vehicle.signing_key_file:
+        from rovernav.signing import SigningKeyError, load_key
+        if cfg.vehicle.autopilot != "ardupilot":
+            raise ConfigError("vehicle.signing_key_file", "signing is supported with autopilot = ardupilot", path)
+        _resolve_file(cfg.vehicle, "signing_key_file", "vehicle.signing_key_file", base, path, "no such key file")
+        try:
+            load_key(cfg.vehicle.signing_key_file, cfg.vehicle.signing_key_format)
+        except SigningKeyError as e:
+            raise ConfigError("vehicle.signing_key_file", str(e), path) from None
     if cfg.zenoh.config_file:
         _resolve_file(cfg.zenoh, "config_file", "zenoh.config_file", base, path, "no such file")
     for i, ep in enumerate(cfg.zenoh.connect + cfg.zenoh.listen):

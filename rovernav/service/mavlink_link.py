@@ -40,18 +40,30 @@ class Pose:
 class VehicleState:
     connected: bool = False
     last_heartbeat: float = 0.0          # local monotonic
+    last_rx: float = 0.0                 # local monotonic: any message from the vehicle
     mode: int = -1
     armed: bool = False
     system_status: int = 0
     autopilot: int = -1
     ekf_origin: tuple | None = None
-    counters: dict = field(default_factory=lambda: {"bad_data": 0, "other_system": 0, "insane": 0})
+    counters: dict = field(default_factory=lambda: {"bad_data": 0, "other_system": 0, "other_autopilot": 0,
+                                                    "insane": 0, "attitude_stale": 0, "signature_rejected": 0})
+
+
+# accepted unsigned even with signing on, as ArduPilot and MAVProxy do: SiK radios cannot sign
+UNSIGNED_OK = {109, 166}      # RADIO_STATUS, RADIO
 
 
 class MavlinkLink:
+    """``heartbeat_timeout_s``: with nothing at all from the vehicle for that long the link is
+    lost and reopened. Mode and armed state come only from HEARTBEAT; they are trusted for twice
+    that long while other messages keep the link alive (at 20 % loss, three heartbeats in a row
+    go missing every few minutes: that is no reason to stop a rover whose pose is fresh)."""
+
     def __init__(self, url: str, *, source_system: int = 1, source_component: int = 191,
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
-                 pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0):
+                 pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
+                 signing_key: bytes | None = None, attitude_max_age_s: float = 0.5):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -60,7 +72,10 @@ class MavlinkLink:
         self.on_text = on_text
         self.clock = clock
         self.state = VehicleState()
-        self.target = (1, 1)
+        self.target_system = target_system
+        self.target: tuple[int, int] | None = None       # locked on the first autopilot heartbeat
+        self.signing_key = signing_key
+        self.attitude_max_age = attitude_max_age_s
         self._att = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -76,7 +91,8 @@ class MavlinkLink:
     @property
     def motion_allowed(self) -> bool:
         st = self.state
-        return st.connected and st.armed and st.mode == ARDUPILOT_GUIDED
+        return st.connected and st.armed and st.mode == ARDUPILOT_GUIDED and \
+            self.clock() - st.last_heartbeat <= 2.0 * self.heartbeat_timeout
 
     # -- lifecycle --------------------------------------------------------------------------
     def start(self) -> None:
@@ -95,6 +111,11 @@ class MavlinkLink:
         conn = mavutil.mavlink_connection(self.url, source_system=self.src[0], source_component=self.src[1],
                                           autoreconnect=False, retries=0, dialect="ardupilotmega")
         conn.mav.robust_parsing = True
+        if self.signing_key is not None:
+            from rovernav.signing import timestamp_now
+            conn.setup_signing(self.signing_key, sign_outgoing=True, link_id=1,
+                               allow_unsigned_callback=lambda _mav, msg_id: msg_id in UNSIGNED_OK,
+                               initial_timestamp=timestamp_now(time.time()))
         return conn
 
     def _run(self) -> None:
@@ -117,7 +138,7 @@ class MavlinkLink:
             if now >= next_hb:
                 self._send(lambda m: m.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                       mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                                      mavutil.mavlink.MAV_STATE_ACTIVE))
+                                                      mavutil.mavlink.MAV_STATE_ACTIVE), needs_target=False)
                 next_hb = now + 1.0
             try:
                 msg = self._conn.recv_match(blocking=True, timeout=0.2)
@@ -127,7 +148,7 @@ class MavlinkLink:
                 continue
             if msg is not None:
                 self._handle(msg)
-            if self.clock() - max(self.state.last_heartbeat, opened_at) > self.heartbeat_timeout:
+            if self.clock() - max(self.state.last_rx, opened_at) > self.heartbeat_timeout:
                 # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
                 self._close()
@@ -141,9 +162,9 @@ class MavlinkLink:
                     pass
                 self._conn = None
 
-    def _send(self, fn) -> bool:
+    def _send(self, fn, needs_target: bool = True) -> bool:
         with self._lock:
-            if self._conn is None:
+            if self._conn is None or (needs_target and self.target is None):
                 return False
             try:
                 fn(self._conn.mav)
@@ -156,46 +177,66 @@ class MavlinkLink:
         t = msg.get_type()
         st = self.state
         if t == "BAD_DATA":
-            st.counters["bad_data"] += 1
-            return
-        if msg.get_srcSystem() != self.target[0] or msg.get_srcComponent() != self.target[1]:
-            if t == "HEARTBEAT" and msg.type != mavutil.mavlink.MAV_TYPE_GCS and not st.connected \
-                    and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID:
-                self.target = (msg.get_srcSystem(), msg.get_srcComponent())
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                st.counters["signature_rejected"] += 1
             else:
-                st.counters["other_system"] += 1
-                return
+                st.counters["bad_data"] += 1
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if self.target is None and t == "HEARTBEAT" and msg.type != mavutil.mavlink.MAV_TYPE_GCS \
+                and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID \
+                and self.target_system in (0, src[0]):
+            self.target = src
+        if src != self.target:
+            st.counters["other_system"] += 1
+            if t == "HEARTBEAT" and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID \
+                    and msg.type != mavutil.mavlink.MAV_TYPE_GCS:
+                st.counters["other_autopilot"] += 1
+            return
+        now = self.clock()
+        st.last_rx = now
         if t == "HEARTBEAT":
             first = not st.connected
             st.connected = True
-            st.last_heartbeat = self.clock()
+            st.last_heartbeat = now
             st.mode, st.system_status, st.autopilot = msg.custom_mode, msg.system_status, msg.autopilot
             st.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if first:
                 self.request_streams()
         elif t == "ATTITUDE":
-            if all(map(math.isfinite, (msg.yaw, msg.yawspeed))):
-                self._att = (msg.yaw, msg.yawspeed)
+            if all(map(math.isfinite, (msg.yaw, msg.yawspeed))) and abs(msg.yawspeed) < 100.0:
+                self._att = (msg.yaw, msg.yawspeed, msg.time_boot_ms / 1000.0)
             else:
                 st.counters["insane"] += 1
         elif t == "LOCAL_POSITION_NED":
             vals = (msg.x, msg.y, msg.vx, msg.vy)
-            if self._att is None or not all(map(math.isfinite, vals)) or max(map(abs, vals)) > 1e6:
+            if not all(map(math.isfinite, vals)) or max(map(abs, vals)) > 1e6:
                 st.counters["insane"] += 1
                 return
-            yaw_ned, yawspeed = self._att
+            t_vehicle = msg.time_boot_ms / 1000.0
+            if self._att is None or abs(t_vehicle - self._att[2]) > self.attitude_max_age:
+                st.counters["attitude_stale"] += 1      # no heading to go with this position
+                return
+            yaw_ned, yawspeed, _ = self._att
             x, y, yaw = self.ned_to_map(msg.x, msg.y, yaw_ned)
             # signed forward speed: the velocity projected on the heading
             v = msg.vx * math.cos(yaw_ned) + msg.vy * math.sin(yaw_ned)
-            pose = Pose(x, y, yaw, v, -yawspeed, msg.time_boot_ms / 1000.0, self.clock())
+            pose = Pose(x, y, yaw, v, -yawspeed, t_vehicle, now)
             if self.on_pose:
                 self.on_pose(pose)
         elif t == "GPS_GLOBAL_ORIGIN":
             st.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
-        elif t == "COMMAND_ACK" and msg.command == mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            pass
         elif t == "STATUSTEXT" and self.on_text:
             self.on_text(msg.text)
+
+    @property
+    def signing_counts(self) -> dict:
+        """pymavlink's own signing counters of the open connection (good, bad, rejected)."""
+        with self._lock:
+            sg = self._conn.mav.signing if self._conn is not None else None
+        if sg is None or sg.secret_key is None:
+            return {}
+        return {"good": sg.goodsig_count, "bad": sg.badsig_count, "rejected": sg.reject_count}
 
     # -- outbound ---------------------------------------------------------------------------
     def request_streams(self) -> None:

@@ -65,6 +65,9 @@ class Navigator:
         self._last_status = 0.0
         self._last_cmd_state = ""
         self._pose_times: list[float] = []
+        self._relocation: list[Pose] = []       # consistent poses far from the accepted one
+        self._last_goal_local: float | None = None
+        self._last_mode_request = -1e9
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
@@ -76,9 +79,14 @@ class Navigator:
             self.link = Px4Link(cfg.vehicle.mavlink, on_pose=self._on_pose, allow_mode_change=cfg.vehicle.allow_mode_change,
                                 allow_arm=cfg.vehicle.allow_arm, **common)
         else:
+            key = None
+            if cfg.vehicle.signing_key_file:
+                from rovernav.signing import load_key
+                key = load_key(cfg.vehicle.signing_key_file, cfg.vehicle.signing_key_format)
             self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
                                     source_component=cfg.vehicle.source_component, on_pose=self._post_pose,
-                                    pose_hz=cfg.vehicle.control_rate_hz, **common)
+                                    pose_hz=cfg.vehicle.control_rate_hz, target_system=cfg.vehicle.target_system,
+                                    signing_key=key, attitude_max_age_s=cfg.vehicle.pose_timeout_s, **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
@@ -136,7 +144,8 @@ class Navigator:
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
                 "dropped": dict(self.rejected), "counters": dict(self.counters),
-                "mavlink": dict(self.link.state.counters), "controller": self.ctl.state}
+                "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
+                "controller": self.ctl.state}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
@@ -166,6 +175,10 @@ class Navigator:
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_goal(self, payload: bytes) -> None:
+        if len(payload) > 4096:
+            self.rejected["goal_malformed"] += 1
+            self._go(self.state, "goal refused: payload larger than 4096 bytes")
+            return
         try:
             msg = json.loads(payload)
             if not isinstance(msg, dict):
@@ -198,6 +211,16 @@ class Navigator:
             self.rejected["goal_invalid"] += 1
             self._go(self.state, f"goal refused: {e}")
             return
+        if self.goal == (x, y) and self.state in ("planning", "driving", "holding", "waiting_guided"):
+            self.rejected["goal_duplicate"] += 1        # already on it: no replan
+            return
+        now = self.clock()
+        if self._last_goal_local is not None and now - self._last_goal_local < self.cfg.planner.goal_min_interval_s:
+            self.rejected["goal_rate_limited"] += 1
+            self._go(self.state, f"goal refused: less than planner.goal_min_interval_s = "
+                                 f"{self.cfg.planner.goal_min_interval_s} s after the previous goal")
+            return
+        self._last_goal_local = now
         self.goal = (x, y)
         self.path = None
         self.counters["goals"] += 1
@@ -248,7 +271,7 @@ class Navigator:
             self._start_plan("path blocked by a newly seen obstacle")
 
     # -- planning ---------------------------------------------------------------------------
-    def _start_plan(self, why: str) -> None:
+    def _start_plan(self, why: str, keep_out=None) -> None:
         if self.pose is None:
             self._go("waiting_vehicle", f"{why}: waiting for a pose to plan from")
             return
@@ -257,12 +280,12 @@ class Navigator:
         self._go("planning", why)
         start = (self.pose.x, self.pose.y)
         goal = self.goal
-        self._planning = asyncio.ensure_future(self._plan(start, goal, why))
+        self._planning = asyncio.ensure_future(self._plan(start, goal, why, keep_out))
 
-    async def _plan(self, start, goal, why) -> None:
+    async def _plan(self, start, goal, why, keep_out=None) -> None:
         loop = asyncio.get_running_loop()
         try:
-            path = await loop.run_in_executor(None, self.nav.plan, start, goal)
+            path = await loop.run_in_executor(None, self.nav.plan, start, goal, keep_out)
         except PlanningError as e:
             self.goal = None
             self._go("idle", f"goal refused: {e}")
@@ -277,6 +300,33 @@ class Navigator:
             self.zenoh.publish("path", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map",
                                         "points": path.tolist(), "reason": why})
         self._go("driving", why)
+
+    # -- pose sanity ------------------------------------------------------------------------
+    # a pose that moved more than JUMP_SLACK_M + JUMP_SPEED * min(dt, JUMP_DT_CAP) since the last
+    # accepted one is a jump, not motion (the cap keeps a run of jumped poses from becoming
+    # "consistent" just because the accepted pose ages; after a long gap the run rule below
+    # takes over and replans)
+    JUMP_SLACK_M = 1.0
+    JUMP_SPEED = 10.0           # m/s: far above any rover, far below a glitch
+    JUMP_DT_CAP = 0.2
+    RELOCATE_AFTER = 10         # consistent poses at the new place before it is believed
+
+    @classmethod
+    def _consistent(cls, a: Pose, b: Pose) -> bool:
+        dt = b.t_vehicle - a.t_vehicle
+        return dt > 0 and math.hypot(b.x - a.x, b.y - a.y) <= cls.JUMP_SLACK_M + cls.JUMP_SPEED * min(dt, cls.JUMP_DT_CAP)
+
+    def _new_epoch(self, pose: Pose) -> bool:
+        """True once RELOCATE_AFTER poses in a row agree with each other but not with the
+        accepted pose: the autopilot restarted (clock behind) or reset its position estimate (EKF
+        reset, GPS glitch recovered). Believe it then (and replan) rather than hold forever."""
+        if self._relocation and not self._consistent(self._relocation[-1], pose):
+            self._relocation.clear()
+        self._relocation.append(pose)
+        if len(self._relocation) >= self.RELOCATE_AFTER:
+            self._relocation.clear()
+            return True
+        return False
 
     # -- control ----------------------------------------------------------------------------
     def _send(self, v: float, w: float) -> None:
@@ -299,19 +349,29 @@ class Navigator:
     def _on_pose(self, pose: Pose) -> None:
         t0 = self.clock()
         prev = self.pose
-        if prev is not None and pose.t_vehicle < prev.t_vehicle - 1.0:
-            # the autopilot restarted: its clock (and the detections' stamps) start again
-            self.counters["vehicle_time_reset"] += 1
-            x0, x1, y0, y1 = self.grid.extent
-            self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+        if prev is not None and prev.t_vehicle - 1.0 <= pose.t_vehicle <= prev.t_vehicle:
+            self.rejected["pose_out_of_order"] += 1     # late, duplicated or reordered on the link
+            return
+        if prev is not None and (pose.t_vehicle < prev.t_vehicle or not self._consistent(prev, pose)):
+            # a clock far behind or a position far away: one such frame is dropped; a run of them
+            # that agree with each other is the autopilot restarting or resetting its estimate
+            if not self._new_epoch(pose):
+                self.rejected["pose_time_backwards" if pose.t_vehicle < prev.t_vehicle else "pose_jump"] += 1
+                return
+            if pose.t_vehicle < prev.t_vehicle:
+                # the autopilot restarted: its clock (and the detections' stamps) start again
+                self.counters["vehicle_time_reset"] += 1
+                x0, x1, y0, y1 = self.grid.extent
+                self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+                why = "vehicle restarted"
+            else:
+                self.counters["pose_relocated"] += 1
+                why = "the vehicle's position estimate jumped"
             prev = None
             if self.goal is not None and self.state in ("driving", "holding", "planning"):
                 self.pose = pose
-                self._start_plan("vehicle restarted")
-        if prev is not None and prev.t_vehicle < pose.t_vehicle and \
-                math.hypot(pose.x - prev.x, pose.y - prev.y) > 50.0 * max(pose.t_vehicle - prev.t_vehicle, 0.02):
-            self.rejected["pose_jump"] += 1
-            return
+                self._start_plan(why)
+        self._relocation.clear()
         self.pose = pose
         self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
         vs = self.link.state
@@ -322,10 +382,16 @@ class Navigator:
         if not vs.connected:
             return
         if not self.link.motion_allowed:
-            if self.cfg.vehicle.allow_mode_change and vs.mode != ARDUPILOT_GUIDED and self.goal is not None:
-                self.link.set_mode(ARDUPILOT_GUIDED)
-            if self.cfg.vehicle.allow_arm and not vs.armed and self.goal is not None:
-                self.link.arm()
+            hb_age = self.clock() - vs.last_heartbeat
+            if hb_age > 2.0 * self.cfg.vehicle.heartbeat_timeout_s:
+                self._stop_rover("holding", f"no HEARTBEAT for {hb_age:.1f} s: mode and armed state unknown")
+                return
+            if self.goal is not None and self.clock() - self._last_mode_request >= 1.0:
+                self._last_mode_request = self.clock()
+                if self.cfg.vehicle.allow_mode_change and vs.mode != ARDUPILOT_GUIDED:
+                    self.link.set_mode(ARDUPILOT_GUIDED)
+                if self.cfg.vehicle.allow_arm and not vs.armed:
+                    self.link.arm()
             if self.state not in ("waiting_guided",):
                 self._stop_rover("waiting_guided", f"vehicle mode {vs.mode}, armed {vs.armed}: motion only in GUIDED (PX4: OFFBOARD) and armed")
             return
@@ -357,7 +423,9 @@ class Navigator:
             ctl.limits = self.limits
         cmd = ctl.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), self.nav.grid, tracks)
         if cmd.replan:
-            self._start_plan("local planner asked for a replan")
+            # obstacles that stopped on the way are planned around, as static ones
+            self._start_plan("local planner asked for a replan",
+                             ctl.parked_discs())
             self._send(0.0, 0.0)
         elif cmd.state == "arrived":
             self._stop_rover("arrived", "within goal tolerance")
