@@ -29,6 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
                     help="which autopilot to behave like on the wire")
     ap.add_argument("--name", default="rover1", help="vehicle name in Zenoh keys sitl/<name>/...")
+    ap.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (see rovernav.signing); "
+                    "a GCS can also set one with SETUP_SIGNING, e.g. MAVProxy's 'signing setup'")
+    ap.add_argument("--signing-key-format", choices=("passphrase", "hex", "raw"), default="passphrase")
     return ap
 
 
@@ -36,10 +39,14 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from sitl.server import LinkError, Server
     try:
+        key = None
+        if args.signing_key:
+            from rovernav.signing import load_key
+            key = load_key(args.signing_key, args.signing_key_format)
         scn = load_scenario(args.scenario)
         srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
                      log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot, truth_hz=args.truth_hz,
-                     detection_stalls=args.stall_detections)
+                     detection_stalls=args.stall_detections, signing_key=key)
     except (ScenarioError, LinkError, ValueError, OSError) as e:
         print(f"rovernav-sitl: {e}", file=sys.stderr)
         return 2

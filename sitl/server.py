@@ -74,7 +74,7 @@ class Server:
     def __init__(self, scn: Scenario, urls: list[str], *, speedup: float = 1.0, seed: int | None = None,
                  log: str | Path | None = None, zenoh: list[str] | None = None, vehicle: str = "rover1",
                  home=(47.397742, 8.545594, 488.0), autopilot: str = "ardupilot", truth_hz: float = 1.0,
-                 detection_stalls: list | None = None) -> None:
+                 detection_stalls: list | None = None, signing_key: bytes | None = None) -> None:
         if not (math.isfinite(speedup) and speedup > 0):
             raise ValueError(f"speedup must be > 0, got {speedup}")
         self.scn = scn
@@ -94,6 +94,8 @@ class Server:
         self.detection_stalls = list(detection_stalls or [])      # [(start_s, duration_s)] of sim time
         self.stalled_scans = 0
         self.enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.signing_key: bytes | None = None
+        self.signature_rejected = 0
         self.sel = selectors.DefaultSelector()
         self.listeners: list[socket.socket] = []
         self.peers: list[_Peer] = []
@@ -103,6 +105,7 @@ class Server:
         self.bound: list[tuple[str, str, int]] = []
         for u in urls:
             self._open(*parse_url(u))
+        self._set_signing(signing_key)
         self._log = open(log, "a", encoding="utf-8") if log else None
         self._zs = None
         self._pubs = {}
@@ -133,6 +136,32 @@ class Server:
         self.peers.append(peer)
         self.sel.register(s, selectors.EVENT_READ, ("udp", peer))
 
+    # -- MAVLink 2 signing (as ArduPilot: a key from SETUP_SIGNING or the command line) ----------
+    def _set_signing(self, key: bytes | None) -> None:
+        """With a key: sign everything sent, reject unsigned or wrongly signed input (counted;
+        RADIO_STATUS may come unsigned, as from a SiK radio). An all-zero key turns signing off,
+        as ArduPilot's SETUP_SIGNING does."""
+        if key is not None and not any(key):
+            key = None
+        self.signing_key = key
+        sg = self.enc.signing
+        sg.secret_key, sg.sign_outgoing, sg.link_id = key, key is not None, 0
+        self._bump_signing_clock()
+        for p in self.peers:
+            self._sign_parser(p.parser)
+
+    def _bump_signing_clock(self) -> None:
+        """pymavlink only counts the timestamp up by one per message sent: keep it at wall-clock
+        time (ArduPilot does so from its RTC), or after a long run a peer that restarts with a
+        fresh clock rejects every message as a replay more than a minute old."""
+        from rovernav.signing import timestamp_now
+        if self.signing_key is not None:
+            self.enc.signing.timestamp = max(self.enc.signing.timestamp, timestamp_now(time.time()))
+
+    def _sign_parser(self, parser: mav.MAVLink) -> None:
+        parser.signing.secret_key = self.signing_key
+        parser.signing.allow_unsigned_callback = (lambda _m, msg_id: msg_id == 109) if self.signing_key else None
+
     def _accept(self, ls: socket.socket) -> None:
         try:
             c, _ = ls.accept()
@@ -141,6 +170,7 @@ class Server:
         c.setblocking(False)
         c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         peer = _Peer(c, _parser())
+        self._sign_parser(peer.parser)
         self.peers.append(peer)
         self.sel.register(c, selectors.EVENT_READ, ("tcp", peer))
         self.stats.clients += 1
@@ -186,6 +216,13 @@ class Server:
             self.vehicle.counters.bad_data += 1
             return
         for m in msgs:
+            if m.get_type() == "BAD_DATA" and "signature" in str(getattr(m, "reason", "")).lower():
+                self.signature_rejected += 1
+                continue
+            if m.get_type() == "SETUP_SIGNING" and m.target_system in (0, self.enc.srcSystem):
+                self._set_signing(bytes(m.secret_key))
+                self.enc.signing.timestamp = max(self.enc.signing.timestamp, m.initial_timestamp)
+                continue
             for reply in self.vehicle.handle(m, self.world.t):
                 self._send(reply)
 
@@ -243,7 +280,8 @@ class Server:
                 "mavlink": {"received": sum(self.vehicle.counters.received.values()),
                             "bad_data": self.vehicle.counters.bad_data,
                             "other_system": self.vehicle.counters.other_system,
-                            "unknown": self.vehicle.counters.unknown, "late_steps": self.stats.late_steps}}
+                            "unknown": self.vehicle.counters.unknown, "late_steps": self.stats.late_steps,
+                            "signed": self.signing_key is not None, "signature_rejected": self.signature_rejected}}
 
     def _emit_truth(self) -> None:
         rec = self.truth()
@@ -261,6 +299,8 @@ class Server:
         self.world.command(v, w)
         self.world.step()
         self.stats.steps += 1
+        if self.signing_key is not None and self.stats.steps % 50 == 0:
+            self._bump_signing_clock()
         for m in self.vehicle.periodic(self.world.t):
             self._send(m)
         var = max(self.scn.sensor.noise_m, 0.01) ** 2

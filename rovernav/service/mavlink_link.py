@@ -10,6 +10,7 @@ monotonic arrival time (for staleness watchdogs).
 from __future__ import annotations
 
 import math
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -108,10 +109,17 @@ class MavlinkLink:
     def _open(self):
         # one connection attempt, no pymavlink-internal reconnects (they block the thread with
         # sleeps and can leave a closed port behind): this loop reconnects with backoff instead
+        # MAVLink 2 from the first byte: pymavlink otherwise starts with MAVLink 1 and, on the
+        # first MAVLink 2 frame, replaces its parser, silently dropping the signing set up below
+        # (pymavlink does set this variable itself at that moment, process-wide)
+        os.environ["MAVLINK20"] = "1"
         conn = mavutil.mavlink_connection(self.url, source_system=self.src[0], source_component=self.src[1],
                                           autoreconnect=False, retries=0, dialect="ardupilotmega")
         conn.mav.robust_parsing = True
         if self.signing_key is not None:
+            if conn.WIRE_PROTOCOL_VERSION != "2.0":
+                conn.close()
+                raise ValueError("MAVLink 2 is needed for signing")
             from rovernav.signing import timestamp_now
             conn.setup_signing(self.signing_key, sign_outgoing=True, link_id=1,
                                allow_unsigned_callback=lambda _mav, msg_id: msg_id in UNSIGNED_OK,
@@ -136,6 +144,7 @@ class MavlinkLink:
                     continue
             now = self.clock()
             if now >= next_hb:
+                self._bump_signing_clock()
                 self._send(lambda m: m.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                       mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                       mavutil.mavlink.MAV_STATE_ACTIVE), needs_target=False)
@@ -152,6 +161,17 @@ class MavlinkLink:
                 # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
                 self._close()
+
+    def _bump_signing_clock(self) -> None:
+        """Keep the signing timestamp at wall-clock time (pymavlink only adds one per message
+        sent; a peer that restarts would reject a clock that fell behind as a replay)."""
+        if self.signing_key is None:
+            return
+        from rovernav.signing import timestamp_now
+        with self._lock:
+            if self._conn is not None:
+                sg = self._conn.mav.signing
+                sg.timestamp = max(sg.timestamp, timestamp_now(time.time()))
 
     def _close(self) -> None:
         with self._lock:
