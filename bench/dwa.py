@@ -61,7 +61,10 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     ok = ((d - lim.radius - 0.5 * grid.resolution) > 0).all(axis=1)
     sigma = np.sqrt(np.linalg.eigvalsh(obs.pos_cov)[:, -1])
     pred = obs.pos[None] + times[:, None, None] * obs.vel[None]
-    gap = np.linalg.norm(traj[:, :, None, :2] - pred[None], axis=-1) - obs.radius - lim.radius - cfg.sigma_k * sigma
+    R = obs.radius + lim.radius + cfg.sigma_k * sigma
+    d0 = np.hypot(obs.pos[:, 0] - state.x, obs.pos[:, 1] - state.y)
+    R = np.where(d0 < R, np.maximum(d0 - 1e-3, 0.0), R)      # inside already: get no closer
+    gap = np.linalg.norm(traj[:, :, None, :2] - pred[None], axis=-1) - R
     return ok & (gap.min(axis=(1, 2)) > 0), gap.min(axis=(1, 2))
 
 

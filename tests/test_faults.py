@@ -2,6 +2,7 @@
 loopback UDP through sitl.faultproxy), judged by the SITL's ground truth."""
 
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -165,3 +166,168 @@ def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
     during = [r for r in rows if 18.0 + 2.0 + 1.0 <= r["t"] < 21.0]
     assert all(abs(r["v"]) <= 0.3 + 0.05 for r in during)
     assert rows[-1]["collisions_moving"] == 0
+
+
+def _start_sitl(tmp_path, mport, zport, log="truth.jsonl", speedup=2.0, scenario="head_on"):
+    return subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / f"{scenario}.toml"), "--mavlink",
+                             f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", str(speedup),
+                             "--log", str(tmp_path / log), "--truth-hz", "10"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def _stop_all(procs):
+    for pr in reversed(procs):
+        if pr.poll() is None:
+            pr.terminate()
+            try:
+                pr.wait(10)
+            except subprocess.TimeoutExpired:
+                pr.kill()
+                pr.wait(5)
+
+
+class StatusWatch:
+    """A Zenoh peer of the test that records the service's status messages."""
+
+    def __init__(self, zport: int) -> None:
+        import zenoh
+
+        from rovernav.service.config import ZenohConfig
+        from rovernav.service.zenoh_link import make_config
+        self.items, self.lock = [], threading.Lock()
+        self.session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
+        self.sub = self.session.declare_subscriber(
+            "rovernav/rover1/status", lambda s: self._add(json.loads(s.payload.to_string())))
+
+    def _add(self, st) -> None:
+        with self.lock:
+            self.items.append(st)
+
+    def last(self) -> dict:
+        with self.lock:
+            return self.items[-1] if self.items else {}
+
+    def wait(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond(self.last()):
+                return True
+            time.sleep(0.1)
+        return False
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def _truth(tmp_path, log="truth.jsonl"):
+    p = tmp_path / log
+    return [json.loads(x) for x in p.read_text().splitlines()] if p.exists() else []
+
+
+def test_service_killed_and_restarted_drives_on_to_the_goal(tmp_path):
+    """SIGKILL the service while it drives: the autopilot's own GUID_TIMEOUT stops the rover
+    (nothing else can); started again by hand as systemd would, the service finds the goal in
+    its state file, resumes it without an operator and arrives, without collision."""
+    mport, zport = free_port(), free_port()
+    cfg = write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{mport}", zport,
+                               state={"file": str(tmp_path / "state.json")})
+    procs, watch = [], None
+    try:
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg), "--goal", "26,23"],
+                               stdout=open(tmp_path / "svc1.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(svc)
+        _wait_port(zport, 30, svc)
+        procs.append(_start_sitl(tmp_path, mport, zport))
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not any(r["v"] > 0.5 for r in _truth(tmp_path)):
+            time.sleep(0.2)
+        assert any(r["v"] > 0.5 for r in _truth(tmp_path)), "the rover never drove"
+        assert json.loads((tmp_path / "state.json").read_text())["goal"] == [26.0, 23.0]
+        svc.kill()
+        svc.wait(5)
+        t_kill = _truth(tmp_path)[-1]["t"]
+        time.sleep(3.0)                       # > GUID_TIMEOUT (3 s of simulated time at 2x)
+        rows = _truth(tmp_path)
+        after = [r for r in rows if r["t"] > t_kill + 3.0 + 1.0]      # timeout, then braking
+        assert after and all(abs(r["v"]) < 0.02 for r in after), [(r["t"], r["v"]) for r in rows[-20:]]
+        assert not rows[-1]["goal_reached"]
+        svc2 = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg)],
+                                stdout=open(tmp_path / "svc2.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(svc2)
+        _wait_port(zport, 30, svc2)
+        watch = StatusWatch(zport)
+        assert watch.wait(lambda st: st.get("state") == "arrived", 90), watch.last()
+        assert watch.last()["counters"].get("goal_resumed") == 1
+        assert any("resumed from" in st.get("reason", "") for st in watch.items) or \
+            watch.items[0].get("counters", {}).get("goal_resumed") == 1
+        assert json.loads((tmp_path / "state.json").read_text())["goal"] is None     # done: nothing to resume
+    finally:
+        if watch is not None:
+            watch.close()
+        _stop_all(procs)
+    last = _truth(tmp_path)[-1]
+    assert last["goal_reached"] and last["collisions_moving"] == 0 and last["collisions_static"] == 0
+
+
+def test_systemd_watchdog_pings_stop_only_when_the_service_stalls(tmp_path):
+    """With a real NOTIFY_SOCKET: WATCHDOG=1 pings flow while the service runs; a stalled
+    process (SIGSTOP for 3 s, longer than WatchdogSec=2) sends none, so systemd would restart
+    it; after SIGCONT they resume. A vehicle that goes away is not a stall: the service keeps
+    pinging (a restart cannot bring the vehicle back) and holds, saying why."""
+    import signal
+    import socket
+    mport, zport = free_port(), free_port()
+    cfg = write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{mport}", zport)
+    sock_path = tmp_path / "notify.sock"
+    ns = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    ns.bind(str(sock_path))
+    ns.settimeout(0.1)
+    notes, stop = [], threading.Event()
+
+    def reader():
+        while not stop.is_set():
+            try:
+                notes.append((time.monotonic(), ns.recv(4096).decode()))
+            except (socket.timeout, OSError):
+                pass
+
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    procs = []
+    pings = lambda a, b: [t for t, n in notes if n == "WATCHDOG=1" and a <= t < b]  # noqa: E731
+    try:
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg), "--goal", "26,23"],
+                               stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT,
+                               env=dict(os.environ, NOTIFY_SOCKET=str(sock_path)))
+        procs.append(svc)
+        _wait_port(zport, 30, svc)
+        sitl = _start_sitl(tmp_path, mport, zport)
+        procs.append(sitl)
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not any(n == "READY=1" for _, n in notes):
+            time.sleep(0.1)
+        time.sleep(2.0)
+        t0 = time.monotonic()
+        assert len(pings(t0 - 2.0, t0)) >= 10, notes[-5:]
+        svc.send_signal(signal.SIGSTOP)
+        t_stop = time.monotonic()
+        time.sleep(3.0)
+        t_cont = time.monotonic()
+        svc.send_signal(signal.SIGCONT)
+        time.sleep(2.0)
+        # a ping sent just before the stop may arrive a few ms into it
+        assert pings(t_stop + 0.05, t_cont) == [], "pings while the process was stopped"
+        assert len(pings(t_cont, t_cont + 2.0)) >= 5, "no pings after SIGCONT"
+        sitl.kill()
+        sitl.wait(5)
+        t_gone = time.monotonic()
+        time.sleep(4.0)
+        assert len(pings(t_gone + 1.0, t_gone + 4.0)) >= 10, "the service stopped pinging without a vehicle"
+        assert svc.poll() is None
+    finally:
+        stop.set()
+        _stop_all(procs)
+        th.join(2)
+        ns.close()
+    assert any(n.startswith("STATUS=holding") for _, n in notes if _ > t_gone), [n for _, n in notes][-5:]

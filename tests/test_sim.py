@@ -198,3 +198,16 @@ def test_an_obstacle_parked_on_the_path_is_driven_around():
     assert any(why.startswith("path blocked by parked obstacle") for _, _, why in r.recoveries), r.recoveries
     assert not any(st in ("rotate", "backup") for _, st, _ in r.recoveries), r.recoveries
     assert r.time_s < 60.0, r.summary()
+
+
+@pytest.mark.parametrize("yaw", [0.9, 2.0, 3.5])
+def test_rover_next_to_a_parked_obstacle_gets_away(yaw):
+    """The rover starts 0.23 m from an obstacle that stands still (as after a restart next to
+    one): its estimate's jitter soon puts the rover inside the inflated disc, where every
+    trajectory would 'collide'. The rule inside is 'get no closer', and a parked track counts as
+    static clearance, so the rover backs off or turns away and arrives, without contact."""
+    scn = _scn(rover={"start": [18.07, 11.02, yaw]},
+               obstacles=[{"id": "parked", "radius_m": 0.35, "waypoints": [[17.62, 11.78], [17.62, 11.781]],
+                           "speed": 0.001}], duration_s=60.0)
+    r = run(scn, SimConfig(record=False))
+    assert r.success and r.collisions == 0, r.summary()

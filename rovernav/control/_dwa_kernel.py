@@ -48,6 +48,13 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             travel[k] = math.hypot(ovel[k, 0], ovel[k, 1]) * horizon
         else:
             R[k] = orad[k] + robot_r
+        # already inside the inflated disc (its estimate jittered toward the rover, or it came
+        # closer while the rover stood): every trajectory would "collide" and the rover would be
+        # stuck for good. Then the rule is "get no closer than now", which lets it back off or
+        # turn away, and still forbids closing in
+        d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
+        if d0 < R[k]:
+            R[k] = max(d0 - 1e-3, 0.0)
     # per-sample compacted copies of the obstacles that can matter (reused buffers)
     bx = np.empty(K)
     by = np.empty(K)
@@ -156,16 +163,20 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         stat_s = dmin_static
         for j in range(n):
             gap = math.sqrt(dmin2[j]) - bR[j]
-            if mode == MODE_FULL:
+            if mode == MODE_FULL and (bvx[j] != 0.0 or bvy[j] != 0.0):
                 if gap < dyn_s:
                     dyn_s = gap
             elif gap < stat_s:
-                stat_s = gap        # classic / paper: current obstacle discs count as clearance
+                # classic / paper: current obstacle discs count as clearance; full: so do tracks
+                # with exactly zero velocity (parked ones, see LocalController), which are static
+                stat_s = gap
         if mode == MODE_FULL and extend_s > 0.0:
             # beyond the horizon the rover is assumed stopped at the end point (it can always
             # brake on its arc) while each obstacle keeps its velocity for extend_s more
             # seconds: ending up standing in an obstacle's way scores as badly as meeting it
             for k in range(K):
+                if ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0:
+                    continue          # parked: counted as static clearance above
                 ax = opos[k, 0] + ovel[k, 0] * horizon
                 ay = opos[k, 1] + ovel[k, 1] * horizon
                 dx = ovel[k, 0] * extend_s

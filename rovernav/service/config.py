@@ -105,6 +105,14 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class StateConfig:
+    # the active goal is kept here, so that a service restarted after a crash (systemd
+    # Restart=on-failure) drives on to it without an operator; "" keeps nothing
+    file: str = _f("")
+    resume_max_age_s: float = _f(600.0, min=0.0, max=86400.0)     # an older goal is not resumed
+
+
+@dataclass(frozen=True)
 class ServiceConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
@@ -113,6 +121,7 @@ class ServiceConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     dwa: DwaSection = field(default_factory=DwaSection)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    state: StateConfig = field(default_factory=StateConfig)
     source: str = ""
 
     def as_dict(self) -> dict:
@@ -192,6 +201,13 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
             load_key(cfg.vehicle.signing_key_file, cfg.vehicle.signing_key_format)
         except SigningKeyError as e:
             raise ConfigError("vehicle.signing_key_file", str(e), path) from None
+    if cfg.state.file:
+        p = Path(cfg.state.file)
+        if not p.is_absolute() and base is not None:
+            p = (base / p).resolve()
+        if not p.parent.is_dir():
+            raise ConfigError("state.file", f"directory does not exist: {p.parent}", path)
+        object.__setattr__(cfg.state, "file", str(p))
     if cfg.zenoh.config_file:
         _resolve_file(cfg.zenoh, "config_file", "zenoh.config_file", base, path, "no such file")
     for i, ep in enumerate(cfg.zenoh.connect + cfg.zenoh.listen):

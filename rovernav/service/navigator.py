@@ -68,6 +68,9 @@ class Navigator:
         self._relocation: list[Pose] = []       # consistent poses far from the accepted one
         self._last_goal_local: float | None = None
         self._last_mode_request = -1e9
+        self.warn_state = ""
+        self._last_pose_rx = 0.0          # local time a pose reached the adapter (any thread)
+        self._last_control_done = 0.0     # local time the loop last finished handling a pose
         self._planning: asyncio.Task | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
@@ -113,6 +116,7 @@ class Navigator:
 
     # -- thread -> loop ---------------------------------------------------------------------
     def _post_pose(self, pose: Pose) -> None:
+        self._last_pose_rx = pose.t_local
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._on_pose, pose)
 
@@ -224,6 +228,7 @@ class Navigator:
         self.goal = (x, y)
         self.path = None
         self.counters["goals"] += 1
+        self._save_goal()
         self._start_plan("new goal")
 
     def _on_detections(self, payload: bytes, t_local: float) -> None:
@@ -270,6 +275,46 @@ class Navigator:
                 and self.nav.blocked_ahead(self.ctl.follower):
             self._start_plan("path blocked by a newly seen obstacle")
 
+    # -- persisted goal ---------------------------------------------------------------------
+    def _save_goal(self) -> None:
+        """Write the active goal (or none) atomically to ``state.file``."""
+        path = self.cfg.state.file
+        if not path:
+            return
+        import os
+        tmp = f"{path}.tmp"
+        try:
+            with open(tmp, "w", encoding="utf-8") as f:
+                json.dump({"goal": list(self.goal) if self.goal else None, "wall_time": time.time()}, f)
+            os.replace(tmp, path)
+        except OSError as e:
+            self.counters["state_write_errors"] += 1
+            self.warn_state = f"cannot write state.file: {e}"
+
+    def resumable_goal(self) -> tuple[float, float] | None:
+        """The goal a previous run was driving to, if it is recent enough (state.resume_max_age_s)."""
+        path = self.cfg.state.file
+        if not path:
+            return None
+        try:
+            with open(path, encoding="utf-8") as f:
+                st = json.load(f)
+            g, t = st.get("goal"), float(st["wall_time"])
+            if g is None or not (0.0 <= time.time() - t <= self.cfg.state.resume_max_age_s):
+                return None
+            x, y = float(g[0]), float(g[1])
+            return (x, y) if math.isfinite(x) and math.isfinite(y) else None
+        except (OSError, ValueError, KeyError, TypeError, IndexError):
+            return None
+
+    def _resume_goal(self) -> None:
+        g = self.resumable_goal()
+        if g is not None and self.goal is None:
+            self.counters["goal_resumed"] += 1
+            self._on_goal(json.dumps({"x": g[0], "y": g[1]}).encode())
+            if self.goal == g:
+                self._go(self.state, f"{self.reason}; resumed from {self.cfg.state.file}")
+
     # -- planning ---------------------------------------------------------------------------
     def _start_plan(self, why: str, keep_out=None) -> None:
         if self.pose is None:
@@ -288,6 +333,7 @@ class Navigator:
             path = await loop.run_in_executor(None, self.nav.plan, start, goal, keep_out)
         except PlanningError as e:
             self.goal = None
+            self._save_goal()
             self._go("idle", f"goal refused: {e}")
             self.rejected["goal_unreachable"] += 1
             return
@@ -347,6 +393,20 @@ class Navigator:
             self._send(0.0, 0.0)
 
     def _on_pose(self, pose: Pose) -> None:
+        """Every pose, in the loop. An exception in the control path stops the rover, is counted
+        and leaves ``_last_control_done`` behind, so the systemd watchdog pings stop."""
+        try:
+            self._handle_pose(pose)
+        except Exception as e:          # noqa: BLE001 - the vehicle must stop whatever broke
+            self.counters["control_errors"] += 1
+            try:
+                self._stop_rover("fault", f"internal error in the control path: {e!r}")
+            finally:
+                self.link.send_velocity(0.0, 0.0)
+            return
+        self._last_control_done = self.clock()
+
+    def _handle_pose(self, pose: Pose) -> None:
         t0 = self.clock()
         prev = self.pose
         if prev is not None and prev.t_vehicle - 1.0 <= pose.t_vehicle <= prev.t_vehicle:
@@ -430,9 +490,11 @@ class Navigator:
         elif cmd.state == "arrived":
             self._stop_rover("arrived", "within goal tolerance")
             self.goal = None
+            self._save_goal()
         elif cmd.state == "failed":
             self._stop_rover("fault", cmd.reason)
             self.goal = None
+            self._save_goal()
         else:
             if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m:
                 self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
@@ -451,6 +513,17 @@ class Navigator:
             del self.loop_ms[:1000]
             del self.latency_ms[:1000]
 
+    def healthy(self, now: float) -> bool:
+        """What the systemd watchdog pings stand for: this loop runs (else no ping at all), the
+        MAVLink reader thread is alive, and poses that reach the adapter are handled within a
+        second (a control path that hangs or falls behind stops the pings). A silent vehicle is
+        not a fault of the service: it keeps pinging and says why it holds, since a restart
+        cannot bring the vehicle back."""
+        th = getattr(self.link, "_thread", None)
+        if th is not None and not th.is_alive():
+            return False
+        return not (self._last_pose_rx - self._last_control_done > 1.0 and now - self._last_pose_rx < 5.0)
+
     async def _watchdog(self) -> None:
         """Stale pose or lost link: stop and hold (wall clock), resume only on fresh data."""
         period = 0.1
@@ -466,8 +539,7 @@ class Navigator:
                                                 f"{self.cfg.vehicle.heartbeat_timeout_s} s")
                 elif self.pose is None or now - self.pose.t_local > self.cfg.vehicle.pose_timeout_s:
                     self._stop_rover("holding", f"pose older than {self.cfg.vehicle.pose_timeout_s} s")
-            if self.notify and (self.state != "fault") and self.pose is not None \
-                    and now - self.pose.t_local <= max(1.0, self.cfg.vehicle.pose_timeout_s * 2):
+            if self.notify and self.healthy(now):
                 self.notify.watchdog()
             if now - self._last_status >= 1.0:
                 self._last_status = now
@@ -480,6 +552,7 @@ class Navigator:
         self.zenoh = ZenohLink(self.cfg.zenoh, self.cfg.vehicle.name, on_detections=self._post_detections,
                                on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict)
         self.link.start()
+        self._loop.call_soon(self._resume_goal)     # after a goal given on the command line
         wd = asyncio.ensure_future(self._watchdog())
         ready_sent = False
         try:
