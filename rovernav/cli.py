@@ -214,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--goal", type=_xy, default=None, metavar="X,Y", help="an initial goal in the map frame")
     r.set_defaults(func=cmd_run)
 
+    f = sub.add_parser("faults", help="the paper's scenarios under injected link and feed faults", add_help=False)
+    f.add_argument("rest", nargs=argparse.REMAINDER)
+    f.set_defaults(func=lambda a: __import__("rovernav.faults", fromlist=["main"]).main(a.rest))
+
     d = sub.add_parser("demo", help="the SITL stub and the service end to end on a scenario", add_help=False)
     d.add_argument("rest", nargs=argparse.REMAINDER)
     d.set_defaults(func=lambda a: __import__("rovernav.demo", fromlist=["main"]).main(a.rest))

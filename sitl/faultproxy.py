@@ -11,6 +11,13 @@ the same faults: each datagram is dropped with probability ``loss``, otherwise d
 ``delay +- jitter`` (uniform), duplicated with probability ``dup``, and held back behind the
 next one with probability ``reorder``; during an outage window (seconds since the proxy
 started) everything is dropped. Counters are printed at exit.
+
+``--tcp``: the same between a TCP client and a TCP server (e.g. the service with
+``tcp:127.0.0.1:P`` and the SITL with ``tcp:127.0.0.1:Q``), one upstream connection per client.
+TCP loses nothing and keeps order, so the faults are what a lossy link does to a TCP stream:
+each chunk is delayed by ``delay +- jitter`` (never overtaking the one before), a "lost" one
+waits a retransmission timeout (``--rto-ms``, 200) more, an outage holds the stream until it
+ends, and ``--reset AT`` (seconds, repeatable) cuts every connection (the client must reconnect).
 """
 
 from __future__ import annotations
@@ -127,6 +134,151 @@ class FaultProxy:
         self.up.close()
 
 
+class TcpFaultProxy:
+    """TCP variant: see the module docstring."""
+
+    def __init__(self, listen: tuple[str, int], upstream: tuple[str, int], faults: Faults, seed: int = 0,
+                 rto_s: float = 0.2, resets: list | None = None, clock=time.monotonic) -> None:
+        if faults.dup or faults.reorder:
+            raise ValueError("--dup and --reorder do not apply to TCP (a TCP stream has neither)")
+        self.f = faults
+        self.rng = random.Random(seed)
+        self.clock = clock
+        self.t0 = clock()
+        self.rto = rto_s
+        self.resets = sorted(resets or [])
+        self.ls = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.ls.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.ls.bind(listen)
+        self.ls.listen(4)
+        self.ls.setblocking(False)
+        self.upstream = upstream
+        self.sel = selectors.DefaultSelector()
+        self.sel.register(self.ls, selectors.EVENT_READ, None)
+        self.peer: dict[socket.socket, socket.socket] = {}
+        self.queue: list = []                 # (due, seq, dst socket, data)
+        self.last_due: dict[socket.socket, float] = {}
+        self.outbuf: dict[socket.socket, bytearray] = {}
+        self.seq = 0
+        self.stats = {"in": 0, "rto_delayed": 0, "outage_held": 0, "resets": 0, "connections": 0, "sent": 0}
+        self.stop = False
+
+    @property
+    def port(self) -> int:
+        return self.ls.getsockname()[1]
+
+    def _outage_end(self, t: float) -> float | None:
+        for s, d in self.f.outages:
+            if s <= t < s + d:
+                return self.t0 + s + d
+        return None
+
+    def _accept(self) -> None:
+        try:
+            c, _ = self.ls.accept()
+        except OSError:
+            return
+        try:
+            u = socket.create_connection(self.upstream, timeout=2.0)
+        except OSError:
+            c.close()
+            return
+        for s in (c, u):
+            s.setblocking(False)
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.sel.register(s, selectors.EVENT_READ, "data")
+            self.outbuf[s] = bytearray()
+        self.peer[c], self.peer[u] = u, c
+        self.stats["connections"] += 1
+
+    def _close_pair(self, s: socket.socket) -> None:
+        for x in (s, self.peer.get(s)):
+            if x is None or x not in self.peer:
+                continue
+            try:
+                self.sel.unregister(x)
+            except (KeyError, ValueError):
+                pass
+            try:
+                x.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
+            except OSError:
+                pass
+            x.close()
+            self.peer.pop(x, None)
+            self.outbuf.pop(x, None)
+            self.last_due.pop(x, None)
+        self.queue = [q for q in self.queue if q[2] in self.peer]
+        heapq.heapify(self.queue)
+
+    def _schedule(self, dst: socket.socket, data: bytes) -> None:
+        now = self.clock()
+        self.stats["in"] += 1
+        due = now + self.f.delay_s + self.rng.uniform(-self.f.jitter_s, self.f.jitter_s)
+        if self.rng.random() < self.f.loss:
+            due += self.rto
+            self.stats["rto_delayed"] += 1
+        end = self._outage_end(now - self.t0)
+        if end is not None:
+            due = max(due, end)
+            self.stats["outage_held"] += 1
+        due = max(due, self.last_due.get(dst, 0.0))       # a stream keeps its order
+        self.last_due[dst] = due
+        self.seq += 1
+        heapq.heappush(self.queue, (due, self.seq, dst, data))
+
+    def _flush(self, s: socket.socket) -> None:
+        buf = self.outbuf.get(s)
+        if not buf:
+            return
+        try:
+            n = s.send(buf)
+            del buf[:n]
+            self.stats["sent"] += n
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._close_pair(s)
+
+    def run(self, duration_s: float | None = None) -> None:
+        end = None if duration_s is None else self.t0 + duration_s
+        while not self.stop and (end is None or self.clock() < end):
+            now = self.clock()
+            while self.resets and now - self.t0 >= self.resets[0]:
+                self.resets.pop(0)
+                for s in list(self.peer):
+                    self._close_pair(s)
+                self.stats["resets"] += 1
+            while self.queue and self.queue[0][0] <= now:
+                _, _, dst, data = heapq.heappop(self.queue)
+                if dst in self.outbuf:
+                    self.outbuf[dst] += data
+            for s in list(self.outbuf):
+                self._flush(s)
+            timeout = 0.02 if not self.queue else max(0.0, min(0.02, self.queue[0][0] - now))
+            for key, _ in self.sel.select(timeout):
+                if key.data is None:
+                    self._accept()
+                    continue
+                s = key.fileobj
+                try:
+                    data = s.recv(65536)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    data = b""
+                if not data:
+                    self._close_pair(s)
+                    continue
+                if s in self.peer:
+                    self._schedule(self.peer[s], data)
+
+    def close(self) -> None:
+        for s in list(self.peer):
+            self._close_pair(s)
+        self.sel.close()
+        self.ls.close()
+
+
 def _hostport(s: str) -> tuple[str, int]:
     host, port = s.rsplit(":", 1)
     if host not in ("127.0.0.1", "::1", "localhost"):
@@ -151,10 +303,19 @@ def main(argv=None) -> int:
     ap.add_argument("--outage", type=_outage, action="append", default=[], metavar="START:DURATION")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=None)
+    ap.add_argument("--tcp", action="store_true", help="proxy a TCP stream instead of UDP datagrams")
+    ap.add_argument("--rto-ms", type=float, default=200.0, help="TCP: extra delay of a 'lost' chunk")
+    ap.add_argument("--reset", type=float, action="append", default=[], metavar="AT",
+                    help="TCP: cut every connection at this time (s since start); repeatable")
     a = ap.parse_args(argv)
     try:
         faults = Faults(a.loss, a.delay_ms / 1e3, a.jitter_ms / 1e3, a.dup, a.reorder, a.outage)
-        px = FaultProxy(a.listen, a.upstream, faults, a.seed)
+        if a.tcp:
+            px = TcpFaultProxy(a.listen, a.upstream, faults, a.seed, a.rto_ms / 1e3, a.reset)
+        elif a.reset:
+            raise ValueError("--reset needs --tcp")
+        else:
+            px = FaultProxy(a.listen, a.upstream, faults, a.seed)
     except (ValueError, OSError) as e:
         print(f"faultproxy: {e}", file=sys.stderr)
         return 2
@@ -164,7 +325,7 @@ def main(argv=None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
-    print(f"faultproxy: udp 127.0.0.1:{px.port} -> {a.upstream[0]}:{a.upstream[1]}", flush=True)
+    print(f"faultproxy: {'tcp' if a.tcp else 'udp'} 127.0.0.1:{px.port} -> {a.upstream[0]}:{a.upstream[1]}", flush=True)
     try:
         px.run(a.duration)
     finally:

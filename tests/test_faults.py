@@ -12,72 +12,10 @@ from pathlib import Path
 import pytest
 
 from rovernav.demo import _wait_port, free_port, write_service_config
+from rovernav.faults import PROFILES, run_faulted
 
 ROOT = Path(__file__).resolve().parents[1]
 SCN = ROOT / "configs" / "scenarios"
-
-
-def free_udp() -> int:
-    import socket
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def run_with_proxy(tmp_path, proxy_args, scenario="head_on", speedup=2.0, timeout=90):
-    import zenoh
-
-    from rovernav.service.config import ZenohConfig
-    from rovernav.service.zenoh_link import make_config
-    q, p, z = free_udp(), free_udp(), free_port()
-    write_service_config(tmp_path / "svc.toml", f"udpout:127.0.0.1:{p}", z)
-    procs = []
-    statuses, cmds, lock = [], [], threading.Lock()
-    try:
-        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml"),
-                                "--goal", "26,23"], stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
-        procs.append(svc)
-        _wait_port(z, 30, svc)
-        # detections go over Zenoh directly; only MAVLink goes through the proxy
-        sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / f"{scenario}.toml"),
-                                 "--mavlink", f"udpin:127.0.0.1:{q}", "--zenoh", f"tcp/127.0.0.1:{z}",
-                                 "--speedup", str(speedup), "--log", str(tmp_path / "truth.jsonl"), "--truth-hz", "10"],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-        procs.append(sitl)
-        sitl.stdout.readline()
-        proxy = subprocess.Popen([sys.executable, "-m", "sitl.faultproxy", "--listen", f"127.0.0.1:{p}",
-                                  "--upstream", f"127.0.0.1:{q}", *proxy_args],
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        procs.append(proxy)
-        proxy.stdout.readline()
-        session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z}"])))
-
-        def on(sample):
-            topic = str(sample.key_expr).rsplit("/", 1)[1]
-            with lock:
-                (statuses if topic == "status" else cmds).append((time.monotonic(), json.loads(sample.payload.to_string())))
-
-        subs = [session.declare_subscriber("rovernav/rover1/status", on),
-                session.declare_subscriber("rovernav/rover1/cmd", on)]
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            time.sleep(0.2)
-            with lock:
-                if statuses and statuses[-1][1]["state"] in ("arrived", "fault"):
-                    break
-        for s in subs:
-            s.undeclare()
-        session.close()
-    finally:
-        for pr in reversed(procs):
-            if pr.poll() is None:
-                pr.terminate()
-                try:
-                    pr.wait(10)
-                except subprocess.TimeoutExpired:
-                    pr.kill()
-    rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
-    return rows, statuses, cmds, proxy.stdout.read()
 
 
 def timeline(statuses) -> list:
@@ -92,35 +30,43 @@ def timeline(statuses) -> list:
 
 
 def test_lossy_delayed_link_still_reaches_the_goal(tmp_path):
-    """20 % loss and 100 +- 50 ms delay each way on the MAVLink link, in real time: goal reached,
-    no collision (ground truth)."""
-    rows, statuses, cmds, pstats = run_with_proxy(tmp_path, ["--loss", "0.2", "--delay-ms", "100",
-                                                             "--jitter-ms", "50", "--seed", "3"],
-                                                  speedup=1.0, timeout=120)
-    assert statuses and statuses[-1][1]["state"] == "arrived", (timeline(statuses), rows[-1], pstats)
-    last = rows[-1]
-    assert last["goal_reached"] and last["collisions_moving"] == 0 and last["collisions_static"] == 0
-    assert "dropped" in pstats and int(pstats.split("dropped ")[1].split(",")[0]) > 50   # faults happened
+    """20 % loss and 100 +- 50 ms delay each way on the MAVLink link (UDP), in real time: goal
+    reached, no collision (ground truth)."""
+    r = run_faulted(tmp_path, "head_on", PROFILES["lossy"])
+    assert r.final_state == "arrived", (timeline(r.statuses), r.truth[-1], r.proxy)
+    assert r.success, r.row()
+    assert int(r.proxy.split("dropped ")[1].split(",")[0]) > 50          # faults happened
 
 
 def test_outage_stops_the_rover_then_it_resumes(tmp_path):
     """A 2 s MAVLink outage while driving: the service sees the stale pose within its 0.5 s
     threshold and holds; nothing but zero is commanded while the pose is stale; after the link
     returns it drives on to the goal."""
-    rows, statuses, cmds, pstats = run_with_proxy(tmp_path, ["--outage", "12:2", "--seed", "1"])
-    states = [(t, s["state"], s["reason"]) for t, s in statuses]
+    r = run_faulted(tmp_path, "head_on", PROFILES["outage"])
+    states = [(t, s["state"], s["reason"]) for t, s in r.statuses]
     hold = [t for t, st, why in states if st == "holding"]
     assert hold, states[-10:]
     assert any("pose older than" in why or "link lost" in why for _, st, why in states if st == "holding")
     t_hold = hold[0]
     resumed = [t for t, st, _ in states if st == "driving" and t > t_hold]
-    assert resumed and statuses[-1][1]["state"] == "arrived"
+    assert resumed and r.final_state == "arrived", timeline(r.statuses)
     # between entering holding and resuming, every published command is a stop
-    during = [c for t, c in cmds if t_hold < t < resumed[0]]
+    during = [c for t, c in r.cmds if t_hold < t < resumed[0]]
     assert all(c["v"] == 0.0 and c["w"] == 0.0 for c in during)
-    last = rows[-1]
-    assert last["goal_reached"] and last["collisions_moving"] == 0
-    assert "outage_dropped" in pstats and int(pstats.split("outage_dropped ")[1].split(",")[0]) > 10
+    assert r.success, r.row()
+    assert int(r.proxy.split("outage_dropped ")[1].split(",")[0]) > 10
+
+
+def test_tcp_link_with_latency_and_a_cut_connection(tmp_path):
+    """The MAVLink link over TCP through the proxy: 100 +- 50 ms delay, a fifth of the chunks one
+    retransmission timeout late, and the connection cut 20 s in (real time). The service reconnects (the
+    cut is seen as a lost link: it holds and sends nothing meanwhile) and arrives."""
+    r = run_faulted(tmp_path, "head_on", PROFILES["tcp"])
+    assert r.final_state == "arrived", (timeline(r.statuses), r.truth[-1], r.proxy)
+    assert r.success, r.row()
+    st = dict(kv.rsplit(" ", 1) for kv in r.proxy.split(": ", 1)[1].strip().split(", "))
+    assert int(st["resets"]) == 1 and int(st["connections"]) >= 2 and int(st["rto_delayed"]) > 20, st
+    assert r.holds >= 1, timeline(r.statuses)
 
 
 def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
