@@ -58,7 +58,10 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     row = np.floor((traj[..., 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
     inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
     d = np.where(inside, grid.distance_field[np.clip(row, 0, grid.height - 1), np.clip(col, 0, grid.width - 1)], -1.0)
-    ok = ((d - lim.radius - 0.5 * grid.resolution) > 0).all(axis=1)
+    res = grid.resolution
+    off = np.hypot(traj[..., 0] - grid.origin[0] - (col + 0.5) * res, traj[..., 1] - grid.origin[1] - (row + 0.5) * res)
+    slack = off + res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
+    ok = ((d - lim.radius - slack) > 0).all(axis=1)
     sigma = np.sqrt(np.linalg.eigvalsh(obs.pos_cov)[:, -1])
     pred = obs.pos[None] + times[:, None, None] * obs.vel[None]
     R = obs.radius + lim.radius + cfg.sigma_k * sigma

@@ -106,3 +106,47 @@ def test_compiled_evaluation_equals_numpy_reference(seed):
     assert (ev.admissible == ref).all()
     both = ev.admissible & (gap < cfg.dynamic_cap_m)
     assert np.allclose(ev.dynamic[both], gap[both], atol=1e-6)
+
+
+def exact_clearance(grid, pts):
+    """Exact distance from each point to the nearest occupied cell square, minus the robot radius
+    (brute force over every occupied cell: the referee's geometry)."""
+    rr, cc = np.nonzero(grid.occupied)
+    x0 = grid.origin[0] + cc * grid.resolution
+    y0 = grid.origin[1] + rr * grid.resolution
+    dx = np.maximum(np.maximum(x0[None] - pts[:, :1], pts[:, :1] - (x0[None] + grid.resolution)), 0.0)
+    dy = np.maximum(np.maximum(y0[None] - pts[:, 1:2], pts[:, 1:2] - (y0[None] + grid.resolution)), 0.0)
+    return np.hypot(dx, dy).min(axis=1) - LIM.radius
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000))
+def test_admissible_means_no_contact_anywhere_on_the_arc(seed):
+    """Every trajectory the kernel admits keeps the robot's disc off every obstacle square along
+    the whole continuous arc (sampled 20 times finer than the kernel), whatever the rover's
+    offset inside its cell: the check is a lower bound, not an estimate."""
+    from rovernav.control.dwa import evaluate_samples
+    rng = np.random.default_rng(seed)
+    occ = np.zeros((40, 40), bool)
+    for _ in range(12):
+        r, c = rng.integers(0, 36, 2)
+        occ[r:r + rng.integers(1, 5), c:c + rng.integers(1, 5)] = True
+    grid = OccupancyGrid(occ, 0.25, (0.0, 0.0))
+    free = np.argwhere(grid.distance_field > LIM.radius + 0.5)
+    r, c = free[rng.integers(len(free))]
+    x = (c + rng.uniform()) * 0.25
+    y = (r + rng.uniform()) * 0.25
+    state = RobotState(x, y, rng.uniform(-math.pi, math.pi), rng.uniform(0, 1), 0.0)
+    V = rng.uniform(LIM.v_min, LIM.v_max, 200)
+    W = rng.uniform(-LIM.w_max, LIM.w_max, 200)
+    cfg = DWAConfig(mode="classic")
+    ev = evaluate_samples(state, V, W, (9.0, 9.0), grid, LIM, cfg, None)
+    t = np.linspace(0.0, cfg.horizon_s, int(round(cfg.horizon_s / cfg.step_s)) * 20 + 1)
+    for v, w in zip(V[ev.admissible], W[ev.admissible]):
+        th = state.yaw + w * t
+        if abs(w) < 1e-9:
+            px, py = x + v * t * math.cos(state.yaw), y + v * t * math.sin(state.yaw)
+        else:
+            px = x + v / w * (np.sin(th) - math.sin(state.yaw))
+            py = y - v / w * (np.cos(th) - math.cos(state.yaw))
+        assert exact_clearance(grid, np.column_stack([px, py])).min() > 0.0, (v, w)

@@ -17,6 +17,7 @@ from numba import njit
 MODE_CLASSIC = 0   # moving obstacles as static discs at their current positions
 MODE_PAPER = 1     # as classic for admissibility, plus eq. 18 at t_end
 MODE_FULL = 2      # predicted positions at every step, inflated by radius and uncertainty
+HALF_DIAG = 0.7071067811865476
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
@@ -71,6 +72,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         sa = math.sin(w * step)
         straight = abs(w) < 1e-9
         reach_s = abs(v) * horizon
+        half_step = 0.5 * abs(v) * step
         n = 0
         for k in range(K):
             d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
@@ -107,7 +109,12 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             if row < 0 or row >= H or col < 0 or col >= Wd:
                 ok = False
                 break
-            d = df[row, col] - robot_r - 0.5 * res
+            # a lower bound of the true clearance from the rover's disc to the obstacle cells'
+            # squares: df holds centre-to-centre distances (1-Lipschitz), the rover is |p - c|
+            # from its cell's centre, a square reaches res / sqrt(2) closer than its centre, and
+            # between two steps the rover moves |v| step (half of it to the nearer end)
+            d = df[row, col] - robot_r - math.hypot(x - ox - (col + 0.5) * res, y - oy - (row + 0.5) * res) \
+                - HALF_DIAG * res - half_step
             if d <= 0.0:
                 ok = False
                 break
@@ -156,7 +163,8 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             if row < 0 or row >= H or col < 0 or col >= Wd:
                 dmin_static = min(dmin_static, 0.0)
                 break
-            d = df[row, col] - robot_r - 0.5 * res
+            d = df[row, col] - robot_r - math.hypot(ex - ox - (col + 0.5) * res, ey - oy - (row + 0.5) * res) \
+                - HALF_DIAG * res - half_step
             if d < dmin_static:
                 dmin_static = max(d, 0.0)
         dyn_s = math.inf
