@@ -61,7 +61,9 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     res = grid.resolution
     off = np.hypot(traj[..., 0] - grid.origin[0] - (col + 0.5) * res, traj[..., 1] - grid.origin[1] - (row + 0.5) * res)
     slack = off + res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
-    ok = ((d - lim.radius - slack) > 0).all(axis=1)
+    bound = d - lim.radius - slack
+    floor = np.minimum(0.0, bound[:, :1] - 1e-3)          # already <= 0: no step closer than now
+    ok = (bound > floor).all(axis=1)
     sigma = np.sqrt(np.linalg.eigvalsh(obs.pos_cov)[:, -1])
     pred = obs.pos[None] + times[:, None, None] * obs.vel[None]
     R = obs.radius + lim.radius + cfg.sigma_k * sigma

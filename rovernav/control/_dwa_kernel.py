@@ -73,6 +73,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         straight = abs(w) < 1e-9
         reach_s = abs(v) * horizon
         half_step = 0.5 * abs(v) * step
+        floor = 0.0
         n = 0
         for k in range(K):
             d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
@@ -115,7 +116,12 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             # between two steps the rover moves |v| step (half of it to the nearer end)
             d = df[row, col] - robot_r - math.hypot(x - ox - (col + 0.5) * res, y - oy - (row + 0.5) * res) \
                 - HALF_DIAG * res - half_step
-            if d <= 0.0:
+            if i == 0:
+                # where the bound is already <= 0 (no contact: it is conservative), the rule is
+                # "no step closer than now", so the rover can turn or back away instead of
+                # being stuck for good; elsewhere every step must keep the bound above 0
+                floor = min(0.0, d - 1e-3)
+            if d <= floor:
                 ok = False
                 break
             if d < dmin_static:
