@@ -225,6 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ("demo", "faults"):
+        # their own parsers take every option (argparse's REMAINDER drops leading ones)
+        mod = __import__(f"rovernav.{argv[0]}", fromlist=["main"])
+        try:
+            return mod.main(argv[1:])
+        except KeyboardInterrupt:
+            return 130
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

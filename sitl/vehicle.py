@@ -224,6 +224,14 @@ class ArduRover:
             return []
         return h(msg, t) or []
 
+    def _on_timesync(self, msg, t):
+        """As ArduPilot: a request (tc1 == 0) is answered with our clock (ns since boot of
+        simulated time) in tc1 and the request's ts1 echoed, so the sender can measure the
+        round trip."""
+        if msg.tc1 == 0:
+            return [mav.MAVLink_timesync_message(int(t * 1e9) + 1, msg.ts1)]
+        return []
+
     def _on_heartbeat(self, msg, t):
         if msg.type == mav.MAV_TYPE_GCS or msg.type == mav.MAV_TYPE_ONBOARD_CONTROLLER:
             self.gcs_heartbeat_t = t

@@ -67,6 +67,10 @@ def test_tcp_link_with_latency_and_a_cut_connection(tmp_path):
     st = dict(kv.rsplit(" ", 1) for kv in r.proxy.split(": ", 1)[1].strip().split(", "))
     assert int(st["resets"]) == 1 and int(st["connections"]) >= 2 and int(st["rto_delayed"]) > 20, st
     assert r.holds >= 1, timeline(r.statuses)
+    # TIMESYNC measured the round trip through the proxy (>= 2 x 50 ms) and the controller
+    # planned from the pose predicted that far ahead (without it the rover overshot the goal)
+    rtts = [s["rtt_ms"] for _, s in r.statuses if s.get("rtt_ms") is not None]
+    assert rtts and max(rtts) >= 100.0 and any(s.get("latency_compensation_s", 0) > 0.05 for _, s in r.statuses)
 
 
 def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):

@@ -36,6 +36,8 @@ class VehicleConfig:
     control_rate_hz: float = _f(20.0, min=10.0, max=50.0)
     pose_timeout_s: float = _f(0.5, min=0.05, max=5.0)
     heartbeat_timeout_s: float = _f(3.0, min=0.5, max=30.0)
+    # the controller plans from the pose predicted one link round trip (TIMESYNC) ahead; 0 = off
+    max_latency_compensation_s: float = _f(0.5, min=0.0, max=2.0)
     allow_mode_change: bool = _f(False)
     allow_arm: bool = _f(False)
     # the autopilot's system id; 0: the first autopilot heard (then kept: a second autopilot that

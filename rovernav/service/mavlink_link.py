@@ -83,6 +83,8 @@ class MavlinkLink:
         self._conn = None
         self._thread: threading.Thread | None = None
         self.streams = {**STREAMS, 32: pose_hz, 30: pose_hz}
+        self._ts_sent: dict[int, float] = {}      # TIMESYNC ts1 (ns) -> local send time
+        self.rtt_samples: list[float] = []        # local seconds, the last 15 round trips
         self.heartbeat_timeout = heartbeat_timeout_s
 
     # -- frames -----------------------------------------------------------------------------
@@ -145,6 +147,7 @@ class MavlinkLink:
             now = self.clock()
             if now >= next_hb:
                 self._bump_signing_clock()
+                self._timesync_request(now)
                 self._send(lambda m: m.heartbeat_send(mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                                       mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                       mavutil.mavlink.MAV_STATE_ACTIVE), needs_target=False)
@@ -161,6 +164,19 @@ class MavlinkLink:
                 # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
                 self._close()
+
+    def _timesync_request(self, now: float) -> None:
+        """TIMESYNC (tc1 = 0, ts1 = our clock): the autopilot's answer gives the link's round trip."""
+        ts1 = int(now * 1e9)
+        self._ts_sent = {k: v for k, v in self._ts_sent.items() if now - v < 5.0}
+        self._ts_sent[ts1] = now
+        self._send(lambda m: m.timesync_send(0, ts1))
+
+    @property
+    def rtt_s(self) -> float | None:
+        """Median round trip of the last TIMESYNC exchanges (local seconds), None before any."""
+        xs = sorted(self.rtt_samples)
+        return xs[len(xs) // 2] if xs else None
 
     def _bump_signing_clock(self) -> None:
         """Keep the signing timestamp at wall-clock time (pymavlink only adds one per message
@@ -244,6 +260,10 @@ class MavlinkLink:
             pose = Pose(x, y, yaw, v, -yawspeed, t_vehicle, now)
             if self.on_pose:
                 self.on_pose(pose)
+        elif t == "TIMESYNC":
+            sent = self._ts_sent.pop(msg.ts1, None) if msg.tc1 != 0 else None
+            if sent is not None:
+                self.rtt_samples = self.rtt_samples[-14:] + [now - sent]
         elif t == "GPS_GLOBAL_ORIGIN":
             st.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif t == "STATUSTEXT" and self.on_text:

@@ -65,6 +65,7 @@ class Navigator:
         self._last_status = 0.0
         self._last_cmd_state = ""
         self._pose_times: list[float] = []
+        self._pose_locals: list[float] = []
         self._relocation: list[Pose] = []       # consistent poses far from the accepted one
         self._last_goal_local: float | None = None
         self._last_mode_request = -1e9
@@ -144,6 +145,8 @@ class Navigator:
                 "loop_ms": {"p50": ms[len(ms) // 2] if ms else None, "max": ms[-1] if ms else None},
                 "latency_ms": self._pct(self.latency_ms[-400:]),
                 "pose_rate_hz": self.pose_rate(),
+                "rtt_ms": None if getattr(self.link, "rtt_s", None) is None else round(self.link.rtt_s * 1e3, 1),
+                "latency_compensation_s": round(self.latency_s(), 3),
                 "warnings": self.warnings(),
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
@@ -162,6 +165,18 @@ class Navigator:
         """Poses per second of vehicle time (the stream rate actually received)."""
         ts = self._pose_times
         return round((len(ts) - 1) / (ts[-1] - ts[0]), 2) if len(ts) > 5 and ts[-1] > ts[0] else None
+
+    def latency_s(self) -> float:
+        """The link's round trip (TIMESYNC) in vehicle seconds (vehicle time runs faster than
+        ours under SITL speed-up), capped at vehicle.max_latency_compensation_s; 0 when unknown
+        or switched off."""
+        rtt = getattr(self.link, "rtt_s", None)
+        cap = self.cfg.vehicle.max_latency_compensation_s
+        if rtt is None or cap <= 0.0 or len(self._pose_times) < 10:
+            return 0.0
+        dl = self._pose_locals[-1] - self._pose_locals[0]
+        ratio = (self._pose_times[-1] - self._pose_times[0]) / dl if dl > 0 else 1.0
+        return min(max(rtt * min(max(ratio, 0.1), 20.0), 0.0), cap)
 
     def warnings(self) -> list[str]:
         w = []
@@ -434,6 +449,7 @@ class Navigator:
         self._relocation.clear()
         self.pose = pose
         self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
+        self._pose_locals = self._pose_locals[-40:] + [pose.t_local]
         vs = self.link.state
         if self.zenoh and (prev is None or pose.t_vehicle - self._last_pose_pub >= 0.1):
             self._last_pose_pub = pose.t_vehicle
@@ -464,7 +480,15 @@ class Navigator:
                 self._go("driving", "fresh pose again" if self.state == "holding" else "vehicle ready")
         if self.state != "driving":
             return
-        tracks = self.tracker.predict(pose.t_vehicle)
+        # latency compensation: the pose is half a round trip old and the setpoint takes half a
+        # round trip to act, so the controller plans from where the rover will be then
+        lat = self.latency_s()
+        t_ctl = pose.t_vehicle + lat
+        x, y, yaw = pose.x, pose.y, pose.yaw
+        if lat > 0.0:
+            mid = yaw + 0.5 * pose.w * lat
+            x, y, yaw = x + pose.v * lat * math.cos(mid), y + pose.v * lat * math.sin(mid), yaw + pose.w * lat
+        tracks = self.tracker.predict(t_ctl)
         ctl = self.ctl
         silent = self.last_detections_local is None or \
             self.clock() - self.last_detections_local > self.cfg.safety.detections_timeout_s
@@ -481,7 +505,7 @@ class Navigator:
                 self._slow = False
                 self._go("driving", "obstacle detections again")
             ctl.limits = self.limits
-        cmd = ctl.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), self.nav.grid, tracks)
+        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, pose.v, pose.w), self.nav.grid, tracks)
         if cmd.replan:
             # obstacles that stopped on the way are planned around, as static ones
             self._start_plan("local planner asked for a replan",
