@@ -57,32 +57,50 @@ class NavMap:
             g = self.base
             infl = self.radius + self.margin + g.resolution
             for x, y, r in discs:
-                # the rover often stands closer to the obstacle than the inflated disc: shrink
-                # the disc so that the start stays free (the local planner guards the rest)
-                r = min(r, np.hypot(start[0] - x, start[1] - y) - infl, np.hypot(goal[0] - x, goal[1] - y) - infl)
+                # a disc that would cover the goal is shrunk to leave it free; one the rover
+                # stands in is kept whole: the plan first escapes to the nearest free cell
+                r = min(r, np.hypot(goal[0] - x, goal[1] - y) - infl)
                 if r > 0:
                     _mark_disc(occ, g, x, y, r)
             grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source)
             try:
-                return self._plan_on(PlanningMap(grid, self.radius + self.margin), grid, start, goal)
+                return self._plan_on(PlanningMap(grid, self.radius + self.margin), grid, start, goal, escape_first=True)
             except PlanningError:
                 pass
         return self._plan_on(self.pmap, self.grid, start, goal)
 
-    def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal) -> np.ndarray:
+    def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal, escape_first: bool = False) -> np.ndarray:
+        """Plan on ``pmap``. A start inside the planning margin (next to a newly seen or a
+        parked obstacle) is handled by planning with the bare footprint, or by a first leg to the
+        nearest cell outside the margin; ``escape_first`` tries the latter first (around a parked
+        obstacle the bare-footprint path would squeeze past it)."""
         try:
-            res = plan(pmap, start, goal, self.pcfg)
+            return self._polyline(plan(pmap, start, goal, self.pcfg), start, goal)
         except InObstacle as e:
             if "start" not in str(e):
                 raise
-            # the rover is inside the planning margin (e.g. close to a newly seen obstacle):
-            # plan with the bare footprint instead
-            tight = PlanningMap(grid, self.radius)
-            if pmap is self.pmap:
-                if self._tight is None:
-                    self._tight = tight
-                tight = self._tight
-            res = plan(tight, start, goal, self.pcfg)
+            first = e
+        tries = ("escape", "tight") if escape_first else ("tight", "escape")
+        for how in tries:
+            try:
+                if how == "tight":
+                    tight = PlanningMap(grid, self.radius)
+                    if pmap is self.pmap:
+                        if self._tight is None:
+                            self._tight = tight
+                        tight = self._tight
+                    return self._polyline(plan(tight, start, goal, self.pcfg), start, goal)
+                free = _nearest_free(pmap.blocked, grid, start, max_m=2.0)
+                if free is not None:
+                    path = self._polyline(plan(pmap, free, goal, self.pcfg), free, goal)
+                    return np.vstack([np.asarray(start, float)[None], path])
+            except InObstacle as e2:
+                if "start" not in str(e2):
+                    raise
+        raise first
+
+    @staticmethod
+    def _polyline(res, start, goal) -> np.ndarray:
         path = np.array(res.waypoints_xy, float)
         path[0] = start
         path[-1] = goal
@@ -105,3 +123,25 @@ def _mark_disc(occ: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) 
     cy = g.origin[1] + (np.arange(r0, r1) + 0.5) * res
     cx = g.origin[0] + (np.arange(c0, c1) + 0.5) * res
     occ[r0:r1, c0:c1] |= (cx[None, :] - x) ** 2 + (cy[:, None] - y) ** 2 <= r * r
+
+
+def _nearest_free(blocked: np.ndarray, g: OccupancyGrid, xy, max_m: float):
+    """Centre of the nearest traversable cell of ``blocked`` within ``max_m`` of ``xy`` (None if
+    there is none); only a window around ``xy`` is searched."""
+    res = g.resolution
+    c = int(np.floor((xy[0] - g.origin[0]) / res))
+    r = int(np.floor((xy[1] - g.origin[1]) / res))
+    k = int(np.ceil(max_m / res))
+    r0, r1 = max(r - k, 0), min(r + k + 1, blocked.shape[0])
+    c0, c1 = max(c - k, 0), min(c + k + 1, blocked.shape[1])
+    if r0 >= r1 or c0 >= c1:
+        return None
+    win = ~blocked[r0:r1, c0:c1].astype(bool)
+    rr, cc = np.nonzero(win)
+    if not len(rr):
+        return None
+    px = g.origin[0] + (cc + c0 + 0.5) * res
+    py = g.origin[1] + (rr + r0 + 0.5) * res
+    d = np.hypot(px - xy[0], py - xy[1])
+    i = int(np.argmin(d))
+    return (float(px[i]), float(py[i])) if d[i] <= max_m else None

@@ -61,7 +61,7 @@ def test_tcp_link_with_latency_and_a_cut_connection(tmp_path):
     """The MAVLink link over TCP through the proxy: 100 +- 50 ms delay, a fifth of the chunks one
     retransmission timeout late, and the connection cut 20 s in (real time). The service reconnects (the
     cut is seen as a lost link: it holds and sends nothing meanwhile) and arrives."""
-    r = run_faulted(tmp_path, "head_on", PROFILES["tcp"])
+    r = run_faulted(tmp_path, "cross", PROFILES["tcp"])       # head-on under it: `rovernav faults`
     assert r.final_state == "arrived", (timeline(r.statuses), r.truth[-1], r.proxy)
     assert r.success, r.row()
     st = dict(kv.rsplit(" ", 1) for kv in r.proxy.split(": ", 1)[1].strip().split(", "))

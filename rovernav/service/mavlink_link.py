@@ -47,7 +47,8 @@ class VehicleState:
     system_status: int = 0
     autopilot: int = -1
     ekf_origin: tuple | None = None
-    counters: dict = field(default_factory=lambda: {"bad_data": 0, "other_system": 0, "other_autopilot": 0,
+    counters: dict = field(default_factory=lambda: {"bad_data": 0, "before_heartbeat": 0, "other_system": 0,
+                                                    "other_autopilot": 0,
                                                     "insane": 0, "attitude_stale": 0, "signature_rejected": 0})
 
 
@@ -118,6 +119,12 @@ class MavlinkLink:
         conn = mavutil.mavlink_connection(self.url, source_system=self.src[0], source_component=self.src[1],
                                           autoreconnect=False, retries=0, dialect="ardupilotmega")
         conn.mav.robust_parsing = True
+        if isinstance(conn, mavutil.mavtcp):
+            # pymavlink only reports a closed TCP peer by returning no data, again and again (a
+            # busy loop until the silence timeout): raise instead, so the link reopens at once
+            def closed():
+                raise ConnectionResetError("the vehicle closed the TCP connection")
+            conn.handle_eof = conn.handle_disconnect = closed
         if self.signing_key is not None:
             if conn.WIRE_PROTOCOL_VERSION != "2.0":
                 conn.close()
@@ -223,6 +230,9 @@ class MavlinkLink:
                 and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID \
                 and self.target_system in (0, src[0]):
             self.target = src
+        if self.target is None:
+            st.counters["before_heartbeat"] += 1      # nothing is trusted before the autopilot is known
+            return
         if src != self.target:
             st.counters["other_system"] += 1
             if t == "HEARTBEAT" and msg.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID \
