@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 OUT ?= out
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench venv clean soak
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
@@ -39,6 +39,9 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.dwa
 	$(BIN)/python -m bench.sitl
 	$(BIN)/python -m bench.service
+
+soak: $(STAMP)
+	$(BIN)/python -m bench.soak --sim-minutes 30 --speedup 5
 
 clean:
 	rm -rf $(VENV) $(OUT) .pytest_cache .hypothesis

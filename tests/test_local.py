@@ -131,6 +131,7 @@ def test_goal_approach_slows_and_stays():
         if arrived_at is not None and t > arrived_at + 3.0:
             break
     assert arrived_at is not None and arrived_at < 20.0
-    assert speeds[0] < 0.3                          # slowed on the final approach
-    assert math.hypot(rover.x - goal[0], rover.y - goal[1]) < 0.3 + 0.15   # stopped, no overshoot
+    assert speeds[0] < 0.6                          # slowed on the final approach (from 1 m/s)
+    # it comes to rest inside the 0.3 m tolerance, not on its edge (braking aims at mid-ring)
+    assert math.hypot(rover.x - goal[0], rover.y - goal[1]) < 0.25
     assert abs(rover.v) < 1e-3 and ctl.step(t, RobotState(rover.x, rover.y, rover.yaw), grid).v == 0.0

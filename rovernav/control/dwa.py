@@ -195,9 +195,11 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     dt = cfg.control_dt
     if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
         raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
-    # eq. 4 and 5; near the goal the top speed is what can still brake to the goal at half the
-    # deceleration limit (comfortable, and margin for the actuator lag)
-    v_top = min(limits.v_max, math.sqrt(limits.dec_v * max(d_goal - cfg.goal_tolerance_m, 0.0)) + 0.05) \
+    # eq. 4 and 5; near the goal the top speed is what can still brake, at half the deceleration
+    # limit (comfortable, and margin for the actuator lag), to the middle of the tolerance ring:
+    # braking toward its outer edge left every stop on the edge, where any pose error or link
+    # latency turns "arrived" into a miss
+    v_top = min(limits.v_max, math.sqrt(limits.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05) \
         if d_goal < cfg.slow_radius_m else limits.v_max
     if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
         # speed and separation monitoring: never faster than closing the present gap to the
