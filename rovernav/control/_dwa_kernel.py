@@ -114,8 +114,9 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             # squares: df holds centre-to-centre distances (1-Lipschitz), the rover is |p - c|
             # from its cell's centre, a square reaches res / sqrt(2) closer than its centre, and
             # between two steps the rover moves |v| step (half of it to the nearer end)
-            d = df[row, col] - robot_r - math.hypot(x - ox - (col + 0.5) * res, y - oy - (row + 0.5) * res) \
-                - HALF_DIAG * res - half_step
+            qx = x - ox - (col + 0.5) * res
+            qy = y - oy - (row + 0.5) * res
+            d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
             if i == 0:
                 # where the bound is already <= 0 (no contact: it is conservative), the rule is
                 # "no step closer than now", so the rover can turn or back away instead of
@@ -169,8 +170,9 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             if row < 0 or row >= H or col < 0 or col >= Wd:
                 dmin_static = min(dmin_static, 0.0)
                 break
-            d = df[row, col] - robot_r - math.hypot(ex - ox - (col + 0.5) * res, ey - oy - (row + 0.5) * res) \
-                - HALF_DIAG * res - half_step
+            qx = ex - ox - (col + 0.5) * res
+            qy = ey - oy - (row + 0.5) * res
+            d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
             if d < dmin_static:
                 dmin_static = max(d, 0.0)
         dyn_s = math.inf
