@@ -49,7 +49,11 @@ def test_window_and_admissibility(x, y, yaw, v, w, mode):
         t = np.arange(len(res.trajectory)) * cfg.step_s
         pred = obs.pos[0] + t[:, None] * obs.vel[0]
         gap = np.hypot(*(res.trajectory[:, :2] - pred).T) - 0.3 - LIM.radius - cfg.sigma_k * 0.05
-        assert (gap > 0).all()
+        gap0 = math.hypot(x - 5.0, y - 5.0) - 0.3 - LIM.radius - cfg.sigma_k * 0.05
+        if gap0 > 0:
+            assert (gap > 0).all()
+        else:       # started inside the inflated disc: no step closer than the start
+            assert (gap >= gap0 - 1e-3 - 1e-9).all()
 
 
 def test_stops_when_boxed_in():
