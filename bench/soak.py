@@ -48,7 +48,7 @@ def main(argv=None) -> int:
 
     import zenoh
 
-    from rovernav.demo import _wait_port, free_port, write_service_config
+    from rovernav.demo import _wait_port, free_port, stop_processes, write_service_config
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
 
@@ -118,13 +118,7 @@ def main(argv=None) -> int:
         sub.undeclare()
         session.close()
     finally:
-        for p in reversed(procs):
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    p.kill()
+        stop_processes(procs)
     truth = [json.loads(x) for x in (work / "truth.jsonl").read_text().splitlines()]
     warm = [s for s in samples if s[0] >= a.warmup_minutes * 60.0 and s[2] is not None]
     sim_end = samples[-1][0] if samples else 0.0

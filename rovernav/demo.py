@@ -25,8 +25,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A free loopback port (TCP by default; ``socket.SOCK_DGRAM`` for UDP)."""
+    with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
 
@@ -65,6 +66,12 @@ def write_service_config(path: Path, mavlink: str, zenoh_port: int, map_file: st
         doc.setdefault(sec, {}).update(over)
     write_toml(doc, path)
     return path
+
+
+def stop_processes(procs) -> None:
+    """Stop processes we started, newest first (SIGTERM, then SIGKILL after 10 s)."""
+    for p in reversed(list(procs)):
+        _stop(p)
 
 
 def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rovernav.demo import ROOT, _wait_port, free_port, write_service_config
+from rovernav.demo import ROOT, _wait_port, free_port, stop_processes, write_service_config
 
 SCENARIOS = ROOT / "configs" / "scenarios"
 
@@ -76,23 +76,6 @@ class FaultRun:
                 "holds": self.holds, "proxy": self.proxy.strip()}
 
 
-def _free_udp() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _stop(procs) -> None:
-    for pr in reversed(procs):
-        if pr.poll() is None:
-            pr.terminate()
-            try:
-                pr.wait(10)
-            except subprocess.TimeoutExpired:
-                pr.kill()
-                pr.wait(5)
-
-
 def run_faulted(workdir: str | Path, scenario: str, profile: Profile, goal=(26.0, 23.0)) -> FaultRun:
     """One run: the service first (it listens on Zenoh), then the SITL, then the proxy between
     them; ends on "arrived"/"fault" or after ``profile.timeout_s``."""
@@ -105,7 +88,7 @@ def run_faulted(workdir: str | Path, scenario: str, profile: Profile, goal=(26.0
     z = free_port()
     tcp = profile.transport == "tcp"
     if profile.proxy:
-        q, p = (free_port(), free_port()) if tcp else (_free_udp(), _free_udp())
+        q, p = (free_port(), free_port()) if tcp else (free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_DGRAM))
         svc_url = f"tcp:127.0.0.1:{p}" if tcp else f"udpout:127.0.0.1:{p}"
         sitl_url = f"tcp:127.0.0.1:{q}" if tcp else f"udpin:127.0.0.1:{q}"
     else:
@@ -156,7 +139,7 @@ def run_faulted(workdir: str | Path, scenario: str, profile: Profile, goal=(26.0
     finally:
         if session is not None:
             session.close()
-        _stop(procs)
+        stop_processes(procs)
     rows = [json.loads(x) for x in truth_log.read_text().splitlines()] if truth_log.exists() else [{}]
     last = rows[-1]
     states = [s["state"] for _, s in statuses]

@@ -9,9 +9,8 @@ import threading
 import time
 from pathlib import Path
 
-import pytest
 
-from rovernav.demo import _wait_port, free_port, write_service_config
+from rovernav.demo import _wait_port, free_port, stop_processes, write_service_config
 from rovernav.faults import PROFILES, run_faulted
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -125,17 +124,6 @@ def _start_sitl(tmp_path, mport, zport, log="truth.jsonl", speedup=2.0, scenario
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
-def _stop_all(procs):
-    for pr in reversed(procs):
-        if pr.poll() is None:
-            pr.terminate()
-            try:
-                pr.wait(10)
-            except subprocess.TimeoutExpired:
-                pr.kill()
-                pr.wait(5)
-
-
 class StatusWatch:
     """A Zenoh peer of the test that records the service's status messages."""
 
@@ -215,7 +203,7 @@ def test_service_killed_and_restarted_drives_on_to_the_goal(tmp_path):
     finally:
         if watch is not None:
             watch.close()
-        _stop_all(procs)
+        stop_processes(procs)
     last = _truth(tmp_path)[-1]
     assert last["goal_reached"] and last["collisions_moving"] == 0 and last["collisions_static"] == 0
 
@@ -277,7 +265,7 @@ def test_systemd_watchdog_pings_stop_only_when_the_service_stalls(tmp_path):
         assert svc.poll() is None
     finally:
         stop.set()
-        _stop_all(procs)
+        stop_processes(procs)
         th.join(2)
         ns.close()
     assert any(n.startswith("STATUS=holding") for _, n in notes if _ > t_gone), [n for _, n in notes][-5:]

@@ -121,10 +121,7 @@ def test_garbage_on_the_mavlink_link_is_counted_and_never_steers(tmp_path):
 
     from rovernav.service.config import ZenohConfig
     from rovernav.service.zenoh_link import make_config
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.bind(("127.0.0.1", 0))
-    port = udp.getsockname()[1]
-    udp.close()
+    port = free_port(socket.SOCK_DGRAM)
     z = free_port()
     write_service_config(tmp_path / "svc.toml", f"udpin:127.0.0.1:{port}", z,
                          vehicle={"allow_mode_change": False, "allow_arm": False})

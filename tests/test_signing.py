@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from rovernav.demo import _wait_port, free_port, write_service_config
+from rovernav.demo import _stop, _wait_port, free_port, write_service_config
 from rovernav.service.config import ConfigError, load_config
 from rovernav.signing import SigningKeyError, load_key, passphrase_to_key, timestamp_now
 
@@ -62,16 +62,6 @@ def _service(tmp_path, tag, mport, zport, key: Path | None):
     cfg = write_service_config(tmp_path / f"{tag}.toml", f"tcp:127.0.0.1:{mport}", zport, vehicle=veh)
     return subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg), "--goal", "26,23"],
                             stdout=open(tmp_path / f"{tag}.log", "w"), stderr=subprocess.STDOUT)
-
-
-def _stop(p):
-    if p.poll() is None:
-        p.terminate()
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
 
 
 def test_signed_sitl_and_service_drive_unsigned_and_wrong_keys_are_rejected(tmp_path):

@@ -12,14 +12,10 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from rovernav.demo import free_port
+
 SCN = Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "cross.toml"
 SPEEDUP = 4.0
-
-
-def free_port(kind=socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture

@@ -98,10 +98,7 @@ def test_only_an_operator_certificate_can_send_a_goal(tmp_path):
     for n in ("ca.pem", "rover.key", "rover.pem"):
         text = text.replace(f"/etc/rovernav/tls/{n}", str(tmp_path / n))
     (tmp_path / "zenoh.json5").write_text(text)
-    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    udp.bind(("127.0.0.1", 0))
-    mport = udp.getsockname()[1]
-    udp.close()
+    mport = free_port(socket.SOCK_DGRAM)
     cfg = write_service_config(tmp_path / "svc.toml", f"udpin:127.0.0.1:{mport}", free_port(),
                                zenoh={"config_file": str(tmp_path / "zenoh.json5")})
     svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg)],

@@ -184,6 +184,8 @@ class Navigator:
         want = self.cfg.vehicle.control_rate_hz
         if r is not None and r < 0.5 * want:
             w.append(f"pose stream at {r} Hz of vehicle time, requested {want} Hz")
+        if self.warn_state:
+            w.append(self.warn_state)
         return w
 
     def publish_status(self) -> None:
