@@ -6,7 +6,7 @@ import argparse
 import signal
 import sys
 
-from sitl.scenario import ScenarioError, load_scenario
+from sitl.scenario import ScenarioError, load_scenario, with_steering
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,6 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, default=None, help="stop after this much simulated time (s)")
     ap.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
                     help="which autopilot to behave like on the wire")
+    ap.add_argument("--steering", choices=("skid", "car"), default=None,
+                    help="vehicle kinematics, overriding the scenario's [rover] steering")
     ap.add_argument("--name", default="rover1", help="vehicle name in Zenoh keys sitl/<name>/...")
     ap.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (see rovernav.signing); "
                     "a GCS can also set one with SETUP_SIGNING, e.g. MAVProxy's 'signing setup'")
@@ -44,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
             from rovernav.signing import load_key
             key = load_key(args.signing_key, args.signing_key_format)
         scn = load_scenario(args.scenario)
+        if args.steering:
+            scn = with_steering(scn, args.steering)
         srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
                      log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot, truth_hz=args.truth_hz,
                      detection_stalls=args.stall_detections, signing_key=key)

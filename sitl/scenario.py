@@ -18,6 +18,11 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     v_min = -0.3, v_max = 1.0, w_max = 1.5, acc_v = 1.0, dec_v = 1.5, acc_w = 3.0, dec_w = 3.0
     lag_s = 0.1                          # first-order actuator lag
     pose_noise_m = 0.0, yaw_noise_rad = 0.0
+    steering = "skid"                    # "skid": turns in place; "car": kinematic bicycle (Ackermann)
+    min_turn_radius_m = 0.9              # car: tightest turn (ArduPilot's TURN_RADIUS, 0.9 m by default)
+    steer_lag_s = 0.1                    # car: steering servo lag
+    steer_ff = 0.75, steer_p = 0.2, steer_i = 0.05  # car: the turn-rate loop (ATC_STR_RAT_FF/_P, fitted I)
+    brake_lag_s = 0.0                    # lag while slowing down (0: lag_s)
 
     [goal]
     xy = [27.0, 20.0]
@@ -78,6 +83,20 @@ class RoverSpec:
     lag_s: float = 0.1
     pose_noise_m: float = 0.0
     yaw_noise_rad: float = 0.0
+    brake_lag_s: float = 0.0          # lag while slowing down (0: lag_s); a car that coasts to a stop
+    steering: str = "skid"            # "skid" | "car"
+    min_turn_radius_m: float = 0.9    # car only
+    steer_lag_s: float = 0.1          # car only: steering servo lag
+    steer_ff: float = 0.75            # car only: ArduPilot's ATC_STR_RAT_FF (rover.parm), _P, _I
+    steer_p: float = 0.2
+    steer_i: float = 0.05             # fitted on the firmware (its default gain 0.2 turns faster here)
+
+    @property
+    def is_car(self) -> bool:
+        return self.steering == "car"
+
+
+STEERING = ("skid", "car")
 
 
 @dataclass(frozen=True)
@@ -159,7 +178,7 @@ def _unknown(src, prefix, d: dict, allowed) -> None:
 
 
 _POSITIVE = {"fov_deg", "radius_m", "v_max", "w_max", "acc_v", "dec_v", "acc_w", "dec_w", "lag_s", "range_m",
-             "rate_hz", "static_spacing_m"}
+             "rate_hz", "static_spacing_m", "min_turn_radius_m", "steer_lag_s"}
 
 
 def _spec(src, prefix, cls, d: dict):
@@ -172,6 +191,10 @@ def _spec(src, prefix, cls, d: dict):
         key, v = prefix + f.name, d[f.name]
         if f.name == "start":
             kw[f.name] = _vec(src, key, v, 3)
+        elif f.name == "steering":
+            if v not in STEERING:
+                raise ScenarioError(src, key, f"must be one of {', '.join(STEERING)}, got {v!r}")
+            kw[f.name] = v
         elif f.type in ("bool",) or isinstance(f.default, bool):
             if not isinstance(v, bool):
                 raise ScenarioError(src, key, f"must be true or false, got {v!r}")
@@ -291,6 +314,14 @@ def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None 
 
 def _missing(src, key):
     raise ScenarioError(src, key, "required section is missing")
+
+
+def with_steering(scn: Scenario, steering: str) -> Scenario:
+    """The scenario with another vehicle kinematics ("skid" or "car")."""
+    if steering not in STEERING:
+        raise ScenarioError(scn.path or "<scenario>", "rover.steering", f"must be one of {', '.join(STEERING)}")
+    from dataclasses import replace
+    return replace(scn, rover=replace(scn.rover, steering=steering))
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

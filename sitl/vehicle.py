@@ -59,6 +59,7 @@ PARAMS = {  # name: (default, MAV_PARAM_TYPE)
     "ARMING_CHECK": (1.0, mav.MAV_PARAM_TYPE_INT32),
     "WP_RADIUS": (2.0, mav.MAV_PARAM_TYPE_REAL32),
     "ATC_STR_RAT_MAX": (120.0, mav.MAV_PARAM_TYPE_REAL32),
+    "TURN_RADIUS": (0.9, mav.MAV_PARAM_TYPE_REAL32),
 }
 
 ACC_IGNORE = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE
@@ -106,6 +107,9 @@ class ArduRover:
         self.armed = False
         self.params = {k: v for k, (v, _) in PARAMS.items()}
         self.params["SYSID_THISMAV"] = float(sysid)
+        spec = getattr(rover, "spec", None)
+        if spec is not None and getattr(spec, "steering", "skid") == "car":
+            self.params["TURN_RADIUS"] = float(spec.min_turn_radius_m)
         self.intervals = {m: (1.0 / r if r > 0 else 0.0) for m, r in STREAMS.items()}
         self._next = {m: 0.0 for m in STREAMS}
         self.target: GuidedTarget | None = None

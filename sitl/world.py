@@ -28,13 +28,25 @@ def _wrap(a: float) -> float:
 
 
 class Rover:
-    """Unicycle with acceleration limits and a first-order actuator lag toward the command."""
+    """The vehicle: speed and yaw rate with acceleration limits and a first-order actuator lag
+    toward the command (``steering = "skid"``: a unicycle that turns in place), or a kinematic
+    bicycle (``steering = "car"``).
+
+    The car is commanded as ArduPilot Rover's GUIDED mode is (speed + yaw rate), through the
+    firmware's own structure (see :meth:`step`): a car does not turn at v = 0, its turn rate is
+    at most |v| / R_min, and below that limit it undershoots at low speed, as the firmware's
+    feed-forward-dominated steering loop does. Calibrated against the real firmware
+    (``python -m sitl.probe``)."""
 
     def __init__(self, spec: RoverSpec) -> None:
         self.spec = spec
         self.x, self.y, self.yaw = (float(v) for v in spec.start)
         self.v = 0.0
         self.w = 0.0
+        self.v_ref = 0.0          # speed demand after the acceleration limits (the actual speed lags it)
+        self.steer = 0.0          # car: steering in [-1, 1] (full lock = 1 / min_turn_radius_m)
+        self.steer_cmd = 0.0
+        self.steer_i = 0.0        # car: integrator of the turn-rate controller
         self.cmd_v = 0.0
         self.cmd_w = 0.0
 
@@ -46,17 +58,38 @@ class Rover:
         self.cmd_w = min(max(w, -s.w_max), s.w_max)
 
     @staticmethod
-    def _toward(cur: float, target: float, tau: float, dt: float, acc: float, dec: float) -> float:
-        want = cur + (target - cur) * (1.0 - math.exp(-dt / tau))
-        dv = want - cur
-        speeding_up = abs(want) > abs(cur) and want * cur >= 0
+    def _ramp(cur: float, target: float, dt: float, acc: float, dec: float) -> float:
+        dv = target - cur
+        speeding_up = abs(target) > abs(cur) and target * cur >= 0
         lim = (acc if speeding_up else dec) * dt
         return cur + min(max(dv, -lim), lim)
 
     def step(self, dt: float) -> None:
         s = self.spec
-        self.v = self._toward(self.v, self.cmd_v, s.lag_s, dt, s.acc_v, s.dec_v)
-        self.w = self._toward(self.w, self.cmd_w, s.lag_s, dt, s.acc_w, s.dec_w)
+        # speed: the demand ramps at the acceleration limits, the vehicle follows with a lag (as
+        # ArduPilot's speed controller: ATC_ACCEL_MAX on the demand, then the throttle loop)
+        self.v_ref = self._ramp(self.v_ref, self.cmd_v, dt, s.acc_v, s.dec_v)
+        tau = s.brake_lag_s if s.brake_lag_s > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
+        self.v += (self.v_ref - self.v) * (1.0 - math.exp(-dt / tau))
+        if s.steering == "car":
+            # ArduPilot Rover's turn-rate controller for a car (AR_AttitudeControl): steering =
+            # feed-forward + PI on the yaw-rate error (ATC_STR_RAT_FF, _P, _I; the integrator held
+            # while the steering is saturated, cleared at a standstill), in [-1, 1]; the servo
+            # lags; the yaw rate is |v| x steering / R (full lock turns on min_turn_radius_m; the
+            # firmware inverts the steering when reversing, so a demand keeps its sense). Below
+            # 1 m/s the motor library does not scale the steering up, so at low speed the turn
+            # rate falls short of the demand, as measured on the firmware
+            err = self.cmd_w - self.w
+            raw = s.steer_ff * self.cmd_w + s.steer_p * err + self.steer_i
+            if abs(self.v) < 0.05 and self.cmd_v == 0.0:
+                self.steer_i = 0.0
+            elif abs(raw) < 1.0 or raw * err < 0:
+                self.steer_i = min(max(self.steer_i + s.steer_i * err * dt, -1.0), 1.0)
+            self.steer_cmd = min(max(raw, -1.0), 1.0)
+            self.steer += (self.steer_cmd - self.steer) * (1.0 - math.exp(-dt / s.steer_lag_s))
+            self.w = min(max(abs(self.v) * self.steer / s.min_turn_radius_m, -s.w_max), s.w_max)
+        else:
+            self.w = self._toward(self.w, self.cmd_w, s.lag_s, dt, s.acc_w, s.dec_w)
         if abs(self.w) < 1e-9:
             self.x += self.v * dt * math.cos(self.yaw)
             self.y += self.v * dt * math.sin(self.yaw)
@@ -65,6 +98,14 @@ class Rover:
             self.x += self.v / self.w * (math.sin(y2) - math.sin(self.yaw))
             self.y -= self.v / self.w * (math.cos(y2) - math.cos(self.yaw))
         self.yaw = _wrap(self.yaw + self.w * dt)
+
+    @staticmethod
+    def _toward(cur: float, target: float, tau: float, dt: float, acc: float, dec: float) -> float:
+        want = cur + (target - cur) * (1.0 - math.exp(-dt / tau))
+        dv = want - cur
+        speeding_up = abs(want) > abs(cur) and want * cur >= 0
+        lim = (acc if speeding_up else dec) * dt
+        return cur + min(max(dv, -lim), lim)
 
 
 class MovingObstacle:

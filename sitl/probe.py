@@ -1,0 +1,196 @@
+"""Kinematics probe: the same GUIDED command sequence against the real ArduPilot Rover firmware
+and against the SITL stub, and the figures side by side (``python -m sitl.probe``).
+
+Each step holds one body-frame command, speed + yaw rate (SET_POSITION_TARGET_LOCAL_NED,
+BODY_NED, type_mask 1479), sent on every ATTITUDE message, for a duration of *vehicle* time
+(time_boot_ms), followed by a stop. Measured per step from the vehicle's own LOCAL_POSITION_NED
+and ATTITUDE: the mean forward speed and yaw rate over the last ``settle_s`` of the step, the
+distance over the step, and the distance rolled after the stop command. So the figures do
+not depend on the machine's speed: a loaded machine only slows the firmware's clock.
+
+Commands and figures are in the map convention (ENU: yaw rate positive counter-clockwise);
+NED is converted here, at the link.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from sitl.ardupilot import Firmware, FirmwareError, GroundStation, firmware_dir
+
+MASK = 1479            # use vx, vy, vz and yaw rate; ignore position, accelerations, yaw
+# (v m/s, w rad/s ENU, seconds of vehicle time): the issue's table, plus reversing in a turn
+SEQUENCE = ((0.0, 0.6, 4.0), (1.0, 1.5, 6.0), (0.3, 1.5, 6.0), (-0.5, 0.0, 4.0), (1.0, 0.0, 6.0),
+            (0.5, 0.4, 5.0), (-0.5, 0.4, 5.0), (-1.0, 1.0, 5.0))
+STOP_S = 3.0
+
+
+@dataclass
+class StepFigures:
+    v_cmd: float
+    w_cmd: float
+    duration_s: float
+    speed: float           # m/s, signed along the heading, mean over the settled part
+    yaw_rate: float        # rad/s ENU, mean over the settled part
+    distance_m: float      # distance driven during the step (along the positions)
+    stop_m: float          # distance rolled after the stop command
+
+    @property
+    def radius_m(self) -> float | None:
+        return abs(self.speed / self.yaw_rate) if abs(self.yaw_rate) > 0.05 else None
+
+
+def _send(gcs: GroundStation, v: float, w: float) -> None:
+    gcs.m.mav.set_position_target_local_ned_send(0, gcs.sys, gcs.comp, 8, MASK, 0, 0, 0, v, 0, 0, 0, 0, 0, 0, -w)
+
+
+def _hold(gcs: GroundStation, v: float, w: float, duration: float, settle: float):
+    """Command (v, w) for ``duration`` s of vehicle time; return the samples."""
+    att = []     # (t, yaw_ned, yaw_rate_enu)
+    pos = []     # (t, n, e, vn, ve)
+    t0 = None
+    while True:
+        _send(gcs, v, w)
+        msg = gcs.recv(["ATTITUDE", "LOCAL_POSITION_NED"], timeout=3.0)
+        if msg is None:
+            raise FirmwareError("the vehicle stopped streaming during the probe")
+        t = msg.time_boot_ms / 1000.0
+        if msg.get_type() == "ATTITUDE":
+            att.append((t, msg.yaw, -msg.yawspeed))
+        else:
+            pos.append((t, msg.x, msg.y, msg.vx, msg.vy))
+        t0 = t if t0 is None else t0
+        if t - t0 >= duration and pos and att:
+            return att, pos
+
+
+def _forward(pos, att) -> list[float]:
+    out = []
+    for p in pos:
+        yaw = min(att, key=lambda a: abs(a[0] - p[0]))[1]
+        out.append(p[3] * math.cos(yaw) + p[4] * math.sin(yaw))
+    return out
+
+
+def run_probe(gcs: GroundStation, sequence=SEQUENCE, settle_s: float = 2.0) -> list[StepFigures]:
+    """Run the sequence on an armed vehicle in GUIDED (see :meth:`GroundStation.arm_guided`)."""
+    gcs.stream(30, 20.0)
+    gcs.stream(32, 20.0)
+    _hold(gcs, 0.0, 0.0, 1.0, 0.0)
+    out = []
+    for v, w, dur in sequence:
+        att, pos = _hold(gcs, v, w, dur, settle_s)
+        t_end = att[-1][0]
+        late_a = [a for a in att if a[0] >= t_end - settle_s]
+        late_p = [p for p in pos if p[0] >= t_end - settle_s]
+        fwd = _forward(late_p, att)
+        disp = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(pos, pos[1:]))
+        _, spos = _hold(gcs, 0.0, 0.0, STOP_S, 0.0)
+        stop = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip([pos[-1]] + spos, spos))
+        out.append(StepFigures(v, w, dur, sum(fwd) / len(fwd), sum(a[2] for a in late_a) / len(late_a),
+                               disp, stop))
+    return out
+
+
+# a figure agrees when within REL of the larger magnitude, or within ABS (near zero a ratio says nothing)
+REL = 0.15
+ABS = {"speed": 0.05, "yaw_rate": 0.05, "distance_m": 0.1, "stop_m": 0.1}
+COMPARED = ("speed", "yaw_rate", "distance_m", "stop_m")
+
+
+def compare(a: list[StepFigures], b: list[StepFigures], figures=COMPARED) -> list[dict]:
+    rows = []
+    for x, y in zip(a, b):
+        for f in figures:
+            va, vb = getattr(x, f), getattr(y, f)
+            diff = abs(va - vb)
+            rel = diff / max(abs(va), abs(vb)) if max(abs(va), abs(vb)) > 0 else 0.0
+            rows.append({"v_cmd": x.v_cmd, "w_cmd": x.w_cmd, "figure": f, "firmware": round(va, 3),
+                         "stub": round(vb, 3), "rel": round(rel, 3), "ok": diff <= ABS[f] or rel <= REL})
+    return rows
+
+
+def probe_firmware(steering: str, speedup: float = 5.0) -> list[StepFigures]:
+    with Firmware(steering, speedup=speedup) as fw:
+        gcs = GroundStation(fw.url(0))
+        try:
+            gcs.arm_guided()
+            return run_probe(gcs)
+        finally:
+            gcs.close()
+
+
+def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None) -> list[StepFigures]:
+    scenario = scenario or Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{steering}.toml"
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scenario), "--steering", steering,
+                             "--mavlink", f"tcp:127.0.0.1:{port}", "--speedup", f"{speedup:g}"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        gcs = GroundStation(f"tcp:127.0.0.1:{port}", timeout_s=30.0)
+        try:
+            gcs.arm_guided(timeout_s=30.0)
+            return run_probe(gcs)
+        finally:
+            gcs.close()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def format_rows(steering: str, fw: list[StepFigures], st: list[StepFigures]) -> str:
+    lines = [f"{steering}: command -> firmware | stub   (speed m/s, yaw rate rad/s, distance m, stop m)"]
+    for a, b in zip(fw, st):
+        lines.append(f"  v {a.v_cmd:+.1f} w {a.w_cmd:+.1f} {a.duration_s:.0f} s: "
+                     f"{a.speed:+.2f} {a.yaw_rate:+.2f} {a.distance_m:.2f} {a.stop_m:.2f} | "
+                     f"{b.speed:+.2f} {b.yaw_rate:+.2f} {b.distance_m:.2f} {b.stop_m:.2f}")
+    bad = [r for r in compare(fw, st) if not r["ok"]]
+    lines.append(f"  {'all figures agree' if not bad else f'{len(bad)} figures disagree'} "
+                 f"(within {REL:.0%} or {ABS['speed']} absolute)")
+    for r in bad:
+        lines.append(f"    v {r['v_cmd']:+.1f} w {r['w_cmd']:+.1f} {r['figure']}: firmware {r['firmware']}, "
+                     f"stub {r['stub']} ({r['rel']:.0%})")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.probe", description=__doc__.splitlines()[0])
+    ap.add_argument("--steering", choices=("car", "skid", "both"), default="both")
+    ap.add_argument("--speedup", type=float, default=5.0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    if firmware_dir() is None:
+        print("python -m sitl.probe: ardurover not found (../shared/ardupilot)", file=sys.stderr)
+        return 2
+    kinds = ("car", "skid") if args.steering == "both" else (args.steering,)
+    result, ok = {}, True
+    for k in kinds:
+        t0 = time.monotonic()
+        fw = probe_firmware(k, args.speedup)
+        st = probe_stub(k, args.speedup)
+        rows = compare(fw, st)
+        ok &= all(r["ok"] for r in rows)
+        result[k] = {"firmware": [asdict(f) for f in fw], "stub": [asdict(f) for f in st], "compare": rows,
+                     "wall_s": round(time.monotonic() - t0, 1)}
+        if not args.json:
+            print(format_rows(k, fw, st), flush=True)
+    if args.json:
+        print(json.dumps(result, indent=1))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
