@@ -124,6 +124,9 @@ def cmd_sim(args) -> int:
     from rovernav.sim import SimConfig, run
     from sitl.scenario import load_scenario
     scn = load_scenario(args.scenario)
+    if args.steering:
+        from sitl.scenario import with_steering
+        scn = with_steering(scn, args.steering)
     res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
     if args.plot:
         from rovernav.plotting import plot_sim
@@ -151,7 +154,9 @@ def cmd_suite(args) -> int:
     from rovernav.suite import ABLATION, format_table, run_suite
     configs = ABLATION if args.config == "all" else [c for c in ABLATION if c[1:] == ("improved", args.config)]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
-    rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress)
+    steering = ("skid", "car") if args.steering == "both" else (args.steering,)
+    rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress,
+                     steering=steering)
     if args.json:
         for r in rows:
             print(json.dumps(r, default=_jsonable))
@@ -195,6 +200,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--planner", choices=("classic", "improved"), default="improved")
     m.add_argument("--dwa", choices=("classic", "paper", "full"), default="full")
     m.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    m.add_argument("--steering", choices=("skid", "car"), default=None,
+                   help="vehicle kinematics, overriding the scenario's [rover] steering")
     m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
     m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=cmd_sim)
@@ -205,6 +212,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs, at most 4)")
     u.add_argument("--config", choices=("all", "classic", "paper", "full"), default="all",
                    help="all: the four ablation rows; otherwise only the improved A* row with that DWA")
+    u.add_argument("--steering", choices=("skid", "car", "both"), default="skid",
+                   help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)

@@ -11,6 +11,9 @@ from rovernav.maps import OccupancyGrid
 from rovernav.planning import PlannerConfig, PlanningMap, plan
 
 
+LOCAL_RESOLUTION_M = 0.1
+
+
 class NavMap:
     def __init__(self, grid: OccupancyGrid, robot_radius_m: float, plan_margin_m: float = 0.4,
                  planner: str = "improved") -> None:
@@ -26,6 +29,10 @@ class NavMap:
         self.grid = OccupancyGrid(self.occ.copy(), g.resolution, g.origin, source=g.source)
         self.pmap = PlanningMap(self.grid, self.radius + self.margin)
         self._tight = None
+        # the local planner's collision grid: the same obstacles on cells of at most
+        # LOCAL_RESOLUTION_M (its true lower bound of the clearance gives away about 1.4 cells:
+        # 0.35 m on a 0.25 m map, which closed passages a car cannot turn out of)
+        self.local_grid = self.grid.refined(LOCAL_RESOLUTION_M)
 
     def add_static_points(self, pts: np.ndarray) -> bool:
         """Mark cells hit by sensed points; True when the map changed."""

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.control.kinematics import TurnResponse
+from rovernav.control.local import RECOVERY_STATES
 from rovernav.errors import PlanningError
 from rovernav.navmap import NavMap
 from rovernav.tracking import Detection, Tracker, TrackerConfig
@@ -80,7 +82,8 @@ class SimResult:
 def limits_of(scn: Scenario) -> RobotLimits:
     r = scn.rover
     return RobotLimits(v_min=r.v_min, v_max=r.v_max, w_max=r.w_max, acc_v=r.acc_v, dec_v=r.dec_v,
-                       acc_w=r.acc_w, dec_w=r.dec_w, radius=r.radius_m)
+                       acc_w=r.acc_w, dec_w=r.dec_w, radius=r.radius_m, steering=r.steering,
+                       min_turn_radius=r.min_turn_radius_m)
 
 
 def _polyline_length(p: np.ndarray) -> float:
@@ -96,6 +99,8 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     dcfg = DWAConfig(mode=cfg.dwa_mode, control_dt=cfg.control_dt,
                      goal_tolerance_m=scn.goal_tolerance_m, **dict(cfg.dwa_overrides))
     ctl = LocalController(lim, dcfg, RecoveryConfig())
+    turn = TurnResponse(lim)
+    sent = (0.0, 0.0)
     x0, x1, y0, y1 = world.grid.extent
     tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1), meas_std_m=max(scn.sensor.noise_m, 0.02)))
     start = (scn.rover.start[0], scn.rover.start[1])
@@ -106,7 +111,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         return _result(scn, cfg, world, False, "failed", f"no initial plan: {e}", 0.0, 0.0, 0, ctl, {}, paths)
     paths.append(path)
     global_len = _polyline_length(path)
-    ctl.set_path(path, 0.0)
+    ctl.set_path(path, 0.0, grid=nav.local_grid)
     trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "state",
                                               "tracks", "admissible", "obstacles", "nudge")}
     replans = 0
@@ -124,7 +129,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                 x, y, *_ = world.pose()
                 try:
                     path = nav.plan((x, y), scn.goal)
-                    ctl.set_path(path, t, replanned=True)
+                    ctl.set_path(path, t, replanned=True, grid=nav.local_grid)
                     ctl.history.append((t, "replan", "path blocked by a newly seen obstacle"))
                     paths.append(path)
                 except PlanningError as e:
@@ -132,18 +137,20 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                 replans += 1
                 last_replan = t
         x, y, yaw, v, w = world.pose()
+        turn.observe(t, sent[0], sent[1], v, w)
         tracks = None if cfg.blind else tracker.predict(t)
-        cmd = ctl.step(t, RobotState(x, y, yaw, v, w), nav.grid, tracks)
+        cmd = ctl.step(t, RobotState(x, y, yaw, v, w), nav.local_grid, tracks)
         if cmd.replan and t - last_replan >= cfg.replan_min_interval_s:
             try:
                 path = nav.plan((x, y), scn.goal, ctl.parked_discs())
-                ctl.set_path(path, t, replanned=True)
+                ctl.set_path(path, t, replanned=True, grid=nav.local_grid)
                 paths.append(path)
             except PlanningError as e:
                 ctl.fail(t, f"replan found no path: {e}")
             replans += 1
             last_replan = t
-        world.command(cmd.v, cmd.w)
+        sent = (cmd.v, turn.command(cmd.v, cmd.w))
+        world.command(*sent)
         if probe is not None:
             probe(t, nav, ctl, cmd)
         if cfg.record:
@@ -165,7 +172,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
 
 def _result(scn, cfg, world, success, state, reason, t, global_len, replans, ctl, trace, paths) -> SimResult:
     tr = world.truth
-    rec = [(round(t_, 2), s, r) for t_, s, r in ctl.history if s in ("wait", "rotate", "backup", "replan", "failed")]
+    rec = [(round(t_, 2), s, r) for t_, s, r in ctl.history if s in RECOVERY_STATES]
     if trace:
         trace = {k: (np.array(v) if k not in ("state", "obstacles") else v) for k, v in trace.items()}
     return SimResult(scn.name, cfg.planner, cfg.dwa_mode, bool(success), state, reason, float(t), tr.path_length_m,

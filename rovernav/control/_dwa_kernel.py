@@ -144,37 +144,32 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         if not ok:
             continue
         # clearance compared over the same distance for every sample: a slow sample's arc is
-        # continued geometrically (at most one more horizon) up to clear_len, so that slowing
-        # down near an obstacle does not look like gaining clearance
-        ex = x
-        ey = y
-        ec = c
-        es = sn
+        # continued geometrically (same curvature, closed form, in steps of half a cell or one
+        # time step of travel) up to clear_len, so that slowing down near an obstacle does not
+        # look like gaining clearance (a crawling sample would otherwise see only the spot it
+        # stands on: a car, which cannot turn away in place, crawled along walls for good)
         travelled = abs(v) * horizon
-        i = n_t
-        while abs(v) > 0.05 and travelled < clear_len and i < 2 * n_t:
-            i += 1
-            cn = ec * ca - es * sa
-            es = es * ca + ec * sa
-            ec = cn
-            tt = i * step
-            if straight:
-                ex = x0 + v * tt * c0
-                ey = y0 + v * tt * s0
-            else:
-                ex = x0 + v / w * (es - s0)
-                ey = y0 - v / w * (ec - c0)
-            travelled += abs(v) * step
-            col = int(math.floor((ex - ox) / res))
-            row = int(math.floor((ey - oy) / res))
-            if row < 0 or row >= H or col < 0 or col >= Wd:
-                dmin_static = min(dmin_static, 0.0)
-                break
-            qx = ex - ox - (col + 0.5) * res
-            qy = ey - oy - (row + 0.5) * res
-            d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
-            if d < dmin_static:
-                dmin_static = max(d, 0.0)
+        if abs(v) > 1e-6 and travelled < clear_len:
+            ds = max(abs(v) * step, 0.5 * res)
+            while travelled < clear_len:
+                travelled = min(travelled + ds, clear_len)
+                tt = travelled / abs(v)
+                if straight:
+                    ex = x0 + v * tt * c0
+                    ey = y0 + v * tt * s0
+                else:
+                    ex = x0 + v / w * (math.sin(yaw0 + w * tt) - s0)
+                    ey = y0 - v / w * (math.cos(yaw0 + w * tt) - c0)
+                col = int(math.floor((ex - ox) / res))
+                row = int(math.floor((ey - oy) / res))
+                if row < 0 or row >= H or col < 0 or col >= Wd:
+                    dmin_static = min(dmin_static, 0.0)
+                    break
+                qx = ex - ox - (col + 0.5) * res
+                qy = ey - oy - (row + 0.5) * res
+                d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - 0.5 * ds
+                if d < dmin_static:
+                    dmin_static = max(d, 0.0)
         dyn_s = math.inf
         stat_s = dmin_static
         for j in range(n):

@@ -44,6 +44,7 @@ from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
+STEERING = ("skid", "car")
 _MODE = {"classic": _k.MODE_CLASSIC, "paper": _k.MODE_PAPER, "full": _k.MODE_FULL}
 
 
@@ -57,6 +58,8 @@ class RobotLimits:
     acc_w: float = 3.0        # rad/s^2
     dec_w: float = 3.0        # rad/s^2
     radius: float = 0.3       # m
+    steering: str = "skid"    # "skid": turns in place; "car": |w| <= |v| / min_turn_radius
+    min_turn_radius: float = 0.9   # m, car only
 
     def __post_init__(self) -> None:
         if not self.v_min <= 0 < self.v_max:
@@ -64,6 +67,18 @@ class RobotLimits:
         for k in ("w_max", "acc_v", "dec_v", "acc_w", "dec_w", "radius"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"{k} must be > 0")
+        if self.steering not in STEERING:
+            raise ValueError(f"steering must be one of {STEERING}, got {self.steering!r}")
+        if self.steering == "car" and not self.min_turn_radius > 0:
+            raise ValueError("a car needs min_turn_radius > 0")
+
+    @property
+    def is_car(self) -> bool:
+        return self.steering == "car"
+
+    def w_limit(self, v: float) -> float:
+        """The largest yaw rate at speed v: w_max, and |v| / R_min for a car (no turn at v = 0)."""
+        return min(self.w_max, abs(v) / self.min_turn_radius) if self.is_car else self.w_max
 
 
 @dataclass(frozen=True)
@@ -183,6 +198,38 @@ def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.nda
     return out
 
 
+def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo: float, v_hi: float):
+    """The (v, w) samples of the dynamic window: n_v speeds in [v_lo, v_hi] x n_w yaw rates in
+    the reachable band around the present yaw rate (plus w = 0 where the band holds it). For a
+    car each speed's band is cut to |w| <= |v| / R_min (Ackermann: constant-curvature arcs no
+    tighter than the turning radius, no turn at v = 0); where the cut band is empty (the car
+    slows down in a turn) the sample keeps the feasible rate nearest the present one."""
+    dt = cfg.control_dt
+    w_lo = max(-limits.w_max, state.w - limits.dec_w * dt)
+    w_hi = min(limits.w_max, state.w + limits.acc_w * dt)
+    vs = np.linspace(v_lo, v_hi, cfg.n_v)
+    if not limits.is_car:
+        ws = np.linspace(w_lo, w_hi, cfg.n_w)
+        if w_lo < 0 < w_hi:
+            ws = np.union1d(ws, [0.0])
+        V, W = np.meshgrid(vs, ws, indexing="ij")
+        return np.ascontiguousarray(V.ravel()), np.ascontiguousarray(W.ravel())
+    lim = np.minimum(np.abs(vs) / limits.min_turn_radius, limits.w_max)
+    lo = np.maximum(w_lo, -lim)
+    hi = np.minimum(w_hi, lim)
+    empty = lo > hi
+    near = np.clip(state.w, -lim, lim)
+    lo = np.where(empty, near, lo)
+    hi = np.where(empty, near, hi)
+    f = np.linspace(0.0, 1.0, cfg.n_w)
+    W = lo[:, None] + f[None, :] * (hi - lo)[:, None]
+    V = np.repeat(vs[:, None], cfg.n_w, axis=1)
+    zero = (lo < 0) & (hi > 0)
+    V = np.concatenate([V.ravel(), vs[zero]])
+    W = np.concatenate([W.ravel(), np.zeros(int(zero.sum()))])
+    return np.ascontiguousarray(V), np.ascontiguousarray(W)
+
+
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
              grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
              obstacles=None, path: np.ndarray | None = None) -> DWAResult:
@@ -211,15 +258,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     v_hi = min(v_top, state.v + limits.acc_v * dt)
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
         v_hi = v_lo
-    w_lo = max(-limits.w_max, state.w - limits.dec_w * dt)
-    w_hi = min(limits.w_max, state.w + limits.acc_w * dt)
-    vs = np.linspace(v_lo, v_hi, cfg.n_v)
-    ws = np.linspace(w_lo, w_hi, cfg.n_w)
-    if w_lo < 0 < w_hi:
-        ws = np.union1d(ws, [0.0])
-    V, W = np.meshgrid(vs, ws, indexing="ij")
-    V = np.ascontiguousarray(V.ravel())
-    W = np.ascontiguousarray(W.ravel())
+    V, W = window_samples(state, limits, cfg, v_lo, v_hi)
     ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist

@@ -91,3 +91,100 @@ def first_blocked(points: np.ndarray, blocked: np.ndarray, origin, resolution: f
     bad[inside] = blocked[row[inside], col[inside]].astype(bool)
     idx = np.flatnonzero(bad)
     return int(idx[0]) if len(idx) else -1
+
+
+def _clear(pts: np.ndarray, df: np.ndarray, origin, resolution: float, clearance: float) -> bool:
+    col = np.floor((pts[:, 0] - origin[0]) / resolution).astype(np.int64)
+    row = np.floor((pts[:, 1] - origin[1]) / resolution).astype(np.int64)
+    H, W = df.shape
+    ok = (row >= 0) & (row < H) & (col >= 0) & (col < W)
+    return bool(ok.all() and (df[row, col] >= clearance).all())
+
+
+def _cut_tight_corners(p: np.ndarray, radius: float, df, origin, resolution: float, clearance: float) -> np.ndarray:
+    """Drop a vertex whose corner is too tight for an arc of ``radius`` between its neighbouring
+    segments (a short zig-zag, a path that starts behind the rover) when the straight line
+    between its neighbours is free: a car cannot follow such a corner, and a straight line can."""
+    p = [np.asarray(q, float) for q in p]
+    i = 1
+    while 1 <= i < len(p) - 1:
+        a, b, c = p[i - 1], p[i], p[i + 1]
+        u1, u2 = b - a, c - b
+        l1, l2 = math.hypot(*u1), math.hypot(*u2)
+        theta = math.atan2(abs(u1[0] * u2[1] - u1[1] * u2[0]), float(u1 @ u2))
+        avail = min(l1 * (1.0 if i == 1 else 0.5), l2 * (1.0 if i == len(p) - 2 else 0.5))
+        need = radius * math.tan(theta / 2) if theta < math.pi - 1e-6 else math.inf
+        if need > avail:
+            n = max(int(math.ceil(math.hypot(*(c - a)) / (0.5 * resolution))), 1)
+            line = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (c - a)
+            if _clear(line, df, origin, resolution, clearance):
+                del p[i]
+                i = max(i - 1, 1)
+                continue
+        i += 1
+    return np.array(p)
+
+
+def round_corners(path: np.ndarray, radius: float, distance_field: np.ndarray | None = None,
+                  origin=(0.0, 0.0), resolution: float = 1.0, clearance: float = 0.0,
+                  step: float = 0.1) -> tuple[np.ndarray, int]:
+    """A polyline a car can drive: each corner replaced by a circular arc of ``radius`` (the
+    car's tightest turn) tangent to both segments.
+
+    The arc's tangent points must lie within half of each adjacent segment (the first and last
+    segments: all of it), so neighbouring arcs never overlap; where they do not fit, the arc
+    shrinks to what fits (a radius below the car's: it then leans on the local planner and the
+    recoveries). With a distance field (centre-to-centre distances to obstacle cells), an arc
+    whose points come closer than ``clearance`` to an obstacle is not used and the corner is
+    kept. Returns (path, number of corners left sharper than ``radius``)."""
+    p = np.asarray(path, float).reshape(-1, 2)
+    if len(p) < 3 or radius <= 0:
+        return p, 0
+    seg = np.diff(p, axis=0)
+    L = np.hypot(seg[:, 0], seg[:, 1])
+    keep = np.concatenate([[True], L > 1e-9])
+    p = p[keep]
+    if distance_field is not None:
+        p = _cut_tight_corners(p, radius, distance_field, origin, resolution, clearance)
+    if len(p) < 3:
+        return p, 0
+    seg = np.diff(p, axis=0)
+    L = np.hypot(seg[:, 0], seg[:, 1])
+    U = seg / L[:, None]
+    out = [p[0]]
+    sharp = 0
+    n = len(p)
+    for i in range(1, n - 1):
+        u1, u2 = U[i - 1], U[i]
+        cross = u1[0] * u2[1] - u1[1] * u2[0]
+        theta = math.atan2(abs(cross), float(u1 @ u2))       # turning angle, 0..pi
+        if theta < 1e-3:
+            out.append(p[i])
+            continue
+        avail = min(L[i - 1] * (1.0 if i == 1 else 0.5), L[i] * (1.0 if i == n - 2 else 0.5))
+        t_need = radius * math.tan(theta / 2) if theta < math.pi - 1e-6 else math.inf
+        t = min(t_need, avail)
+        r = t / math.tan(theta / 2) if theta < math.pi - 1e-6 else 0.0
+        if r < 1e-3:
+            out.append(p[i])
+            sharp += 1
+            continue
+        side = 1.0 if cross > 0 else -1.0
+        t1 = p[i] - u1 * t
+        nrm = np.array([-u1[1], u1[0]]) * side
+        c = t1 + nrm * r
+        a0 = math.atan2(t1[1] - c[1], t1[0] - c[0])
+        k = max(int(math.ceil(r * theta / step)), 2)
+        ang = a0 + side * theta * np.linspace(0.0, 1.0, k + 1)
+        arc = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang)], 1)
+        if distance_field is not None and not _clear(arc, distance_field, origin, resolution, clearance):
+            out.append(p[i])
+            sharp += 1
+            continue
+        if r < radius - 1e-6:
+            sharp += 1
+        out.extend(arc)
+    out.append(p[-1])
+    q = np.array(out)
+    d = np.hypot(*np.diff(q, axis=0).T)
+    return q[np.concatenate([[True], d > 1e-6])], sharp

@@ -10,7 +10,11 @@ grown by ``min_progress_m`` for ``stuck_after_s``:
    block it (the DWA without tracks finds a way) it yields for up to ``yield_patience_s``,
    since a replan cannot help against them; otherwise the ladder goes on after ``wait_s``.
 2. ``rotate``: turn in place toward the carrot, only while rotating in place is admissible
-   (dynamic obstacles included), for at most ``rotate_s``.
+   (dynamic obstacles included), for at most ``rotate_s``. A car cannot: its step is
+   ``three_point``, a reverse-and-turn then alternating forward and reverse legs at full lock
+   (each leg turns the nose toward the carrot), each leg only while admissible and for at most
+   ``turn_leg_m``, until the heading is within ``turn_done_rad`` of the carrot, no leg is
+   admissible any more, or ``turn_s`` ran out. Without reverse (``v_min = 0``) only forward legs.
 3. ``backup``: reverse straight for ``backup_m`` if reversing is allowed and admissible.
 4. ``replan``: the command asks the caller for a new global plan from where the rover is.
 
@@ -26,11 +30,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples
-from rovernav.control.follow import FollowState, PathFollower
+from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 
-STATES = ("idle", "driving", "wait", "rotate", "backup", "replan", "arrived", "failed")
+STATES = ("idle", "driving", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
+RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed")
 
 
 @dataclass(frozen=True)
@@ -56,6 +61,13 @@ class RecoveryConfig:
     nudge: bool = True             # full DWA mode: shift the path aside for an obstacle predicted on it
     nudge_margin_m: float = 0.5
     nudge_max_m: float = 2.0
+    # car (RobotLimits.steering = "car"): the three-point turn instead of rotating in place
+    turn_s: float = 30.0
+    turn_leg_m: float = 1.2
+    turn_v: float = 0.3            # m/s, magnitude of each leg's speed
+    turn_done_rad: float = 0.35
+    turn_max_legs: int = 8
+    car_line_margin_m: float = 0.3  # car: clearance of the line to the carrot beyond the radius
 
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
@@ -103,6 +115,10 @@ class LocalController:
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
         self._parked_discs = np.zeros((0, 3))
         self._replanned_for: set = set()     # parked track ids a replan already went around
+        self._leg = 0                        # three-point turn: +1 forward, -1 reverse
+        self._leg_from: tuple[float, float] = (0.0, 0.0)
+        self._legs = 0
+        self._turns_done = 0                 # three-point turns since the last real progress
 
     @property
     def lookahead_m(self) -> float:
@@ -112,9 +128,22 @@ class LocalController:
         return max(self.rc.lookahead_m, self.limits.v_max * self.dwa.horizon_s + 0.5)
 
     # -- path management --------------------------------------------------------------------
-    def set_path(self, path_xy: np.ndarray, t: float, *, replanned: bool = False) -> None:
+    def set_path(self, path_xy: np.ndarray, t: float, *, replanned: bool = False,
+                 grid: OccupancyGrid | None = None) -> None:
         """A new global path. ``replanned``: it answers this controller's replan request, so the
-        replan budget keeps counting; otherwise (a new goal) the budget is reset."""
+        replan budget keeps counting; otherwise (a new goal) the budget is reset. A car follows
+        the path with its corners rounded to its turning radius (where the arcs keep the rover's
+        footprint off the obstacles of ``grid``): aiming at a corner point it cannot turn at
+        would leave it facing a wall."""
+        path_xy = np.asarray(path_xy, float).reshape(-1, 2)
+        self.sharp_corners = 0
+        if self.limits.is_car:
+            kw = {}
+            if grid is not None:
+                kw = dict(distance_field=grid.distance_field, origin=grid.origin, resolution=grid.resolution,
+                          clearance=self.limits.radius + grid.resolution)
+            path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
+        self.path = path_xy
         self.follower = PathFollower(path_xy, self.lookahead_m)
         if not replanned:
             self.replans = 0
@@ -145,8 +174,13 @@ class LocalController:
                 math.hypot(goal[0] - st.x, goal[1] - st.y) < self.dwa.goal_tolerance_m:
             self._best_remaining = fs.remaining_m
             self._best_t = t
+            self._turns_done = 0
         ahead = self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0)
-        carrot = visible_carrot(self.follower, fs, (st.x, st.y), grid, self.limits.radius, self.lookahead_m)
+        # a car aims along lines with a margin: one that grazes a wall leads it to a place
+        # where it cannot turn away (a skid-steer rover turns in place out of it)
+        carrot = visible_carrot(self.follower, fs, (st.x, st.y), grid,
+                                self.limits.radius + (self.rc.car_line_margin_m if self.limits.is_car else 0.0),
+                                self.lookahead_m)
         self.nudge_m = 0.0
         if self.rc.nudge and self.dwa.mode == "full" and obstacles is not None and len(obstacles.pos) and fs.remaining_m > self.lookahead_m:
             ahead, carrot, self.nudge_m = nudge(ahead, carrot, obstacles, grid, self.limits.radius,
@@ -175,7 +209,7 @@ class LocalController:
             self._stuck_kind = "blocked" if res.reason != "ok" else "no_progress"
             self._wait_start = t
             self._go(t, "wait", why, ev)
-        if self.state in ("wait", "rotate", "backup") and res.reason == "ok" and \
+        if self.state in ("wait", "rotate", "three_point", "backup") and res.reason == "ok" and \
                 self._stuck_kind == "blocked" and res.gap_m >= self.rc.restart_gap_m:
             # blocked, now free again. Restarting from a stop needs a margin to the tracks, so
             # that one admissible sample between two inadmissible cycles does not make the
@@ -192,7 +226,16 @@ class LocalController:
                 return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
             if t - self._since < self.rc.wait_s:
                 return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
-            self._go(t, "rotate", "wait did not clear the way", ev)
+            if self.limits.is_car:
+                self._leg, self._legs = 0, 0
+                self._go(t, "three_point", "wait did not clear the way: turning toward the path", ev)
+            else:
+                self._go(t, "rotate", "wait did not clear the way", ev)
+        if self.state == "three_point":
+            cmd = self._three_point(t, st, fs, grid, obstacles, res, ev)
+            if cmd is not None:
+                return cmd
+            self._backup_from = (st.x, st.y)
         if self.state == "rotate":
             err = wrap_angle(math.atan2(fs.carrot[1] - st.y, fs.carrot[0] - st.x) - st.yaw)
             w = math.copysign(min(self.rc.rotate_w, self.limits.w_max), err)
@@ -214,6 +257,58 @@ class LocalController:
             self._go(t, "replan", f"recoveries exhausted, replan {self.replans}/{self.rc.max_replans}", ev)
         # state replan: keep asking (stopped) until the caller provides a path via set_path
         return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
+
+    def _three_point(self, t: float, st: RobotState, fs: FollowState, grid, obstacles, res, ev) -> Command | None:
+        """One step of a car's turn toward the path (see the module docstring); None when the
+        turn is over (the state has moved on to ``backup``, with the reason). The target is the
+        path two turning radii ahead of the rover's projection, not the far carrot: a car stuck
+        beside its path (it could not turn onto it in time) faces the carrot already, and must
+        reverse and turn to get back onto the path."""
+        aim = self.follower.point_at(fs.progress_m + 2.0 * self.limits.min_turn_radius)
+        err = wrap_angle(math.atan2(aim[1] - st.y, aim[0] - st.x) - st.yaw)
+        lim = self.limits
+        why = None
+        if abs(err) <= self.rc.turn_done_rad:
+            why = "facing the path"
+        elif t - self._since > self.rc.turn_s:
+            why = f"three-point turn took longer than {self.rc.turn_s:.0f} s"
+        elif self._legs > self.rc.turn_max_legs:
+            why = f"three-point turn: {self.rc.turn_max_legs} legs without facing the path"
+        if why is None:
+            def leg_cmd(d: int) -> tuple[float, float]:
+                v = d * min(self.rc.turn_v, lim.v_max if d > 0 else -lim.v_min)
+                return v, math.copysign(lim.w_limit(v), err)
+            dirs = [d for d in (-1, 1) if d > 0 or lim.v_min < 0]
+            moved = math.hypot(st.x - self._leg_from[0], st.y - self._leg_from[1])
+            if self._leg != 0 and moved < self.rc.turn_leg_m and self._admissible(st, *leg_cmd(self._leg), grid, obstacles):
+                v, w = leg_cmd(self._leg)
+                return Command(v, w, "three_point", self.reason, fs, res, events=ev)
+            # a new leg: the other direction first (the first leg reverses where it may), then
+            # the same one again if only that one has room
+            order = [d for d in ([-self._leg, self._leg] if self._leg else dirs) if d in dirs]
+            for d in order:
+                if abs(st.v) > 0.05 and d * st.v < 0:
+                    return Command(0.0, 0.0, "three_point", self.reason, fs, res, events=ev)   # stop first
+                if self._admissible(st, *leg_cmd(d), grid, obstacles):
+                    self._leg, self._leg_from = d, (st.x, st.y)
+                    self._legs += 1
+                    self._go(t, "three_point", f"three-point turn: leg {self._legs} "
+                                                f"{'forward' if d > 0 else 'reverse'}", ev)
+                    v, w = leg_cmd(d)
+                    return Command(v, w, "three_point", self.reason, fs, res, events=ev)
+            why = "no room for a turning leg"
+        self._leg = 0
+        if why == "facing the path" and self._turns_done < 2:
+            # the turn did its job: drive on (the stuck timer starts again); a third stuck
+            # round in a row goes on down the ladder instead
+            self._turns_done += 1
+            self._best_t = t
+            self._go(t, "driving", why, ev)
+            res = dwa_step(st, fs.carrot, self.follower.goal, grid, self.limits, self.dwa, obstacles,
+                           self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0))
+            return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
+        self._go(t, "backup", why, ev)
+        return None
 
     def _settle(self, t: float, obstacles):
         """Mark parked tracks (and predict them standing); forget anchors of vanished tracks."""

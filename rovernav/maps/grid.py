@@ -104,6 +104,18 @@ class OccupancyGrid:
         d = ndimage.distance_transform_edt(~self.occupied)
         return (d * self.resolution).astype(np.float32)
 
+    def refined(self, max_resolution_m: float) -> "OccupancyGrid":
+        """The same obstacles on cells no larger than ``max_resolution_m`` (each cell split
+        into k x k): the union of the small squares is exactly the big one, so collision bounds
+        computed on the refined grid stay true and lose less to the cell size (the DWA's static
+        bound gives away about 1.4 cells). Returns self when the cells are already small enough."""
+        k = int(np.ceil(self.resolution / max_resolution_m - 1e-9))
+        if k <= 1:
+            return self
+        occ = np.repeat(np.repeat(self.occupied, k, axis=0), k, axis=1)
+        return OccupancyGrid(occ, self.resolution / k, self.origin, None, None,
+                             f"{self.source} refined x{k}", dict(self.meta))
+
     def inflate(self, radius_m: float) -> "OccupancyGrid":
         """Grid whose occupied cells are those a disc robot of ``radius_m`` cannot stand on.
 

@@ -113,7 +113,7 @@ class Navigator:
                               radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
         warm.set_path(np.array([a, b]), 0.0)
-        warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.grid, obs)
+        warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
 
     # -- thread -> loop ---------------------------------------------------------------------
     def _post_pose(self, pose: Pose) -> None:
@@ -507,7 +507,7 @@ class Navigator:
                 self._slow = False
                 self._go("driving", "obstacle detections again")
             ctl.limits = self.limits
-        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, pose.v, pose.w), self.nav.grid, tracks)
+        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, pose.v, pose.w), self.nav.local_grid, tracks)
         if cmd.replan:
             # obstacles that stopped on the way are planned around, as static ones
             self._start_plan("local planner asked for a replan",

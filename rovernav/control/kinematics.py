@@ -1,0 +1,109 @@
+"""What the vehicle really does with a (speed, yaw rate) command (pure: time is an argument).
+
+:class:`TurnResponse` compares the commands sent with the motion measured afterwards:
+
+- **Yaw-rate gain (cars).** ArduPilot Rover's turn-rate loop for a car is dominated by its
+  feed-forward (ATC_STR_RAT_FF), and its motor library scales the steering only above
+  MOT_SPD_SCA_BASE (1 m/s), so below that the achieved yaw rate falls short of the demand: on
+  the real firmware, 0.21 rad/s for 0.4 at 0.5 m/s (``python -m sitl.probe``). A DWA that plans
+  arcs the car does not drive ends up beside its path, slows down, and the shortfall grows with
+  the lower speed. The monitor estimates achieved / sent per speed band (only while the
+  command is steady and not beyond the car's turning limit) and :meth:`command` scales the
+  yaw rate sent so that the arc planned is the arc driven (capped by ``max_boost``).
+- **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
+  turning tighter than the configured turning radius means a skid-steer vehicle configured as
+  a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rovernav.control.dwa import RobotLimits
+
+BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
+
+
+@dataclass
+class _Held:
+    v: float = 0.0
+    w: float = 0.0
+    since: float = -math.inf
+
+
+class TurnResponse:
+    def __init__(self, limits: RobotLimits, *, compensate: bool = True, settle_s: float = 0.6,
+                 alpha: float = 0.05, max_boost: float = 3.0, mismatch_s: float = 1.5) -> None:
+        self.limits = limits
+        self.compensate = compensate and limits.is_car
+        self.settle_s = settle_s
+        self.alpha = alpha
+        self.max_boost = max_boost
+        self.mismatch_s = mismatch_s
+        self.gain = [1.0] * (len(BANDS) - 1)
+        self.samples = [0] * (len(BANDS) - 1)
+        self._held = _Held()
+        self._no_turn_since: float | None = None
+        self._tight_since: float | None = None
+        self.mismatch = ""
+
+    @staticmethod
+    def _band(v: float) -> int:
+        a = abs(v)
+        for i, edge in enumerate(BANDS[1:]):
+            if a < edge:
+                return i
+        return len(BANDS) - 2
+
+    def command(self, v: float, w: float) -> float:
+        """The yaw rate to send for the planned (v, w)."""
+        if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
+            return w
+        g = min(max(self.gain[self._band(v)], 1.0 / self.max_boost), 1.5)
+        return max(min(w / g, self.limits.w_max * self.max_boost), -self.limits.w_max * self.max_boost)
+
+    def observe(self, t: float, sent_v: float, sent_w: float, meas_v: float, meas_w: float) -> None:
+        """One pose: ``sent_*`` is the command in effect (as sent), ``meas_*`` the measured motion."""
+        h = self._held
+        if abs(sent_v - h.v) > 0.05 + 0.1 * abs(h.v) or abs(sent_w - h.w) > 0.05 + 0.15 * abs(h.w):
+            self._held = h = _Held(sent_v, sent_w, t)
+        steady = t - h.since >= self.settle_s
+        lim = self.limits
+        # the gain, where the demand is steady, turning, moving, and the steering not at full
+        # lock (there the shortfall is the turning radius, not the loop's gain)
+        if steady and self.limits.is_car and abs(meas_v) >= BANDS[0] and abs(sent_w) >= 0.08 \
+                and abs(meas_w) < 0.85 * abs(meas_v) / lim.min_turn_radius:
+            r = min(max(meas_w / sent_w, 0.0), 1.5)
+            b = self._band(meas_v)
+            if self.samples[b]:
+                self.gain[b] += self.alpha * (r - self.gain[b])
+            else:
+                self.gain[b] = max(r, 1.0 / self.max_boost)
+            self.samples[b] += 1
+        # a turn in place asked for and not happening: a car
+        if steady and abs(sent_v) < 0.02 and abs(sent_w) >= 0.3 and abs(meas_w) < 0.05 and abs(meas_v) < 0.05:
+            self._no_turn_since = h.since if self._no_turn_since is None else self._no_turn_since
+            if t - self._no_turn_since >= self.mismatch_s and not lim.is_car:
+                self.mismatch = ("a commanded turn in place did not turn the vehicle: it looks like a car "
+                                 "(set vehicle.steering = \"car\" and vehicle.min_turn_radius_m)")
+        else:
+            self._no_turn_since = None
+        # turning tighter than a car's radius: skid-steer
+        if lim.is_car and abs(meas_w) > 1.5 * abs(meas_v) / lim.min_turn_radius + 0.15:
+            self._tight_since = t if self._tight_since is None else self._tight_since
+            if t - self._tight_since >= self.mismatch_s:
+                self.mismatch = (f"the vehicle turns at {abs(meas_w):.2f} rad/s at {abs(meas_v):.2f} m/s, tighter "
+                                 f"than min_turn_radius_m = {lim.min_turn_radius}: it looks skid-steer")
+        else:
+            self._tight_since = None
+
+    def warnings(self) -> list[str]:
+        return [self.mismatch] if self.mismatch else []
+
+    def status(self) -> dict:
+        return {"steering": self.limits.steering,
+                "min_turn_radius_m": self.limits.min_turn_radius if self.limits.is_car else None,
+                "yaw_rate_gain": {f"{BANDS[i]:g}-{BANDS[i + 1]:g}": round(g, 3)
+                                  for i, g in enumerate(self.gain) if self.samples[i]},
+                "compensating": self.compensate}
