@@ -227,6 +227,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("rest", nargs=argparse.REMAINDER)
     f.set_defaults(func=lambda a: __import__("rovernav.faults", fromlist=["main"]).main(a.rest))
 
+    fw = sub.add_parser("firmware", help="the service driving the real ArduPilot Rover SITL firmware (car, skid)",
+                        add_help=False)
+    fw.add_argument("rest", nargs=argparse.REMAINDER)
+    fw.set_defaults(func=lambda a: __import__("rovernav.firmware", fromlist=["main"]).main(a.rest))
+
     d = sub.add_parser("demo", help="the SITL stub and the service end to end on a scenario", add_help=False)
     d.add_argument("rest", nargs=argparse.REMAINDER)
     d.set_defaults(func=lambda a: __import__("rovernav.demo", fromlist=["main"]).main(a.rest))
@@ -235,7 +240,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("demo", "faults"):
+    if argv and argv[0] in ("demo", "faults", "firmware"):
         # their own parsers take every option (argparse's REMAINDER drops leading ones)
         mod = __import__(f"rovernav.{argv[0]}", fromlist=["main"])
         try:

@@ -125,65 +125,171 @@ def _cut_tight_corners(p: np.ndarray, radius: float, df, origin, resolution: flo
     return np.array(p)
 
 
+def _mod2pi(a: float) -> float:
+    return a % (2 * math.pi)
+
+
+def dubins(p0, yaw0: float, p1, yaw1: float, radius: float, step: float = 0.1) -> np.ndarray | None:
+    """Points of the shortest forward path of bounded curvature (a Dubins path: three pieces,
+    each a turn of ``radius`` or a straight) from pose (p0, yaw0) to (p1, yaw1), sampled every
+    ``step`` metres; None when no word reaches the goal. Every candidate word is integrated and
+    kept only if it really ends at (p1, yaw1), so a word whose closed form does not apply is
+    never returned."""
+    dx, dy = p1[0] - p0[0], p1[1] - p0[1]
+    d = math.hypot(dx, dy) / radius
+    th = math.atan2(dy, dx)
+    a, b = _mod2pi(yaw0 - th), _mod2pi(yaw1 - th)
+    sa, sb, ca, cb, cab = math.sin(a), math.sin(b), math.cos(a), math.cos(b), math.cos(a - b)
+    words = []
+    tmp = 2 + d * d - 2 * cab + 2 * d * (sa - sb)
+    if tmp >= 0:
+        y = math.atan2(cb - ca, d + sa - sb)
+        words.append(("LSL", _mod2pi(-a + y), math.sqrt(tmp), _mod2pi(b - y)))
+    tmp = 2 + d * d - 2 * cab + 2 * d * (sb - sa)
+    if tmp >= 0:
+        y = math.atan2(ca - cb, d - sa + sb)
+        words.append(("RSR", _mod2pi(a - y), math.sqrt(tmp), _mod2pi(-b + y)))
+    tmp = -2 + d * d + 2 * cab + 2 * d * (sa + sb)
+    if tmp >= 0:
+        pp = math.sqrt(tmp)
+        y = math.atan2(-ca - cb, d + sa + sb) - math.atan2(-2.0, pp)
+        words.append(("LSR", _mod2pi(-a + y), pp, _mod2pi(-_mod2pi(b) + y)))
+    tmp = d * d - 2 + 2 * cab - 2 * d * (sa + sb)
+    if tmp >= 0:
+        pp = math.sqrt(tmp)
+        y = math.atan2(ca + cb, d - sa - sb) - math.atan2(2.0, pp)
+        words.append(("RSL", _mod2pi(a - y), pp, _mod2pi(b - y)))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sa - sb)) / 8
+    if abs(tmp) <= 1:
+        pp = _mod2pi(2 * math.pi - math.acos(tmp))
+        t = _mod2pi(a - math.atan2(ca - cb, d - sa + sb) + pp / 2)
+        words.append(("RLR", t, pp, _mod2pi(a - b - t + pp)))
+    tmp = (6 - d * d + 2 * cab + 2 * d * (sb - sa)) / 8
+    if abs(tmp) <= 1:
+        pp = _mod2pi(2 * math.pi - math.acos(tmp))
+        t = _mod2pi(-a - math.atan2(ca - cb, d + sa - sb) + pp / 2)
+        words.append(("LRL", t, pp, _mod2pi(b - a - t + pp)))
+    best = None
+    for kind, *lens in sorted(words, key=lambda w: w[1] + w[2] + w[3]):
+        pts = [(float(p0[0]), float(p0[1]))]
+        x, y, yaw = float(p0[0]), float(p0[1]), float(yaw0)
+        for k, L in zip(kind, lens):
+            length = L * radius
+            n = max(int(math.ceil(length / step)), 1)
+            ds = length / n
+            for _ in range(n):
+                if k == "S":
+                    x += ds * math.cos(yaw)
+                    y += ds * math.sin(yaw)
+                else:
+                    sgn = 1.0 if k == "L" else -1.0
+                    y2 = yaw + sgn * ds / radius
+                    x += sgn * radius * (math.sin(y2) - math.sin(yaw))
+                    y -= sgn * radius * (math.cos(y2) - math.cos(yaw))
+                    yaw = y2
+                pts.append((x, y))
+        if math.hypot(x - p1[0], y - p1[1]) < 1e-3 * max(radius, 1.0) and abs(wrap_angle_f(yaw - yaw1)) < 1e-3:
+            best = np.array(pts)
+            break
+    return best
+
+
+def wrap_angle_f(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
 def round_corners(path: np.ndarray, radius: float, distance_field: np.ndarray | None = None,
                   origin=(0.0, 0.0), resolution: float = 1.0, clearance: float = 0.0,
                   step: float = 0.1) -> tuple[np.ndarray, int]:
     """A polyline a car can drive: each corner replaced by a circular arc of ``radius`` (the
     car's tightest turn) tangent to both segments.
 
-    The arc's tangent points must lie within half of each adjacent segment (the first and last
-    segments: all of it), so neighbouring arcs never overlap; where they do not fit, the arc
-    shrinks to what fits (a radius below the car's: it then leans on the local planner and the
-    recoveries). With a distance field (centre-to-centre distances to obstacle cells), an arc
-    whose points come closer than ``clearance`` to an obstacle is not used and the corner is
-    kept. Returns (path, number of corners left sharper than ``radius``)."""
+    An arc's tangent points must lie within its segments (half of a segment shared with the
+    next corner), so neighbouring arcs never overlap. With a distance field (centre-to-centre
+    distances to obstacle cells), every replacement must keep ``clearance`` from obstacles, and
+    where a single arc does not fit (a corner hugging an obstacle, several corners close
+    together such as a U-turn around the end of a wall) the approach is planned instead: a
+    Dubins path of ``radius`` from a point back along the incoming segment to a point on an
+    outgoing one up to three corners later, the nearest anchors first. What fits nowhere is
+    left sharp, for the local planner and the recoveries. Returns (path, corners left sharp)."""
     p = np.asarray(path, float).reshape(-1, 2)
     if len(p) < 3 or radius <= 0:
         return p, 0
     seg = np.diff(p, axis=0)
     L = np.hypot(seg[:, 0], seg[:, 1])
-    keep = np.concatenate([[True], L > 1e-9])
-    p = p[keep]
+    p = p[np.concatenate([[True], L > 1e-9])]
     if distance_field is not None:
         p = _cut_tight_corners(p, radius, distance_field, origin, resolution, clearance)
-    if len(p) < 3:
-        return p, 0
-    seg = np.diff(p, axis=0)
-    L = np.hypot(seg[:, 0], seg[:, 1])
-    U = seg / L[:, None]
-    out = [p[0]]
-    sharp = 0
     n = len(p)
-    for i in range(1, n - 1):
-        u1, u2 = U[i - 1], U[i]
+    if n < 3:
+        return p, 0
+    clear = (lambda pts: _clear(pts, distance_field, origin, resolution, clearance)) \
+        if distance_field is not None else (lambda pts: True)
+    out = [p[0]]
+    cur = p[0]
+    sharp = 0
+    i = 1
+    while i < n - 1:
+        u1 = p[i] - cur
+        l1 = math.hypot(*u1)
+        u2 = p[i + 1] - p[i]
+        l2 = math.hypot(*u2)
+        if l1 < 1e-9:
+            i += 1
+            continue
+        u1, u2 = u1 / l1, u2 / l2
         cross = u1[0] * u2[1] - u1[1] * u2[0]
-        theta = math.atan2(abs(cross), float(u1 @ u2))       # turning angle, 0..pi
+        theta = math.atan2(abs(cross), float(u1 @ u2))
         if theta < 1e-3:
             out.append(p[i])
+            cur = p[i]
+            i += 1
             continue
-        avail = min(L[i - 1] * (1.0 if i == 1 else 0.5), L[i] * (1.0 if i == n - 2 else 0.5))
+        avail = min(l1, l2 * (1.0 if i == n - 2 else 0.5))
         t_need = radius * math.tan(theta / 2) if theta < math.pi - 1e-6 else math.inf
-        t = min(t_need, avail)
-        r = t / math.tan(theta / 2) if theta < math.pi - 1e-6 else 0.0
-        if r < 1e-3:
-            out.append(p[i])
-            sharp += 1
+        if t_need <= avail:
+            side = 1.0 if cross > 0 else -1.0
+            t1 = p[i] - u1 * t_need
+            c = t1 + np.array([-u1[1], u1[0]]) * side * radius
+            a0 = math.atan2(t1[1] - c[1], t1[0] - c[0])
+            k = max(int(math.ceil(radius * theta / step)), 2)
+            ang = a0 + side * theta * np.linspace(0.0, 1.0, k + 1)
+            arc = np.stack([c[0] + radius * np.cos(ang), c[1] + radius * np.sin(ang)], 1)
+            if clear(arc):
+                out.extend(arc)
+                cur = arc[-1]
+                i += 1
+                continue
+        found = None
+        if distance_field is not None:
+            yaw_in = math.atan2(u1[1], u1[0])
+            for j in range(i, min(i + 4, n - 1)):
+                v = p[j + 1] - p[j]
+                lv = math.hypot(*v)
+                yaw_out = math.atan2(v[1], v[0])
+                room_out = lv * (1.0 if j + 1 == n - 1 else 0.5)
+                anchors = sorted({(ba, fa) for ba in (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0) if ba <= l1
+                                  for fa in (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0) if fa <= room_out},
+                                 key=lambda q: q[0] + q[1])
+                for ba, fa in anchors:
+                    a = p[i] - u1 * ba
+                    b = p[j] + v / lv * fa
+                    dp = dubins(a, yaw_in, b, yaw_out, radius, step)
+                    if dp is not None and clear(dp):
+                        found = (j, dp)
+                        break
+                if found:
+                    break
+        if found:
+            j, dp = found
+            out.extend(dp)
+            cur = dp[-1]
+            i = j + 1
             continue
-        side = 1.0 if cross > 0 else -1.0
-        t1 = p[i] - u1 * t
-        nrm = np.array([-u1[1], u1[0]]) * side
-        c = t1 + nrm * r
-        a0 = math.atan2(t1[1] - c[1], t1[0] - c[0])
-        k = max(int(math.ceil(r * theta / step)), 2)
-        ang = a0 + side * theta * np.linspace(0.0, 1.0, k + 1)
-        arc = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang)], 1)
-        if distance_field is not None and not _clear(arc, distance_field, origin, resolution, clearance):
-            out.append(p[i])
-            sharp += 1
-            continue
-        if r < radius - 1e-6:
-            sharp += 1
-        out.extend(arc)
+        out.append(p[i])
+        cur = p[i]
+        sharp += 1
+        i += 1
     out.append(p[-1])
     q = np.array(out)
     d = np.hypot(*np.diff(q, axis=0).T)

@@ -9,7 +9,7 @@
   arcs the car does not drive ends up beside its path, slows down, and the shortfall grows with
   the lower speed. The monitor estimates achieved / sent per speed band (only while the
   command is steady and not beyond the car's turning limit) and :meth:`command` scales the
-  yaw rate sent so that the arc planned is the arc driven (capped by ``max_boost``).
+  yaw rate sent so that the arc planned is the arc driven (at most ``max_boost`` times, never beyond w_max, never below the plan).
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
   a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
@@ -34,13 +34,15 @@ class _Held:
 
 class TurnResponse:
     def __init__(self, limits: RobotLimits, *, compensate: bool = True, settle_s: float = 0.6,
-                 alpha: float = 0.05, max_boost: float = 3.0, mismatch_s: float = 1.5) -> None:
+                 alpha: float = 0.03, max_boost: float = 2.0, mismatch_s: float = 1.5,
+                 min_samples: int = 20) -> None:
         self.limits = limits
         self.compensate = compensate and limits.is_car
         self.settle_s = settle_s
         self.alpha = alpha
         self.max_boost = max_boost
         self.mismatch_s = mismatch_s
+        self.min_samples = min_samples
         self.gain = [1.0] * (len(BANDS) - 1)
         self.samples = [0] * (len(BANDS) - 1)
         self._held = _Held()
@@ -58,10 +60,11 @@ class TurnResponse:
 
     def command(self, v: float, w: float) -> float:
         """The yaw rate to send for the planned (v, w)."""
-        if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
+        b = self._band(v)
+        if not self.compensate or abs(v) < BANDS[0] or w == 0.0 or self.samples[b] < self.min_samples:
             return w
-        g = min(max(self.gain[self._band(v)], 1.0 / self.max_boost), 1.5)
-        return max(min(w / g, self.limits.w_max * self.max_boost), -self.limits.w_max * self.max_boost)
+        g = min(max(self.gain[b], 1.0 / self.max_boost), 1.0)
+        return max(min(w / g, self.limits.w_max), -self.limits.w_max)
 
     def observe(self, t: float, sent_v: float, sent_w: float, meas_v: float, meas_w: float) -> None:
         """One pose: ``sent_*`` is the command in effect (as sent), ``meas_*`` the measured motion."""

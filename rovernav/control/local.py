@@ -141,7 +141,7 @@ class LocalController:
             kw = {}
             if grid is not None:
                 kw = dict(distance_field=grid.distance_field, origin=grid.origin, resolution=grid.resolution,
-                          clearance=self.limits.radius + grid.resolution)
+                          clearance=self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
             path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
         self.path = path_xy
         self.follower = PathFollower(path_xy, self.lookahead_m)
@@ -187,6 +187,11 @@ class LocalController:
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
                                                 (st.x, st.y))
+        if self.state == "driving" and self.limits.is_car and self._goal_needs_turn(st, goal):
+            # a car cannot reach a goal inside its turning circle (or just behind it) by driving
+            # forward: it would orbit it. Turn toward it on the spot, three-point style
+            self._leg, self._legs, self._stuck_kind = 0, 0, "goal_turn"
+            self._go(t, "three_point", "goal inside the turning circle: turning toward it", ev)
         if self.state == "driving":
             who = self._parked_on_path(fs, obstacles)
             if who is not None:
@@ -258,6 +263,18 @@ class LocalController:
         # state replan: keep asking (stopped) until the caller provides a path via set_path
         return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
 
+    def _goal_needs_turn(self, st: RobotState, goal) -> bool:
+        """Car only: the goal (beyond the tolerance) lies inside one of the two circles the car
+        drives at full lock, or close behind it, so no forward arc reaches it."""
+        R = self.limits.min_turn_radius
+        d = math.hypot(goal[0] - st.x, goal[1] - st.y)
+        if d <= self.dwa.goal_tolerance_m or d > 3.0 * R:
+            return False
+        nx, ny = -math.sin(st.yaw), math.cos(st.yaw)
+        inside = min(math.hypot(goal[0] - (st.x + s * R * nx), goal[1] - (st.y + s * R * ny)) for s in (1.0, -1.0))
+        behind = abs(wrap_angle(math.atan2(goal[1] - st.y, goal[0] - st.x) - st.yaw)) > 1.75 and d < 2.0 * R
+        return inside < R - 0.5 * self.dwa.goal_tolerance_m or behind
+
     def _three_point(self, t: float, st: RobotState, fs: FollowState, grid, obstacles, res, ev) -> Command | None:
         """One step of a car's turn toward the path (see the module docstring); None when the
         turn is over (the state has moved on to ``backup``, with the reason). The target is the
@@ -298,10 +315,10 @@ class LocalController:
                     return Command(v, w, "three_point", self.reason, fs, res, events=ev)
             why = "no room for a turning leg"
         self._leg = 0
-        if why == "facing the path" and self._turns_done < 2:
+        if why == "facing the path" and (self._turns_done < 2 or self._stuck_kind == "goal_turn"):
             # the turn did its job: drive on (the stuck timer starts again); a third stuck
             # round in a row goes on down the ladder instead
-            self._turns_done += 1
+            self._turns_done += self._stuck_kind != "goal_turn"
             self._best_t = t
             self._go(t, "driving", why, ev)
             res = dwa_step(st, fs.carrot, self.follower.goal, grid, self.limits, self.dwa, obstacles,

@@ -30,6 +30,12 @@ def _f(default, **meta):
 class VehicleConfig:
     name: str = _f("rover1")
     autopilot: str = _f("ardupilot", choices=("ardupilot", "px4"))
+    # kinematics: "skid" turns in place; "car" (Ackermann, ArduPilot's default frame) turns no
+    # tighter than min_turn_radius_m (ArduPilot's TURN_RADIUS) and not at all standing still
+    steering: str = _f("skid", choices=("skid", "car"))
+    min_turn_radius_m: float = _f(0.9, min=0.05, max=50.0)
+    # car: scale the yaw rate sent by the measured shortfall of the autopilot's turn-rate loop
+    yaw_rate_compensation: bool = _f(True)
     mavlink: str = _f("udpin:0.0.0.0:14550")
     source_system: int = _f(1, min=1, max=255)           # our system id: the vehicle's, as companions do
     source_component: int = _f(191, min=1, max=255)      # MAV_COMP_ID_ONBOARD_COMPUTER

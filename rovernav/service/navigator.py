@@ -21,6 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.control.kinematics import TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import load_map
 from rovernav.navmap import NavMap
@@ -41,7 +42,10 @@ class Navigator:
         self.nav = NavMap(self.grid, cfg.map.robot_radius_m, cfg.map.plan_margin_m, cfg.planner.planner)
         lim = cfg.limits
         self.limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
-                                  dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m)
+                                  dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m,
+                                  steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m)
+        self.turn = TurnResponse(self.limits, compensate=cfg.vehicle.yaw_rate_compensation)
+        self._sent = (0.0, 0.0)
         self.dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
                              goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
         self.ctl = LocalController(self.limits, self.dwa, RecoveryConfig())
@@ -112,7 +116,7 @@ class Navigator:
         obs = SimpleNamespace(ids=np.array([0]), pos=np.array([[a[0] + 1.0, a[1]]]), vel=np.array([[0.1, 0.0]]),
                               radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
-        warm.set_path(np.array([a, b]), 0.0)
+        warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid)
         warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
 
     # -- thread -> loop ---------------------------------------------------------------------
@@ -152,7 +156,7 @@ class Navigator:
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
                 "dropped": dict(self.rejected), "counters": dict(self.counters),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
-                "controller": self.ctl.state}
+                "controller": self.ctl.state, "kinematics": self.turn.status()}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
@@ -186,6 +190,7 @@ class Navigator:
             w.append(f"pose stream at {r} Hz of vehicle time, requested {want} Hz")
         if self.warn_state:
             w.append(self.warn_state)
+        w.extend(self.turn.warnings())
         return w
 
     def publish_status(self) -> None:
@@ -357,7 +362,8 @@ class Navigator:
         if goal != self.goal:
             return
         self.path = path
-        self.ctl.set_path(path, self.pose.t_vehicle if self.pose else 0.0, replanned=why != "new goal")
+        self.ctl.set_path(path, self.pose.t_vehicle if self.pose else 0.0, replanned=why != "new goal",
+                          grid=self.nav.local_grid)
         self.counters["plans"] += 1
         if self.zenoh:
             self.zenoh.publish("path", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map",
@@ -393,7 +399,11 @@ class Navigator:
 
     # -- control ----------------------------------------------------------------------------
     def _send(self, v: float, w: float) -> None:
-        self.link.send_velocity(v, w)
+        """Send the planned (v, w): a car's yaw rate scaled by its measured turn-rate shortfall
+        (``TurnResponse``); ``cmd`` on Zenoh shows the planned values."""
+        sent_w = self.turn.command(v, w)
+        self.link.send_velocity(v, sent_w)
+        self._sent = (v, sent_w)
         self.last_cmd = (v, w)
         if self.first_setpoint_s is None and (v != 0.0 or w != 0.0):
             self.first_setpoint_s = self.clock() - self._t_start
@@ -420,6 +430,7 @@ class Navigator:
                 self._stop_rover("fault", f"internal error in the control path: {e!r}")
             finally:
                 self.link.send_velocity(0.0, 0.0)
+                self._sent = (0.0, 0.0)
             return
         self._last_control_done = self.clock()
 
@@ -491,6 +502,7 @@ class Navigator:
             mid = yaw + 0.5 * pose.w * lat
             x, y, yaw = x + pose.v * lat * math.cos(mid), y + pose.v * lat * math.sin(mid), yaw + pose.w * lat
         tracks = self.tracker.predict(t_ctl)
+        self.turn.observe(pose.t_vehicle, self._sent[0], self._sent[1], pose.v, pose.w)
         ctl = self.ctl
         silent = self.last_detections_local is None or \
             self.clock() - self.last_detections_local > self.cfg.safety.detections_timeout_s
@@ -522,7 +534,11 @@ class Navigator:
             self.goal = None
             self._save_goal()
         else:
-            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m:
+            near_goal = self.goal is not None and self.limits.is_car and \
+                math.hypot(self.goal[0] - x, self.goal[1] - y) < 4.0 * self.limits.min_turn_radius
+            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m and not near_goal:
+                # (not for a car near its goal: a path from where it is straight to the goal is
+                # one it cannot drive; its recoveries turn it toward the goal instead)
                 self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
             self._send(cmd.v, cmd.w)
         if self.zenoh and (pose.t_vehicle - self._last_tracks_pub >= 0.1):

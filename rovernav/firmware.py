@@ -1,0 +1,355 @@
+"""``rovernav run`` against the real ArduPilot Rover firmware (SITL), judged by the firmware.
+
+For each frame (``car``: ``--model rover``, Ackermann; ``skid``: ``--model rover-skid``): the
+firmware starts (:mod:`sitl.ardupilot`), a ground station on SERIAL0 arms it and sets GUIDED as
+an operator would, and the service runs as its own process on SERIAL1 with the map of a real
+map_server map (Nav2's depot). The map frame is ENU with its origin at the EKF origin (the map's
+YAML origin is shifted so that the rover's start is map (0, 0)). An operator sends the drives'
+goals over Zenoh one after the other; a perception node that sees nothing publishes empty
+detections (otherwise the service rightly limits the speed to ``safety.safe_speed``).
+
+Judged from the firmware's own LOCAL_POSITION_NED (read by the ground station): the goal
+reached (within the tolerance, the service in ``arrived``), the smallest clearance between the
+rover's disc and the map's wall cells (exact squares; below 0 = a wall entered), the time taken
+(vehicle seconds from the goal to arrival) and the path length driven.
+
+    rovernav firmware [--steering car,skid] [--speedup 5] [--json]
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from rovernav.demo import ROOT, _wait_port, free_port, stop_processes, write_service_config
+
+DEPOT = ROOT.parent / "shared" / "maps" / "depot.yaml"
+START_IN_DEPOT = (4.0, 8.0)          # depot map coordinates of the EKF origin (the rover's start)
+# goals in the map frame (depot coordinates minus START_IN_DEPOT): past the post at depot
+# (7.5, 11.5); a turn-around to the south; north around the first shelf column into the aisle
+# between the shelves and the row of posts
+DRIVES = (("north-east past a post", (8.5, 5.0)),
+          ("turn around, south", (8.0, -6.0)),
+          ("around the shelves into the aisle", (15.3, -1.0)))
+ROBOT_RADIUS = 0.35
+TOLERANCE = 0.5
+
+
+@dataclass
+class Drive:
+    frame: str
+    name: str
+    goal: tuple
+    arrived: bool
+    final_state: str
+    reason: str
+    time_s: float | None               # vehicle seconds from the goal to arrival
+    path_length_m: float
+    min_wall_clearance_m: float        # rover disc to wall squares (< 0: inside a wall)
+    final_error_m: float
+    plans: int = 0
+    recoveries: list = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.arrived and self.min_wall_clearance_m > 0.0 and self.final_error_m <= TOLERANCE + 0.1
+
+
+class WallJudge:
+    """Exact distance from a point to the nearest occupied cell square of a grid (and the map's
+    border): the referee of the firmware drives, independent of the planners' inflation."""
+
+    def __init__(self, grid) -> None:
+        from scipy.spatial import cKDTree
+        self.grid = grid
+        occ = np.argwhere(grid.occupied)
+        self.cells = grid.cells_to_world(occ)
+        self.tree = cKDTree(self.cells)
+        self.half = grid.resolution / 2
+
+    def distance(self, x: float, y: float) -> float:
+        x0, x1, y0, y1 = self.grid.extent
+        d = min(x - x0, x1 - x, y - y0, y1 - y)
+        dc, _ = self.tree.query((x, y))
+        c = self.cells[self.tree.query_ball_point((x, y), dc + 2 * self.half)]
+        dx = np.maximum(np.abs(c[:, 0] - x) - self.half, 0.0)
+        dy = np.maximum(np.abs(c[:, 1] - y) - self.half, 0.0)
+        return min(d, float(np.hypot(dx, dy).min()))
+
+
+def shifted_map(work: Path, src: Path = DEPOT, start=START_IN_DEPOT) -> Path:
+    """A copy of the map's YAML whose origin puts ``start`` at map (0, 0)."""
+    import yaml
+    doc = yaml.safe_load(src.read_text())
+    ox, oy = float(doc["origin"][0]), float(doc["origin"][1])
+    doc["origin"] = [ox - start[0], oy - start[1], 0.0]
+    doc["image"] = str((src.parent / doc["image"]).resolve())
+    out = work / f"{src.stem}_ekf_origin.yaml"
+    out.write_text(yaml.safe_dump(doc))
+    return out
+
+
+class _Station(threading.Thread):
+    """The ground station's one reader thread: keeps SERIAL0 drained, sends GCS heartbeats,
+    records LOCAL_POSITION_NED (vehicle time, map-frame x = east, y = north)."""
+
+    def __init__(self, gcs) -> None:
+        super().__init__(daemon=True, name="gcs")
+        self.gcs = gcs
+        self.stop = threading.Event()
+        self.lock = threading.Lock()
+        self.track: list[tuple[float, float, float]] = []
+        self.new = threading.Condition(self.lock)
+
+    def run(self) -> None:
+        next_hb = 0.0
+        while not self.stop.is_set():
+            if time.monotonic() >= next_hb:
+                self.gcs.heartbeat()
+                next_hb = time.monotonic() + 1.0
+            lp = self.gcs.local_position(timeout=0.5)
+            if lp is not None:
+                with self.new:
+                    self.track.append((lp[0], lp[2], lp[1]))
+                    self.new.notify_all()
+
+    def last(self):
+        with self.lock:
+            return self.track[-1] if self.track else None
+
+    def since(self, i: int):
+        with self.lock:
+            return list(self.track[i:])
+
+    def wait_vehicle_time(self, t: float, timeout: float) -> bool:
+        """Block until the vehicle's clock passes ``t`` (or ``timeout`` s of wall time)."""
+        deadline = time.monotonic() + timeout
+        with self.new:
+            while not (self.track and self.track[-1][0] >= t):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.new.wait(left)
+        return True
+
+
+def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
+              drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None) -> list[Drive]:
+    """All drives of one frame in one firmware run; returns one :class:`Drive` per goal."""
+    import zenoh
+
+    from rovernav.maps import load_map
+    from rovernav.service.config import ZenohConfig
+    from rovernav.service.zenoh_link import make_config
+    from sitl.ardupilot import Firmware, GroundStation
+
+    work = Path(workdir or tempfile.mkdtemp(prefix=f"rovernav-firmware-{frame}-"))
+    work.mkdir(parents=True, exist_ok=True)
+    map_yaml = shifted_map(work)
+    judge = WallJudge(load_map(map_yaml))
+    zport = free_port()
+    fw = Firmware(frame, speedup=speedup)
+    svc = session = station = None
+    results: list[Drive] = []
+    statuses: list[dict] = []
+    plans: list[dict] = []
+    lock = threading.Lock()
+    try:
+        fw.start()
+        gcs = GroundStation(fw.url(0))
+        gcs.stream(32, 20.0)
+        gcs.arm_guided()
+        station = _Station(gcs)
+        station.start()
+        car = frame == "car"
+        write_service_config(
+            work / "service.toml", fw.url(1), zport, map_yaml,
+            vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9},
+            map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
+            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, "dec_v": 1.0},
+            dwa={"goal_tolerance_m": TOLERANCE})
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
+                               stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
+        _wait_port(zport, 60.0, svc)
+        session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
+
+        status_log = open(work / "status.jsonl", "w")
+        cmd_log = open(work / "cmd.jsonl", "w")
+
+        def on_status(sample):
+            with lock:
+                statuses.append(json.loads(sample.payload.to_string()))
+                status_log.write(sample.payload.to_string() + "\n")
+
+        def on_cmd(sample):
+            with lock:
+                cmd_log.write(sample.payload.to_string() + "\n")
+
+        def on_path(sample):
+            with lock:
+                plans.append(json.loads(sample.payload.to_string()))
+
+        subs = [session.declare_subscriber("rovernav/rover1/status", on_status),
+                session.declare_subscriber("rovernav/rover1/cmd", on_cmd),
+                session.declare_subscriber("rovernav/rover1/path", on_path)]
+        pub_det = session.declare_publisher("rovernav/rover1/obstacles/detections")
+
+        def status():
+            with lock:
+                return statuses[-1] if statuses else None
+
+        def perception():
+            # a perception node that sees nothing, at 10 Hz (its own thread: the loop below waits)
+            while not station.stop.is_set():
+                last = station.last()
+                if last is not None:
+                    pub_det.put(json.dumps({"stamp": last[0], "frame": "map", "detections": []}))
+                station.stop.wait(0.1)
+
+        threading.Thread(target=perception, daemon=True, name="perception").start()
+
+
+        # wait for the service to see the armed vehicle in GUIDED
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            st = status()
+            if st and st["state"] in ("idle",) and st["vehicle"]["connected"]:
+                break
+            station.wait_vehicle_time((station.last() or (0.0,))[0] + 0.1, 1.0)
+        for name, goal in drives:
+            i0 = len(station.since(0))
+            with lock:
+                n_plans = len(plans)
+            t_goal = None
+            sent = -1e9
+            final = None
+            t0_wall = time.monotonic()
+            while time.monotonic() - t0_wall < drive_limit_s / max(speedup, 1.0) * 3 + 60:
+                st = status()
+                now = time.monotonic()
+                if t_goal is None and now - sent > 2.0:
+                    session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1], "frame": "map"}))
+                    sent = now
+                if t_goal is None and st and st.get("goal") and math.dist(st["goal"], goal) < 1e-6:
+                    t_goal = st["stamp"]
+                if t_goal is not None and st and st["state"] in ("arrived", "fault", "idle") and st.get("goal") is None:
+                    final = st
+                    break
+                last = station.last()
+                if t_goal is not None and last is not None and last[0] - t_goal > drive_limit_s:
+                    final = st
+                    break
+                station.wait_vehicle_time((last or (0.0,))[0] + 0.1, 0.5)
+            # let the rover come to rest, then judge everything driven since the goal
+            station.wait_vehicle_time((station.last() or (0.0,))[0] + 2.0, 10.0)
+            track = station.since(i0)
+            xy = np.array([(p[1], p[2]) for p in track]) if track else np.zeros((0, 2))
+            clear = min((judge.distance(x, y) for x, y in xy[::2]), default=math.inf) - ROBOT_RADIUS
+            length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+            err = math.dist(xy[-1], goal) if len(xy) else math.inf
+            state = final["state"] if final else "timeout"
+            t_arr = final["stamp"] - t_goal if final and t_goal is not None and state == "arrived" else None
+            with lock:
+                n = len(plans) - n_plans
+            results.append(Drive(frame, name, tuple(goal), state == "arrived", state,
+                                 final["reason"] if final else "time limit", t_arr, round(length, 2),
+                                 round(clear, 3), round(err, 3), n))
+            if progress:
+                progress(f"{frame}: {name}: {state} ({results[-1].reason}) time {t_arr} s, "
+                         f"path {length:.1f} m, wall clearance {clear:.2f} m")
+            if state != "arrived":
+                break
+        for s in subs:
+            s.undeclare()
+        status_log.close()
+        cmd_log.close()
+        with open(work / "track.jsonl", "w") as f:
+            for p in station.since(0):
+                f.write(json.dumps(p) + "\n")
+        if plot_dir is not None:
+            _plot(judge.grid, station.since(0), drives, frame, Path(plot_dir) / f"firmware_{frame}.png",
+                  [p["points"] for p in plans])
+    finally:
+        if station is not None:
+            station.stop.set()
+            station.join(3)
+        stop_processes([p for p in (svc,) if p is not None])
+        if session is not None:
+            session.close()
+        fw.close()
+    return results
+
+
+def _plot(grid, track, drives, frame, out: Path, paths) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out.parent.mkdir(parents=True, exist_ok=True)
+    x0, x1, y0, y1 = grid.extent
+    fig, ax = plt.subplots(figsize=(10, 5.5))
+    ax.imshow(grid.occupied, origin="lower", extent=(x0, x1, y0, y1), cmap="gray_r", interpolation="nearest")
+    for p in paths:
+        p = np.asarray(p)
+        ax.plot(p[:, 0], p[:, 1], "--", color="tab:orange", lw=0.8)
+    t = np.array([(p[1], p[2]) for p in track])
+    if len(t):
+        ax.plot(t[:, 0], t[:, 1], color="tab:blue", lw=1.5, label="rover (firmware LOCAL_POSITION_NED)")
+    for name, g in drives:
+        ax.plot(*g, "o", color="tab:red")
+        ax.annotate(name, g, fontsize=7)
+    ax.plot(0, 0, "^", color="tab:green", label="start (EKF origin)")
+    ax.set_title(f"rovernav run on ArduPilot Rover SITL, {frame} frame, depot map")
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
+def format_table(rows: list[Drive]) -> str:
+    hdr = f"{'frame':6s} {'drive':36s} {'result':9s} {'time s':>7s} {'path m':>7s} {'wall clear. m':>13s} {'plans':>5s}"
+    out = [hdr, "-" * len(hdr)]
+    for d in rows:
+        out.append(f"{d.frame:6s} {d.name:36s} {('ok' if d.ok else d.final_state):9s} "
+                   f"{(f'{d.time_s:.1f}' if d.time_s is not None else '-'):>7s} {d.path_length_m:7.2f} "
+                   f"{d.min_wall_clearance_m:13.2f} {d.plans:5d}")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    import argparse
+    ap = argparse.ArgumentParser(prog="rovernav firmware", description=__doc__.splitlines()[0])
+    ap.add_argument("--steering", default="car,skid", help="frames to drive: car, skid or car,skid")
+    ap.add_argument("--speedup", type=float, default=5.0)
+    ap.add_argument("--json", action="store_true")
+    ap.add_argument("--plot-dir", metavar="DIR", help="write the map with the driven track per frame here")
+    args = ap.parse_args(argv)
+    from sitl.ardupilot import firmware_dir
+    if firmware_dir() is None:
+        print("rovernav firmware: ardurover not found (../shared/ardupilot)", file=sys.stderr)
+        return 2
+    rows = []
+    for frame in args.steering.split(","):
+        rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print,
+                          plot_dir=Path(args.plot_dir) if args.plot_dir else None)
+    if args.json:
+        print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))
+    else:
+        print(format_table(rows))
+    return 0 if rows and all(r.ok for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
