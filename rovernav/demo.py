@@ -102,6 +102,7 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     work.mkdir(parents=True, exist_ok=True)
     mport, zport = free_port(), free_port()
     write_service_config(work / "service.toml", f"tcp:127.0.0.1:{mport}", zport, scn.map_file, config,
+                         vehicle={"steering": scn.rover.steering, "min_turn_radius_m": scn.rover.min_turn_radius_m},
                          limits={"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max},
                          map={"robot_radius_m": scn.rover.radius_m})
     truth_log = work / "truth.jsonl"

@@ -174,7 +174,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         car = frame == "car"
         write_service_config(
             work / "service.toml", fw.url(1), zport, map_yaml,
-            vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9},
+            vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9,
+                     "response_time_s": 0.4 if car else 0.25},
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, "dec_v": 1.0},
             dwa={"goal_tolerance_m": TOLERANCE})

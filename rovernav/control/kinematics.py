@@ -46,6 +46,8 @@ class TurnResponse:
         self.gain = [1.0] * (len(BANDS) - 1)
         self.samples = [0] * (len(BANDS) - 1)
         self._held = _Held()
+        self._lag_w = 0.0                 # the sent yaw rate through the vehicle's response lag
+        self._last_t: float | None = None
         self._no_turn_since: float | None = None
         self._tight_since: float | None = None
         self.mismatch = ""
@@ -73,11 +75,16 @@ class TurnResponse:
             self._held = h = _Held(sent_v, sent_w, t)
         steady = t - h.since >= self.settle_s
         lim = self.limits
-        # the gain, where the demand is steady, turning, moving, and the steering not at full
-        # lock (there the shortfall is the turning radius, not the loop's gain)
-        if steady and self.limits.is_car and abs(meas_v) >= BANDS[0] and abs(sent_w) >= 0.08 \
+        dt = 0.0 if self._last_t is None else min(max(t - self._last_t, 0.0), 0.5)
+        self._last_t = t
+        self._lag_w += (sent_w - self._lag_w) * (1.0 - math.exp(-dt / self.settle_s * 2.0))
+        # the gain: measured yaw rate against the sent one seen through the response lag, where
+        # the car moves, turns one way, and its steering is not at full lock (there the
+        # shortfall is the turning radius, not the loop's gain)
+        lw = self._lag_w
+        if self.limits.is_car and abs(meas_v) >= BANDS[0] and abs(lw) >= 0.08 and lw * sent_w > 0 \
                 and abs(meas_w) < 0.85 * abs(meas_v) / lim.min_turn_radius:
-            r = min(max(meas_w / sent_w, 0.0), 1.5)
+            r = min(max(meas_w / lw, 0.0), 1.5)
             b = self._band(meas_v)
             if self.samples[b]:
                 self.gain[b] += self.alpha * (r - self.gain[b])

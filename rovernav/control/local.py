@@ -68,6 +68,10 @@ class RecoveryConfig:
     turn_done_rad: float = 0.35
     turn_max_legs: int = 8
     car_line_margin_m: float = 0.3  # car: clearance of the line to the carrot beyond the radius
+    # the line to the carrot and a nudged path keep at least these beyond the radius, whatever
+    # the collision grid's cell size (they were tuned as half a cell and a cell of 0.25 m maps)
+    line_margin_m: float = 0.125
+    nudge_clearance_m: float = 0.25
 
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
@@ -179,14 +183,15 @@ class LocalController:
         # a car aims along lines with a margin: one that grazes a wall leads it to a place
         # where it cannot turn away (a skid-steer rover turns in place out of it)
         carrot = visible_carrot(self.follower, fs, (st.x, st.y), grid,
-                                self.limits.radius + (self.rc.car_line_margin_m if self.limits.is_car else 0.0),
+                                self.limits.radius + (self.rc.car_line_margin_m if self.limits.is_car else 0.0)
+                                + max(self.rc.line_margin_m - 0.5 * grid.resolution, 0.0),
                                 self.lookahead_m)
         self.nudge_m = 0.0
         if self.rc.nudge and self.dwa.mode == "full" and obstacles is not None and len(obstacles.pos) and fs.remaining_m > self.lookahead_m:
             ahead, carrot, self.nudge_m = nudge(ahead, carrot, obstacles, grid, self.limits.radius,
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
-                                                (st.x, st.y))
+                                                (st.x, st.y), self.rc.nudge_clearance_m)
         if self.state == "driving" and self.limits.is_car and self._goal_needs_turn(st, goal):
             # a car cannot reach a goal inside its turning circle (or just behind it) by driving
             # forward: it would orbit it. Turn toward it on the spot, three-point style
@@ -297,7 +302,13 @@ class LocalController:
                 return v, math.copysign(lim.w_limit(v), err)
             dirs = [d for d in (-1, 1) if d > 0 or lim.v_min < 0]
             moved = math.hypot(st.x - self._leg_from[0], st.y - self._leg_from[1])
-            if self._leg != 0 and moved < self.rc.turn_leg_m and self._admissible(st, *leg_cmd(self._leg), grid, obstacles):
+            def room(d: int) -> bool:
+                # the full-lock arc and the straight line: a car's steering lags and falls
+                # short at low speed, so its real path lies between the two
+                v, w = leg_cmd(d)
+                return self._admissible(st, v, w, grid, obstacles) and self._admissible(st, v, 0.0, grid, obstacles)
+
+            if self._leg != 0 and moved < self.rc.turn_leg_m and room(self._leg):
                 v, w = leg_cmd(self._leg)
                 return Command(v, w, "three_point", self.reason, fs, res, events=ev)
             # a new leg: the other direction first (the first leg reverses where it may), then
@@ -306,7 +317,7 @@ class LocalController:
             for d in order:
                 if abs(st.v) > 0.05 and d * st.v < 0:
                     return Command(0.0, 0.0, "three_point", self.reason, fs, res, events=ev)   # stop first
-                if self._admissible(st, *leg_cmd(d), grid, obstacles):
+                if room(d):
                     self._leg, self._leg_from = d, (st.x, st.y)
                     self._legs += 1
                     self._go(t, "three_point", f"three-point turn: leg {self._legs} "
@@ -431,7 +442,7 @@ def _resample(poly: np.ndarray, step: float) -> np.ndarray:
 
 def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: float, look_s: float,
           sigma_k: float, margin: float, max_shift: float, sides: dict | None = None,
-          rover_xy: tuple[float, float] | None = None):
+          rover_xy: tuple[float, float] | None = None, clearance: float | None = None):
     """Shift the followed path sideways when a track moving along the path (head-on or ahead of
     the rover, within 45 degrees of the path direction) is predicted, over the next ``look_s``
     seconds at constant velocity, to come within its inflated radius plus ``margin`` of it.
@@ -495,7 +506,7 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
         col = np.floor((moved[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
         row = np.floor((moved[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
         ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
-        if ok.all() and (df[row, col] > robot_r + grid.resolution).all():
+        if ok.all() and (df[row, col] > robot_r + max(grid.resolution, clearance or 0.0)).all():
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0

@@ -44,6 +44,10 @@ class VehicleConfig:
     heartbeat_timeout_s: float = _f(3.0, min=0.5, max=30.0)
     # the controller plans from the pose predicted one link round trip (TIMESYNC) ahead; 0 = off
     max_latency_compensation_s: float = _f(0.5, min=0.0, max=2.0)
+    # how long the vehicle keeps its present motion before a new setpoint takes effect (its speed
+    # and steering loops' lag): the controller plans from the pose predicted that far ahead, on
+    # top of the link latency (the firmware's car: about 0.4 s, see python -m sitl.probe)
+    response_time_s: float = _f(0.0, min=0.0, max=2.0)
     allow_mode_change: bool = _f(False)
     allow_arm: bool = _f(False)
     # the autopilot's system id; 0: the first autopilot heard (then kept: a second autopilot that

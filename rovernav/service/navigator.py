@@ -491,11 +491,17 @@ class Navigator:
                 self._start_plan("vehicle ready")
             else:
                 self._go("driving", "fresh pose again" if self.state == "holding" else "vehicle ready")
+        if self.state == "planning":
+            # no path to follow yet: hold the rover still. Without a setpoint the autopilot keeps
+            # executing the last one until GUID_TIMEOUT (3 s): on the real firmware a car kept
+            # reversing at full lock through a slow replan and left the map
+            self._send(0.0, 0.0)
+            return
         if self.state != "driving":
             return
         # latency compensation: the pose is half a round trip old and the setpoint takes half a
         # round trip to act, so the controller plans from where the rover will be then
-        lat = self.latency_s()
+        lat = self.latency_s() + self.cfg.vehicle.response_time_s
         t_ctl = pose.t_vehicle + lat
         x, y, yaw = pose.x, pose.y, pose.yaw
         if lat > 0.0:
@@ -536,11 +542,15 @@ class Navigator:
         else:
             near_goal = self.goal is not None and self.limits.is_car and \
                 math.hypot(self.goal[0] - x, self.goal[1] - y) < 4.0 * self.limits.min_turn_radius
-            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m and not near_goal:
+            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m \
+                    and not near_goal and cmd.state == "driving":
                 # (not for a car near its goal: a path from where it is straight to the goal is
-                # one it cannot drive; its recoveries turn it toward the goal instead)
+                # one it cannot drive, its recoveries turn it toward the goal instead; not during
+                # a recovery manoeuvre, which leaves the path on purpose)
                 self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
-            self._send(cmd.v, cmd.w)
+                self._send(0.0, 0.0)
+            else:
+                self._send(cmd.v, cmd.w)
         if self.zenoh and (pose.t_vehicle - self._last_tracks_pub >= 0.1):
             self._last_tracks_pub = pose.t_vehicle
             self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [

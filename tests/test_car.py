@@ -1,0 +1,177 @@
+"""Car-steering (Ackermann) rovers: the stub's kinematics, the DWA's window, corner rounding and
+Dubins approaches, the three-point turn, the turn-response monitor, and closed-loop runs."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rovernav.control import DWAConfig, RobotLimits, RobotState
+from rovernav.control.dwa import dwa_step, window_samples
+from rovernav.control.follow import dubins, round_corners
+from rovernav.control.kinematics import TurnResponse
+from rovernav.maps import load_map
+from rovernav.sim import SimConfig, run
+from sitl.scenario import ScenarioError, load_scenario, parse_scenario, with_steering
+from sitl.world import Rover
+
+ROOT = Path(__file__).resolve().parents[1]
+SCN = ROOT / "configs" / "scenarios"
+CAR = RobotLimits(steering="car", min_turn_radius=0.9)
+
+
+def _spec(**kw):
+    return load_scenario(SCN / "probe_car.toml").rover.__class__(**kw)
+
+
+def _drive(rover: Rover, v: float, w: float, seconds: float, dt: float = 0.02):
+    rover.command(v, w)
+    ws = []
+    for _ in range(int(seconds / dt)):
+        rover.step(dt)
+        ws.append((rover.v, rover.w))
+    return np.array(ws)
+
+
+def test_stub_car_does_not_turn_in_place_and_respects_its_radius():
+    r = Rover(_spec(steering="car", min_turn_radius_m=0.9, v_min=-1.0, v_max=2.0, w_max=2.0))
+    yaw0 = r.yaw
+    _drive(r, 0.0, 0.6, 4.0)
+    assert abs(r.yaw - yaw0) < 1e-9 and abs(r.x) < 1e-9
+    out = _drive(r, 1.0, 1.5, 6.0)
+    v, w = out[-50:].mean(axis=0)
+    assert v == pytest.approx(1.0, abs=0.05) and 0.8 * v / 0.9 < w <= v / 0.9 + 1e-6
+    assert (np.abs(out[:, 1]) <= np.abs(out[:, 0]) / 0.9 + 1e-9).all()      # never tighter than R
+    out = _drive(r, -0.5, 0.4, 5.0)                                          # reversing keeps the sense
+    assert out[-1, 0] < 0 and out[-1, 1] > 0.1
+
+
+def test_stub_skid_turns_in_place():
+    r = Rover(_spec(steering="skid"))
+    out = _drive(r, 0.0, 0.6, 3.0)
+    assert out[-1, 1] == pytest.approx(0.6, abs=0.02) and abs(r.x) < 1e-9
+
+
+def test_scenario_steering_key_is_checked(tmp_path):
+    doc = {"map": {"file": str(ROOT / "configs" / "maps" / "field30.txt")}, "goal": {"xy": [5.0, 5.0]},
+           "rover": {"steering": "tank"}}
+    with pytest.raises(ScenarioError, match="rover.steering: must be one of skid, car"):
+        parse_scenario(doc, "t.toml", ROOT)
+    doc["rover"] = {"steering": "car", "min_turn_radius_m": 0.0}
+    with pytest.raises(ScenarioError, match="rover.min_turn_radius_m"):
+        parse_scenario(doc, "t.toml", ROOT)
+    assert with_steering(load_scenario(SCN / "head_on.toml"), "car").rover.is_car
+
+
+@pytest.mark.parametrize("v, w", [(0.0, 0.0), (0.05, 0.3), (0.6, -0.4), (-0.2, 0.2), (1.0, 1.2)])
+def test_car_window_never_turns_tighter_than_the_radius(v, w):
+    cfg = DWAConfig()
+    st = RobotState(0.0, 0.0, 0.0, v, w)
+    dt = cfg.control_dt
+    V, W = window_samples(st, CAR, cfg, max(CAR.v_min, v - CAR.dec_v * dt), min(CAR.v_max, v + CAR.acc_v * dt))
+    assert len(V) >= cfg.n_v
+    assert (np.abs(W) <= np.abs(V) / CAR.min_turn_radius + 1e-9).all()
+
+
+def test_car_dwa_does_not_rotate_in_place_toward_a_goal_behind():
+    grid = load_map(ROOT / "configs" / "maps" / "open40.txt")
+    st = RobotState(0.0, 0.0, 0.0, 0.0, 0.0)
+    skid = dwa_step(st, (-5.0, 0.5), (-5.0, 0.5), grid, RobotLimits(), DWAConfig())
+    car = dwa_step(st, (-5.0, 0.5), (-5.0, 0.5), grid, CAR, DWAConfig())
+    assert abs(skid.w) > 0.1 and abs(skid.v) < 0.2                     # the skid turns on the spot
+    assert abs(car.w) <= abs(car.v) / 0.9 + 1e-9                       # the car cannot
+
+
+def test_dubins_reaches_the_pose_and_is_shortest_among_words():
+    for p1, yaw1, length in (((5.0, 0.0), 0.0, 5.0), ((0.0, 3.0), math.pi, math.pi + 1.0)):
+        pts = dubins((0.0, 0.0), 0.0, p1, yaw1, 1.0, 0.05)
+        assert pts is not None and np.allclose(pts[-1], p1, atol=1e-3)
+        assert float(np.hypot(*np.diff(pts, axis=0).T).sum()) == pytest.approx(length, abs=0.02)
+    # curvature never above 1 / R: the turning angle per step is at most step / R
+    pts = dubins((0.0, 0.0), 0.0, (1.0, 0.5), math.pi / 2, 1.0, 0.05)
+    h = np.arctan2(*np.diff(pts, axis=0).T[::-1])
+    assert np.abs((np.diff(h) + math.pi) % (2 * math.pi) - math.pi).max() <= 0.05 / 1.0 + 1e-3
+
+
+def test_u_turn_around_a_wall_end_gets_a_drivable_approach():
+    scn = load_scenario(SCN / "uturn_car.toml")
+    grid = load_map(scn.map_file).refined(0.1)
+    from rovernav.navmap import NavMap
+    nav = NavMap(load_map(scn.map_file), 0.3, 0.4)
+    path = nav.plan(scn.rover.start[:2], scn.goal)
+    out, sharp = round_corners(path, 0.99, grid.distance_field, grid.origin, grid.resolution, 0.3 + 0.3 + 0.05)
+    assert sharp == 0
+    df = grid.distance_field
+    col = np.floor((out[:, 0] - grid.origin[0]) / grid.resolution).astype(int)
+    row = np.floor((out[:, 1] - grid.origin[1]) / grid.resolution).astype(int)
+    assert (df[row, col] >= 0.3).all()                                 # the footprint stays off the walls
+    h = np.arctan2(*np.diff(out, axis=0).T[::-1])
+    seg = np.hypot(*np.diff(out, axis=0).T)
+    turn = np.abs((np.diff(h) + math.pi) % (2 * math.pi) - math.pi)
+    assert (turn <= np.maximum(seg[1:], seg[:-1]) / 0.99 + 0.02).all()   # no corner tighter than the car
+
+
+def _never_turns_in_place(res):
+    v, w = res.trace["cmd_v"], res.trace["cmd_w"]
+    return not ((np.abs(v) < 1e-6) & (np.abs(w) > 1e-6)).any() and bool(
+        (np.abs(w) <= np.abs(v) / 0.9 + 1e-6).all())
+
+
+def test_car_u_turn_scenario_closed_loop():
+    res = run(load_scenario(SCN / "uturn_car.toml"), SimConfig())
+    assert res.success, (res.reason, res.recoveries)
+    assert res.collisions_moving == 0 and res.collisions_static == 0 and res.min_clearance_static > 0
+    assert _never_turns_in_place(res)
+
+
+@pytest.mark.parametrize("name", ["head_on", "unmapped"])
+def test_car_on_the_paper_scenarios(name):
+    res = run(with_steering(load_scenario(SCN / f"{name}.toml"), "car"), SimConfig())
+    assert res.success and res.collisions_moving == 0 and res.collisions_static == 0, (res.reason, res.recoveries)
+    assert _never_turns_in_place(res)
+
+
+def test_car_facing_away_from_its_goal_turns_three_point_style():
+    scn = with_steering(load_scenario(SCN / "uturn_car.toml"), "car")
+    from dataclasses import replace
+    # facing the far wall of the lane's end, the goal behind: a U-turn in 1.75 m is impossible
+    scn = replace(scn, rover=replace(scn.rover, start=(14.5, 1.1, 0.0)), goal=(9.0, 1.1), obstacles=())
+    res = run(scn, SimConfig())
+    assert res.success, (res.reason, res.recoveries)
+    states = [s for _, s, _ in res.recoveries]
+    assert "three_point" in states and "rotate" not in states
+    assert (res.trace["cmd_v"] < 0).any()                              # it reversed
+    assert _never_turns_in_place(res)
+
+
+def test_turn_response_learns_a_cars_shortfall_and_flags_a_mismatch():
+    spec = _spec(steering="car", min_turn_radius_m=0.9, v_min=-1.0, v_max=2.0, w_max=2.0)
+
+    def drive(compensate):
+        car, tr = Rover(spec), TurnResponse(CAR, compensate=compensate)
+        t, sent, err = 0.0, (0.0, 0.0), []
+        for k in range(750):                      # 15 s at 0.5 m/s asking for a gentle turn
+            tr.observe(t, sent[0], sent[1], car.v, car.w)
+            sent = (0.5, tr.command(0.5, 0.2))
+            car.command(*sent)
+            car.step(0.02)
+            t += 0.02
+            if t > 5.0:
+                err.append(abs(car.w - 0.2))
+        return float(np.mean(err)), tr
+    plain, _ = drive(False)
+    comp, tr = drive(True)
+    assert plain > 0.04                            # the loop falls short at low speed (as the firmware)
+    assert comp < 0.6 * plain                      # compensated: nearer the arc planned
+    assert 0.3 < tr.status()["yaw_rate_gain"]["0.4-0.7"] < 0.95
+    # a skid-configured service on a car: a turn in place that never turns
+    skid_cfg = TurnResponse(RobotLimits())
+    car2, t = Rover(spec), 0.0
+    for _ in range(200):
+        skid_cfg.observe(t, 0.0, 0.8, car2.v, car2.w)
+        car2.command(0.0, 0.8)
+        car2.step(0.02)
+        t += 0.02
+    assert any("looks like a car" in w for w in skid_cfg.warnings())
+    assert not TurnResponse(RobotLimits()).warnings()

@@ -1,0 +1,37 @@
+"""Against the real ArduPilot Rover firmware (SITL binary in ../shared/ardupilot, car and skid
+frames): the stub is calibrated on it (the probe), and ``rovernav run`` drives it around the
+walls of a real map_server map, judged by the firmware's own LOCAL_POSITION_NED. Skipped only
+when the firmware is absent."""
+
+import pytest
+
+from sitl.ardupilot import firmware_dir
+
+pytestmark = pytest.mark.skipif(firmware_dir() is None, reason="../shared/ardupilot/ardurover is absent")
+
+
+@pytest.mark.parametrize("frame", ["car", "skid"])
+def test_stub_agrees_with_the_firmware_on_the_probe(frame):
+    from sitl.probe import compare, probe_firmware, probe_stub
+    fw = probe_firmware(frame)
+    st = probe_stub(frame)
+    rows = compare(fw, st)
+    bad = [r for r in rows if not r["ok"]]
+    assert not bad, bad
+    if frame == "car":
+        first = fw[0]                                   # v 0, yaw rate 0.6: a car does not turn
+        assert abs(first.yaw_rate) < 0.05
+        assert fw[1].radius_m == pytest.approx(0.9, rel=0.15)
+    else:
+        assert fw[0].yaw_rate == pytest.approx(0.6, rel=0.1)
+
+
+@pytest.mark.parametrize("frame", ["car", "skid"])
+def test_service_drives_the_firmware_around_walls(frame, tmp_path):
+    from rovernav.firmware import run_frame
+    drives = run_frame(frame, speedup=4.0, workdir=tmp_path)
+    assert len(drives) == 3, [d.__dict__ for d in drives]
+    for d in drives:
+        assert d.arrived, d
+        assert d.final_error_m <= 0.6, d
+        assert d.min_wall_clearance_m > 0.0, d            # the rover's disc never entered a wall cell
