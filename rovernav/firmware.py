@@ -144,7 +144,8 @@ class _Station(threading.Thread):
 
 
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
-              drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None) -> list[Drive]:
+              drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
+              vehicle: dict | None = None) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal."""
     import zenoh
 
@@ -175,7 +176,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         write_service_config(
             work / "service.toml", fw.url(1), zport, map_yaml,
             vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9,
-                     "response_time_s": 0.4 if car else 0.25},
+                     "response_time_s": 0.4 if car else 0.25, **(vehicle or {})},
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, "dec_v": 1.0},
             dwa={"goal_tolerance_m": TOLERANCE})
@@ -336,6 +337,8 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--plot-dir", metavar="DIR", help="write the map with the driven track per frame here")
+    ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
     args = ap.parse_args(argv)
     from sitl.ardupilot import firmware_dir
     if firmware_dir() is None:
@@ -343,8 +346,10 @@ def main(argv=None) -> int:
         return 2
     rows = []
     for frame in args.steering.split(","):
+        import tomllib
+        over = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.vehicle)}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print,
-                          plot_dir=Path(args.plot_dir) if args.plot_dir else None)
+                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over)
     if args.json:
         print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))
     else:

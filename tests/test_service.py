@@ -39,6 +39,9 @@ def test_shipped_configs_load():
     ({"safety": {"safe_speed": 3.0}}, "safety.safe_speed", "<= limits.v_max"),
     ({"zenoh": {"connect": ["127.0.0.1:7447"]}}, "zenoh.connect", "tcp/127.0.0.1:7447"),
     ({"map": {"file": "nope.txt"}}, "map.file", "no such map file"),
+    ({"vehicle": {"steering": "tank"}}, "vehicle.steering", "one of skid, car"),
+    ({"vehicle": {"min_turn_radius_m": 0.0}}, "vehicle.min_turn_radius_m", ">= 0.05"),
+    ({"vehicle": {"response_time_s": -1.0}}, "vehicle.response_time_s", ">= 0.0"),
 ])
 def test_bad_config_names_the_key(doc, key, why):
     doc.setdefault("map", {}).setdefault("file", MAP)
@@ -67,6 +70,14 @@ def test_systemd_unit_verifies(tmp_path):
     r = subprocess.run(["systemd-analyze", "verify", str(local)], capture_output=True, text=True, timeout=60)
     problems = [ln for ln in (r.stdout + r.stderr).splitlines() if "rovernav.service" in ln]
     assert not problems, problems
+
+
+def test_car_u_turn_end_to_end_against_the_stub(tmp_path):
+    """The service as a car (vehicle.steering from the scenario) through the U-turn scenario of
+    the stub's car, judged by the stub's ground truth."""
+    rep = run_demo(SCN / "uturn_car.toml", speedup=4.0, progress=None, workdir=tmp_path)
+    assert rep["service_state"] == "arrived" and rep["success"], rep
+    assert rep["collisions_static"] == 0 and rep["collisions_moving"] == 0 and rep["min_clearance_static"] > 0
 
 
 @pytest.mark.parametrize("name", ["cross", "oblique", "head_on"])

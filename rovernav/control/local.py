@@ -192,11 +192,14 @@ class LocalController:
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
                                                 (st.x, st.y), self.rc.nudge_clearance_m)
-        if self.state == "driving" and self.limits.is_car and self._goal_needs_turn(st, goal):
-            # a car cannot reach a goal inside its turning circle (or just behind it) by driving
-            # forward: it would orbit it. Turn toward it on the spot, three-point style
-            self._leg, self._legs, self._stuck_kind = 0, 0, "goal_turn"
-            self._go(t, "three_point", "goal inside the turning circle: turning toward it", ev)
+        if self.state == "driving" and self.limits.is_car:
+            # a car cannot reach a goal (or a carrot) inside its turning circle, or just behind
+            # it, by driving forward: it would orbit it. Turn toward it, three-point style
+            for what, target in (("goal", goal), ("path ahead", carrot)):
+                if self._goal_needs_turn(st, target):
+                    self._leg, self._legs, self._stuck_kind = 0, 0, "goal_turn"
+                    self._go(t, "three_point", f"{what} inside the turning circle: turning toward it", ev)
+                    break
         if self.state == "driving":
             who = self._parked_on_path(fs, obstacles)
             if who is not None:
