@@ -18,9 +18,6 @@ ABLATION = (
 )
 
 
-STEERING = ("skid", "car")
-
-
 @dataclass(frozen=True)
 class Job:
     seed: int

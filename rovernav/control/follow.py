@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rovernav.geometry import wrap_angle
+
 
 @dataclass(frozen=True)
 class FollowState:
@@ -188,14 +190,10 @@ def dubins(p0, yaw0: float, p1, yaw1: float, radius: float, step: float = 0.1) -
                     y -= sgn * radius * (math.cos(y2) - math.cos(yaw))
                     yaw = y2
                 pts.append((x, y))
-        if math.hypot(x - p1[0], y - p1[1]) < 1e-3 * max(radius, 1.0) and abs(wrap_angle_f(yaw - yaw1)) < 1e-3:
+        if math.hypot(x - p1[0], y - p1[1]) < 1e-3 * max(radius, 1.0) and abs(wrap_angle(yaw - yaw1)) < 1e-3:
             best = np.array(pts)
             break
     return best
-
-
-def wrap_angle_f(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def round_corners(path: np.ndarray, radius: float, distance_field: np.ndarray | None = None,

@@ -7,8 +7,8 @@
   MOT_SPD_SCA_BASE (1 m/s), so below that the achieved yaw rate falls short of the demand: on
   the real firmware, 0.21 rad/s for 0.4 at 0.5 m/s (``python -m sitl.probe``). A DWA that plans
   arcs the car does not drive ends up beside its path, slows down, and the shortfall grows with
-  the lower speed. The monitor estimates achieved / sent per speed band (only while the
-  command is steady and not beyond the car's turning limit) and :meth:`command` scales the
+  the lower speed. The monitor estimates achieved / sent per speed band (the sent rate seen
+  through the response lag, only while the steering is not at full lock) and :meth:`command` scales the
   yaw rate sent so that the arc planned is the arc driven (at most ``max_boost`` times, never beyond w_max, never below the plan).
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
