@@ -337,6 +337,8 @@ def main(argv=None) -> int:
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--plot-dir", metavar="DIR", help="write the map with the driven track per frame here")
+    ap.add_argument("--workdir", metavar="DIR", help="keep the service's config, log and the recorded "
+                    "status, commands and track (jsonl) here, one subdirectory per frame")
     ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
     args = ap.parse_args(argv)
@@ -349,7 +351,8 @@ def main(argv=None) -> int:
         import tomllib
         over = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.vehicle)}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print,
-                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over)
+                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over,
+                          workdir=Path(args.workdir) / frame.strip() if args.workdir else None)
     if args.json:
         print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))
     else:

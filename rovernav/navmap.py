@@ -113,9 +113,21 @@ class NavMap:
         path[-1] = goal
         return path
 
-    def blocked_ahead(self, follower) -> bool:
-        pts = follower.samples_ahead(self.grid.resolution / 2)
-        return first_blocked(pts, self.pmap.blocked, self.grid.origin, self.grid.resolution) >= 0
+    def blocked_ahead(self, follower, clearance: float | None = None) -> bool:
+        """The path ahead of the follower crosses the planning inflation (a path planned on
+        this map), or, with ``clearance``, comes closer than that to an obstacle square (a car's
+        drivable path, which may pass closer than the planning margin)."""
+        if clearance is None:
+            pts = follower.samples_ahead(self.grid.resolution / 2)
+            return first_blocked(pts, self.pmap.blocked, self.grid.origin, self.grid.resolution) >= 0
+        g = self.local_grid
+        pts = follower.samples_ahead(g.resolution / 2)
+        col = np.floor((pts[:, 0] - g.origin[0]) / g.resolution).astype(np.int64)
+        row = np.floor((pts[:, 1] - g.origin[1]) / g.resolution).astype(np.int64)
+        ok = (row >= 0) & (row < g.height) & (col >= 0) & (col < g.width)
+        if not ok.all():
+            return True
+        return bool((g.distance_field[row, col] - g.resolution * np.sqrt(2) < clearance).any())
 
 
 def _mark_disc(occ: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) -> None:

@@ -36,6 +36,7 @@ class SimConfig:
     record: bool = True
     blind: bool = False              # ignore tracks (a check that a scenario is a real threat)
     dwa_overrides: tuple = ()        # (("field", value), ...) applied to DWAConfig
+    recovery_overrides: tuple = ()   # (("field", value), ...) applied to RecoveryConfig
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -98,7 +99,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     nav = NavMap(world.grid, scn.rover.radius_m, cfg.plan_margin_m, cfg.planner)
     dcfg = DWAConfig(mode=cfg.dwa_mode, control_dt=cfg.control_dt,
                      goal_tolerance_m=scn.goal_tolerance_m, **dict(cfg.dwa_overrides))
-    ctl = LocalController(lim, dcfg, RecoveryConfig())
+    ctl = LocalController(lim, dcfg, RecoveryConfig(**dict(cfg.recovery_overrides)))
     turn = TurnResponse(lim)
     sent = (0.0, 0.0)
     x0, x1, y0, y1 = world.grid.extent
@@ -111,7 +112,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         return _result(scn, cfg, world, False, "failed", f"no initial plan: {e}", 0.0, 0.0, 0, ctl, {}, paths)
     paths.append(path)
     global_len = _polyline_length(path)
-    ctl.set_path(path, 0.0, grid=nav.local_grid)
+    ctl.set_path(path, 0.0, grid=nav.local_grid, pose=tuple(world.pose()[:3]))
     trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "state",
                                               "tracks", "admissible", "obstacles", "nudge")}
     replans = 0
@@ -124,12 +125,12 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
             dets = [Detection(d.x, d.y, d.vx, d.vy, d.radius, None, d.id) for d in ob.detections]
             tracker.update(ob.t_meas, dets)
             if nav.add_static_points(ob.static_points) and ctl.follower is not None \
-                    and ctl.state not in ("arrived", "failed") and nav.blocked_ahead(ctl.follower) \
+                    and ctl.state not in ("arrived", "failed") and nav.blocked_ahead(ctl.follower, ctl.path_clearance) \
                     and t - last_replan >= cfg.replan_min_interval_s and replans < cfg.max_map_replans:
                 x, y, *_ = world.pose()
                 try:
                     path = nav.plan((x, y), scn.goal)
-                    ctl.set_path(path, t, replanned=True, grid=nav.local_grid)
+                    ctl.set_path(path, t, replanned=True, grid=nav.local_grid, pose=(x, y, world.pose()[2]))
                     ctl.history.append((t, "replan", "path blocked by a newly seen obstacle"))
                     paths.append(path)
                 except PlanningError as e:
@@ -143,7 +144,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         if cmd.replan and t - last_replan >= cfg.replan_min_interval_s:
             try:
                 path = nav.plan((x, y), scn.goal, ctl.parked_discs())
-                ctl.set_path(path, t, replanned=True, grid=nav.local_grid)
+                ctl.set_path(path, t, replanned=True, grid=nav.local_grid, pose=(x, y, yaw))
                 paths.append(path)
             except PlanningError as e:
                 ctl.fail(t, f"replan found no path: {e}")

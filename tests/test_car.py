@@ -113,9 +113,11 @@ def test_u_turn_around_a_wall_end_gets_a_drivable_approach():
 
 
 def _never_turns_in_place(res):
-    v, w = res.trace["cmd_v"], res.trace["cmd_w"]
-    return not ((np.abs(v) < 1e-6) & (np.abs(w) > 1e-6)).any() and bool(
-        (np.abs(w) <= np.abs(v) / 0.9 + 1e-6).all())
+    """The car never turned tighter than its radius, so never in place (its demands may
+    saturate: a yaw rate beyond |v| / R asks for full lock, and one at a standstill sets the
+    steering at a cusp)."""
+    mv, mw = np.asarray(res.trace["v"]), np.asarray(res.trace["w"])
+    return bool((np.abs(mw) <= np.abs(mv) / 0.9 + 1e-6).all())
 
 
 def test_car_u_turn_scenario_closed_loop():
@@ -132,7 +134,7 @@ def test_car_on_the_paper_scenarios(name):
     assert _never_turns_in_place(res)
 
 
-def test_car_facing_away_from_its_goal_turns_three_point_style():
+def test_car_facing_away_from_its_goal_reverses_out_on_a_planned_maneuver():
     scn = with_steering(load_scenario(SCN / "uturn_car.toml"), "car")
     from dataclasses import replace
     # facing the far wall of the lane's end, the goal behind: a U-turn in 1.75 m is impossible
@@ -140,8 +142,20 @@ def test_car_facing_away_from_its_goal_turns_three_point_style():
     res = run(scn, SimConfig())
     assert res.success, (res.reason, res.recoveries)
     states = [s for _, s, _ in res.recoveries]
-    assert "three_point" in states and "rotate" not in states
+    assert "maneuver" in res.trace["state"] and "rotate" not in states
     assert (res.trace["cmd_v"] < 0).any()                              # it reversed
+    assert res.collisions_static == 0 and res.min_clearance_static > 0
+    assert _never_turns_in_place(res)
+
+
+def test_car_without_a_drivable_path_falls_back_to_three_point_turns():
+    scn = with_steering(load_scenario(SCN / "uturn_car.toml"), "car")
+    from dataclasses import replace
+    scn = replace(scn, rover=replace(scn.rover, start=(14.5, 1.1, 0.0)), goal=(9.0, 1.1), obstacles=())
+    res = run(scn, SimConfig(recovery_overrides=(("hybrid", False),)))
+    assert res.success, (res.reason, res.recoveries)
+    states = [s for _, s, _ in res.recoveries]
+    assert "three_point" in states and "rotate" not in states
     assert _never_turns_in_place(res)
 
 

@@ -29,12 +29,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples
+from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples,
+                                  rollout)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
+from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar
 
-STATES = ("idle", "driving", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
+STATES = ("idle", "driving", "maneuver", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
 RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed")
 
 
@@ -68,6 +70,17 @@ class RecoveryConfig:
     turn_done_rad: float = 0.35
     turn_max_legs: int = 8
     car_line_margin_m: float = 0.3  # car: clearance of the line to the carrot beyond the radius
+    # car: the global path is made drivable by a Hybrid A* from the rover's pose (see
+    # ``drivable``); its pieces before the last cusp are driven as a maneuver (pure pursuit at
+    # ``turn_v``, stopping at each cusp); the last piece is followed with the DWA
+    hybrid: bool = True
+    hybrid_radius_factor: float = 1.15   # planning radius / the car's minimum (steering lag)
+    hybrid_margin_m: float = 0.15        # hard clearance of the planned footprint beyond the radius
+    maneuver_lookahead_m: float = 0.6
+    maneuver_horizon_s: float = 1.0      # admissibility horizon of a maneuver command
+    cusp_tolerance_m: float = 0.15
+    presteer_s: float = 0.8              # at a cusp before a forward piece: steer while standing
+    maneuver_deviation_m: float = 0.6    # cross-track error that makes a maneuver replan
     # the line to the carrot and a nudged path keep at least these beyond the radius, whatever
     # the collision grid's cell size (they were tuned as half a cell and a cell of 0.25 m maps)
     line_margin_m: float = 0.125
@@ -123,6 +136,12 @@ class LocalController:
         self._leg_from: tuple[float, float] = (0.0, 0.0)
         self._legs = 0
         self._turns_done = 0                 # three-point turns since the last real progress
+        self.drive: DrivePath | None = None  # car: the drivable path being followed
+        self.segments: list = []             # its pieces between cusps: (points, direction)
+        self._seg = 0
+        self._presteer: tuple[float, bool] | None = None
+        self.path = np.zeros((0, 2))
+        self.sharp_corners = 0
 
     @property
     def lookahead_m(self) -> float:
@@ -132,28 +151,94 @@ class LocalController:
         return max(self.rc.lookahead_m, self.limits.v_max * self.dwa.horizon_s + 0.5)
 
     # -- path management --------------------------------------------------------------------
+    def drivable(self, path_xy: np.ndarray, pose, grid: OccupancyGrid) -> DrivePath | None:
+        """Car only: a Hybrid A* path from ``pose`` (x, y, yaw) to the end of ``path_xy`` on the
+        collision grid (pure; the service runs it off its event loop). None for a skid-steer
+        rover, or when the search finds nothing (the caller then follows the polyline with its
+        corners rounded)."""
+        if not (self.limits.is_car and self.rc.hybrid) or pose is None or grid is None:
+            return None
+        goal = np.asarray(path_xy, float).reshape(-1, 2)[-1]
+        cfg = HybridConfig(turn_radius=self.limits.min_turn_radius * self.rc.hybrid_radius_factor,
+                           clearance=self.limits.radius + self.rc.hybrid_margin_m, reverse=self.limits.v_min < 0,
+                           min_clearance=self.limits.radius - 0.1,
+                           goal_tolerance_m=min(0.2, 0.5 * self.dwa.goal_tolerance_m),
+                           cell_m=max(0.2, grid.resolution), step_m=max(0.3, 1.5 * grid.resolution))
+        return hybrid_astar(grid.distance_field, grid.origin, grid.resolution, pose, goal, cfg)
+
     def set_path(self, path_xy: np.ndarray, t: float, *, replanned: bool = False,
-                 grid: OccupancyGrid | None = None) -> None:
+                 grid: OccupancyGrid | None = None, pose=None, drive: DrivePath | None = None) -> None:
         """A new global path. ``replanned``: it answers this controller's replan request, so the
-        replan budget keeps counting; otherwise (a new goal) the budget is reset. A car follows
-        the path with its corners rounded to its turning radius (where the arcs keep the rover's
+        replan budget keeps counting; otherwise (a new goal) the budget is reset.
+
+        A car drives a path it can drive: ``drive`` (from :meth:`drivable`, computed here from
+        ``pose`` when not given), whose pieces between cusps it drives in turn; failing that,
+        the polyline with its corners rounded to its turning radius (where the arcs keep the
         footprint off the obstacles of ``grid``): aiming at a corner point it cannot turn at
         would leave it facing a wall."""
         path_xy = np.asarray(path_xy, float).reshape(-1, 2)
         self.sharp_corners = 0
+        self.drive = None
+        self.segments = []
+        self._seg = 0
+        self._presteer = None
         if self.limits.is_car:
-            kw = {}
-            if grid is not None:
-                kw = dict(distance_field=grid.distance_field, origin=grid.origin, resolution=grid.resolution,
-                          clearance=self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
-            path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
-        self.path = path_xy
-        self.follower = PathFollower(path_xy, self.lookahead_m)
+            if drive is None:
+                drive = self.drivable(path_xy, pose, grid)
+            if drive is not None:
+                self.drive = drive
+                self.segments = drive.segments()
+                last, d = self.segments[-1]
+                if d > 0:
+                    # the last piece ends within the search's tolerance: end it on the goal
+                    self.segments[-1] = (np.vstack([last, path_xy[-1:]]), d)
+                else:
+                    self.segments.append((np.vstack([last[-1:], path_xy[-1:]]), 1))
+            else:
+                kw = {}
+                if grid is not None:
+                    kw = dict(distance_field=grid.distance_field, origin=grid.origin, resolution=grid.resolution,
+                              clearance=self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
+                path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
         if not replanned:
             self.replans = 0
         self._best_remaining = math.inf
         self._best_t = t
+        if self.segments:
+            self.path = np.vstack([seg for seg, _ in self.segments])
+            self._load_segment(0)
+            if len(self.segments) > 1:
+                self._go(t, "maneuver", f"{'replanned' if replanned else 'new'} path with "
+                                        f"{len(self.segments) - 1} cusp(s): piece 1 {self._dir_name()}")
+                return
+        else:
+            self.path = path_xy
+            self.follower = PathFollower(path_xy, self.lookahead_m)
         self._go(t, "driving", "replanned path" if replanned else "new path")
+
+    @property
+    def path_clearance(self) -> float | None:
+        """For a map update's blocked-path check: the clearance the followed path was planned
+        with when it is a car's drivable path (None: the planning map's inflation applies)."""
+        return self.limits.radius + 0.5 * self.rc.hybrid_margin_m if self.drive is not None else None
+
+    @property
+    def goal_xy(self) -> tuple[float, float]:
+        """The goal of the path (the follower's goal is a cusp while a maneuver runs)."""
+        if self.segments:
+            p = self.segments[-1][0][-1]
+            return float(p[0]), float(p[1])
+        return self.follower.goal if self.follower is not None else (math.nan, math.nan)
+
+    def _load_segment(self, i: int) -> None:
+        self._seg = i
+        pts, _ = self.segments[i]
+        last = i == len(self.segments) - 1
+        self.follower = PathFollower(pts, self.lookahead_m if last else self.rc.maneuver_lookahead_m)
+        self._best_remaining = math.inf
+
+    def _dir_name(self) -> str:
+        return "forward" if self.segments[self._seg][1] > 0 else "reverse"
 
     def fail(self, t: float, reason: str) -> None:
         """The caller could not provide a path (e.g. the replan found none): stop for good."""
@@ -173,6 +258,19 @@ class LocalController:
         if self.follower is None or self.state in ("idle", "failed", "arrived"):
             return Command(0.0, 0.0, self.state, self.reason, events=ev)
         fs = self.follower.update(st.x, st.y)
+        if self.state == "replan" and self.segments:
+            # a car's replan was asked for (mid-maneuver): wait for it (the pieces' ends are
+            # cusps, not the goal)
+            gx, gy = self.goal_xy
+            if math.hypot(gx - st.x, gy - st.y) < self.dwa.goal_tolerance_m and abs(st.v) < 0.05:
+                self._go(t, "arrived", "within goal tolerance", ev)
+                return Command(0.0, 0.0, "arrived", self.reason, fs, None, events=ev)
+            return Command(0.0, 0.0, "replan", self.reason, fs, None, replan=True, events=ev)
+        if self.state == "maneuver":
+            cmd = self._maneuver(t, st, fs, grid, obstacles, ev)
+            if cmd is not None:
+                return cmd
+            fs = self.follower.update(st.x, st.y)
         goal = self.follower.goal
         if fs.remaining_m < self._best_remaining - self.rc.min_progress_m or \
                 math.hypot(goal[0] - st.x, goal[1] - st.y) < self.dwa.goal_tolerance_m:
@@ -192,7 +290,7 @@ class LocalController:
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
                                                 (st.x, st.y), self.rc.nudge_clearance_m)
-        if self.state == "driving" and self.limits.is_car:
+        if self.state == "driving" and self.limits.is_car and self.drive is None:
             # a car cannot reach a goal (or a carrot) inside its turning circle, or just behind
             # it, by driving forward: it would orbit it. Turn toward it, three-point style
             for what, target in (("goal", goal), ("path ahead", carrot)):
@@ -208,7 +306,10 @@ class LocalController:
                 self._replanned_for.add(who)
                 self._go(t, "replan", f"path blocked by parked obstacle {who}", ev)
                 return Command(0.0, 0.0, "replan", self.reason, fs, None, replan=True, events=ev)
-        res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead)
+        if self.drive is not None and self.state == "driving":
+            res = self._pursuit(st, fs, grid, obstacles, ahead, carrot, goal)
+        else:
+            res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead)
         if res.reason == "arrived":
             self._go(t, "arrived", "within goal tolerance", ev)
             return Command(0.0, 0.0, "arrived", self.reason, fs, res, events=ev)
@@ -239,6 +340,10 @@ class LocalController:
                 return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
             if t - self._since < self.rc.wait_s:
                 return Command(0.0, 0.0, "wait", self.reason, fs, res, events=ev)
+            if self.drive is not None:
+                # a car on a drivable path: a new one from where it stands (with its reversing
+                # and cusps) is the turn recovery, planned instead of improvised
+                return self._request_replan(t, f"stuck: {self._stuck_why}", fs, ev)
             if self.limits.is_car:
                 self._leg, self._legs = 0, 0
                 self._go(t, "three_point", "wait did not clear the way: turning toward the path", ev)
@@ -270,6 +375,158 @@ class LocalController:
             self._go(t, "replan", f"recoveries exhausted, replan {self.replans}/{self.rc.max_replans}", ev)
         # state replan: keep asking (stopped) until the caller provides a path via set_path
         return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
+
+    def _maneuver(self, t: float, st: RobotState, fs: FollowState, grid, obstacles, ev) -> Command | None:
+        """One step of driving a piece of the drivable path that ends at a cusp: pure pursuit
+        in the piece's direction at up to ``turn_v``, slowing to stop at the cusp, each command
+        only while admissible over ``maneuver_horizon_s`` (tracks included); then the next
+        piece. None when the last piece starts (the caller follows it with the DWA)."""
+        lim = self.limits
+        if self._presteer is not None:
+            t_end, final = self._presteer
+            if t < t_end and abs(st.v) < 0.05:
+                # at the cusp, standing: set the steering for the next piece before moving
+                # (a car's servo turns at a standstill; starting with the wheels straight it
+                # would drive the lag's distance before it turns)
+                kappa = self._pp_kappa(st, fs, self.rc.maneuver_lookahead_m)
+                kmax = 1.0 / lim.min_turn_radius
+                w = math.copysign(lim.w_max, kappa) if abs(kappa) >= 0.5 * kmax else lim.w_max * kappa / kmax
+                return Command(0.0, w, "maneuver", self.reason, fs, None, events=ev)
+            self._presteer = None
+            if final:
+                self._go(t, "driving", f"cusp {self._seg}/{len(self.segments) - 1} reached: following the path forward", ev)
+                return None
+        pts, d = self.segments[self._seg]
+        end = pts[-1]
+        tang = pts[-1] - pts[max(len(pts) - 3, 0)]
+        tang = tang / max(float(np.hypot(*tang)), 1e-9)
+        past = float((np.array([st.x, st.y]) - end) @ tang) >= -0.05 and fs.remaining_m < 0.5
+        if fs.remaining_m <= self.rc.cusp_tolerance_m or past:
+            if abs(st.v) > 0.05:
+                return Command(0.0, 0.0, "maneuver", self.reason, fs, None, events=ev)     # stop at the cusp
+            self._load_segment(self._seg + 1)
+            self._best_t = t
+            n = len(self.segments)
+            final = self._seg == n - 1
+            if self.segments[self._seg][1] > 0 and self.rc.presteer_s > 0:
+                self._presteer = (t + self.rc.presteer_s, final)
+            elif final:
+                self._go(t, "driving", f"cusp {self._seg}/{n - 1} reached: following the path forward", ev)
+                return None
+            self._go(t, "maneuver", f"cusp {self._seg}/{n - 1} reached: piece {self._seg + 1} {self._dir_name()}", ev)
+            return Command(0.0, 0.0, "maneuver", self.reason, None, None, events=ev)
+        if fs.remaining_m < self._best_remaining - 0.5 * self.rc.min_progress_m:
+            self._best_remaining = fs.remaining_m
+            self._best_t = t
+        if fs.cross_track_m > self.rc.maneuver_deviation_m or t - self._best_t > self.rc.stuck_after_s:
+            why = (f"{fs.cross_track_m:.2f} m off the maneuver" if fs.cross_track_m > self.rc.maneuver_deviation_m
+                   else f"maneuver blocked for {t - self._best_t:.1f} s")
+            return self._request_replan(t, why, fs, ev)
+        kappa = self._pp_kappa(st, fs, self.rc.maneuver_lookahead_m)
+        vmax = lim.v_max if d > 0 else -lim.v_min
+        v = d * min(self.rc.turn_v, vmax, max(0.08, math.sqrt(lim.dec_v * max(fs.remaining_m - 0.05, 0.0))))
+        w, w_sent = self._steer(v, kappa)
+        if d * st.v < -0.05:
+            return Command(0.0, 0.0, "maneuver", self.reason, fs, None, events=ev)        # still moving the other way
+        short = replace(self.dwa, horizon_s=max(self.rc.maneuver_horizon_s, abs(v) / (2 * lim.dec_v) + 0.2))
+        w_now = min(max(st.w, -lim.w_limit(v)), lim.w_limit(v)) if abs(st.v) > 0.05 else 0.0
+        ev_ = evaluate_samples(st, np.array([v, v]), np.array([w, w_now]), self.follower.goal, grid, lim, short,
+                               obstacles)
+        if not ev_.admissible.all():
+            self._go(t, "maneuver", f"piece {self._seg + 1} {self._dir_name()}: waiting, the way is not clear", ev)
+            return Command(0.0, 0.0, "maneuver", self.reason, fs, None, events=ev)
+        if self.reason.endswith("waiting, the way is not clear"):
+            self._go(t, "maneuver", f"piece {self._seg + 1} {self._dir_name()}: way clear again", ev)
+        return Command(v, w_sent, "maneuver", self.reason, fs, None, events=ev)
+
+    def _pp_kappa(self, st: RobotState, fs: FollowState, Ld: float) -> float:
+        """Pure pursuit: the curvature of the arc tangent to the heading through the path point
+        ``Ld`` ahead (the same arc forward and in reverse: w = v * kappa either way)."""
+        tx, ty = self.follower.point_at(fs.progress_m + Ld)
+        c, s = math.cos(st.yaw), math.sin(st.yaw)
+        xb = (tx - st.x) * c + (ty - st.y) * s
+        yb = -(tx - st.x) * s + (ty - st.y) * c
+        L2 = xb * xb + yb * yb
+        return 2.0 * yb / L2 if L2 > 1e-6 else 0.0
+
+    def _steer(self, v: float, kappa: float) -> tuple[float, float]:
+        """Car: the yaw rate of curvature ``kappa`` at speed v, clipped to the turning radius
+        (what the admissibility check rolls out), and the yaw rate to send. Near full lock the
+        demand sent saturates at w_max: ArduPilot's car maps a yaw-rate demand to steering
+        mostly by feed-forward, unscaled below 1 m/s, so demanding exactly |v| / R_min at a
+        walking pace gives a fraction of the lock (on the firmware: 0.21 rad/s for 0.4 at
+        0.5 m/s); a saturating demand gives full lock, never more (the steering is limited)."""
+        lim = self.limits
+        kmax = 1.0 / lim.min_turn_radius
+        k = min(max(kappa, -kmax), kmax)
+        w = v * k
+        if abs(kappa) >= 0.9 * kmax and v != 0.0:
+            return w, math.copysign(lim.w_max, w)
+        return w, w
+
+    def _pursuit(self, st: RobotState, fs: FollowState, grid, obstacles, ahead, carrot, goal) -> DWAResult:
+        """A car on its drivable path: regulated pure pursuit (Nav2's RPP: the arc through the
+        point ``Ld`` ahead on the path, ``Ld`` growing with speed; slower in tight curves, near
+        the goal and near tracks), within the dynamic window. The command is used only when it
+        is admissible over the DWA's horizon (static and predicted tracks, as every DWA sample);
+        otherwise the DWA decides (with its dynamic critic it steers around a mover where the
+        path does not)."""
+        lim, cfg = self.limits, self.dwa
+        d_goal = math.hypot(goal[0] - st.x, goal[1] - st.y)
+        if d_goal <= cfg.goal_tolerance_m:
+            return DWAResult(0.0, 0.0, "arrived", np.array([[st.x, st.y, st.yaw]]))
+        Ld = min(max(0.5 + 0.8 * abs(st.v), 0.6), 1.3)
+        # the target on the (possibly nudged) path window: ``ahead`` starts 0.5 m behind
+        tx, ty = _point_along(ahead, min(fs.progress_m, 0.5) + Ld) if len(ahead) >= 2 else \
+            self.follower.point_at(fs.progress_m + Ld)
+        c, s = math.cos(st.yaw), math.sin(st.yaw)
+        xb = (tx - st.x) * c + (ty - st.y) * s
+        yb = -(tx - st.x) * s + (ty - st.y) * c
+        L2 = xb * xb + yb * yb
+        kappa = 2.0 * yb / L2 if L2 > 1e-6 else 0.0
+        # regulated: a third of v_max at full lock, and slower close to obstacles (the lag of
+        # a car's steering grows the error in a tight turn with the speed)
+        v = lim.v_max * min(1.0, 1.0 / (3.0 * lim.min_turn_radius * max(abs(kappa), 1e-9)))
+        col = int((st.x - grid.origin[0]) / grid.resolution)
+        row = int((st.y - grid.origin[1]) / grid.resolution)
+        if 0 <= row < grid.height and 0 <= col < grid.width:
+            room = float(grid.distance_field[row, col]) - lim.radius
+            v *= min(max((room - 0.1) / 0.8, 0.35), 1.0)
+        v = max(v, min(0.25, lim.v_max))
+        if d_goal < cfg.slow_radius_m:
+            v = min(v, math.sqrt(lim.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05)
+        if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
+            gap = float((np.hypot(np.asarray(obstacles.pos)[:, 0] - st.x, np.asarray(obstacles.pos)[:, 1] - st.y)
+                         - np.asarray(obstacles.radius) - lim.radius).min())
+            v = min(v, max(gap, 0.0) / cfg.separation_time_s + 0.05)
+        dt = cfg.control_dt
+        v = min(max(v, st.v - lim.dec_v * dt), st.v + lim.acc_v * dt, lim.v_max)
+        v = max(v, 0.0) if st.v >= 0 else v
+        # a car's steering lags: for a while it keeps the curvature it has. A command is used
+        # only if the arc it asks for and the arc the car is on are both admissible (the car's
+        # real path lies between the two); slower first (a slower arc brakes within less), and
+        # the DWA only when the path's arc is not admissible at any of these speeds
+        for f in (1.0, 0.6, 0.35):
+            vf = max(v * f, min(0.08, v)) if f < 1.0 else v
+            if f < 1.0 and vf < st.v - lim.dec_v * dt - 1e-9:
+                break                                       # cannot slow down that much now
+            w, w_sent = self._steer(vf, kappa)
+            w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
+            ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles)
+            if ev_.admissible.all() and vf > 0.0:
+                traj = rollout(st, np.array([vf]), np.array([w]), np.arange(ev_.n_t + 1) * cfg.step_s)[0]
+                return DWAResult(vf, w_sent, "ok", traj, {}, 1, 1,
+                                 float(ev_.dynamic[0]) if cfg.mode == "full" else math.inf)
+        return dwa_step(st, carrot, goal, grid, lim, cfg, obstacles, ahead)
+
+    def _request_replan(self, t: float, why: str, fs, ev) -> Command:
+        if self.replans >= self.rc.max_replans:
+            self._go(t, "failed", f"gave up after {self.replans} replans; stuck because: {why}", ev)
+            return Command(0.0, 0.0, "failed", self.reason, fs, None, events=ev)
+        self.replans += 1
+        self._stuck_why = why
+        self._go(t, "replan", f"{why}: replan {self.replans}/{self.rc.max_replans}", ev)
+        return Command(0.0, 0.0, "replan", self.reason, fs, None, replan=True, events=ev)
 
     def _goal_needs_turn(self, st: RobotState, goal) -> bool:
         """Car only: the goal (beyond the tolerance) lies inside one of the two circles the car
@@ -313,7 +570,7 @@ class LocalController:
 
             if self._leg != 0 and moved < self.rc.turn_leg_m and room(self._leg):
                 v, w = leg_cmd(self._leg)
-                return Command(v, w, "three_point", self.reason, fs, res, events=ev)
+                return Command(v, math.copysign(lim.w_max, w), "three_point", self.reason, fs, res, events=ev)
             # a new leg: the other direction first (the first leg reverses where it may), then
             # the same one again if only that one has room
             order = [d for d in ([-self._leg, self._leg] if self._leg else dirs) if d in dirs]
@@ -325,8 +582,8 @@ class LocalController:
                     self._legs += 1
                     self._go(t, "three_point", f"three-point turn: leg {self._legs} "
                                                 f"{'forward' if d > 0 else 'reverse'}", ev)
-                    v, w = leg_cmd(d)
-                    return Command(v, w, "three_point", self.reason, fs, res, events=ev)
+                    v, w = leg_cmd(d)      # checked at full lock, sent as a saturating demand (see _steer)
+                    return Command(v, math.copysign(lim.w_max, w), "three_point", self.reason, fs, res, events=ev)
             why = "no room for a turning leg"
         self._leg = 0
         if why == "facing the path" and (self._turns_done < 2 or self._stuck_kind == "goal_turn"):
@@ -430,6 +687,17 @@ def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyG
         if (df[row, col] > need).all():
             return c
     return follower.point_at(fs.progress_m + min(lookahead, 1.0))
+
+
+def _point_along(poly: np.ndarray, s: float) -> tuple[float, float]:
+    """The point at arc length ``s`` along a polyline (clamped to its ends)."""
+    seg = np.diff(poly, axis=0)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(seg[:, 0], seg[:, 1]))])
+    s = min(max(s, 0.0), float(cum[-1]))
+    i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    L = cum[i + 1] - cum[i]
+    f = 0.0 if L <= 0 else (s - cum[i]) / L
+    return float(poly[i, 0] + f * seg[i, 0]), float(poly[i, 1] + f * seg[i, 1])
 
 
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:

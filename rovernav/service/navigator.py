@@ -116,7 +116,7 @@ class Navigator:
         obs = SimpleNamespace(ids=np.array([0]), pos=np.array([[a[0] + 1.0, a[1]]]), vel=np.array([[0.1, 0.0]]),
                               radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
-        warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid)
+        warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid, pose=(a[0], a[1], 0.0))
         warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
 
     # -- thread -> loop ---------------------------------------------------------------------
@@ -294,7 +294,7 @@ class Navigator:
             self.rejected["static_points_malformed"] += 1
             pts = np.zeros((0, 2))
         if self.nav.add_static_points(pts) and self.state == "driving" and self.ctl.follower is not None \
-                and self.nav.blocked_ahead(self.ctl.follower):
+                and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
             self._start_plan("path blocked by a newly seen obstacle")
 
     # -- persisted goal ---------------------------------------------------------------------
@@ -361,13 +361,23 @@ class Navigator:
             return
         if goal != self.goal:
             return
+        drive = None
+        if self.limits.is_car and self.pose is not None:
+            # a car's drivable path starts at its pose now (it is held still while planning)
+            p = self.pose
+            drive = await loop.run_in_executor(None, self.ctl.drivable, path, (p.x, p.y, p.yaw), self.nav.local_grid)
+            if goal != self.goal:
+                return
+            if drive is None:
+                self.counters["car_path_fallback"] += 1
         self.path = path
         self.ctl.set_path(path, self.pose.t_vehicle if self.pose else 0.0, replanned=why != "new goal",
-                          grid=self.nav.local_grid)
+                          grid=self.nav.local_grid, drive=drive)
         self.counters["plans"] += 1
         if self.zenoh:
             self.zenoh.publish("path", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map",
-                                        "points": path.tolist(), "reason": why})
+                                        "points": self.ctl.path.tolist(), "reason": why,
+                                        "cusps": drive.cusps if drive is not None else 0})
         self._go("driving", why)
 
     # -- pose sanity ------------------------------------------------------------------------
