@@ -124,16 +124,26 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
         _wait_port(zport, 20.0, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
 
+        # what the service said, as it said it: status, paths and setpoints (jsonl in the workdir)
+        record = {k: open(work / f"{k}.jsonl", "w") for k in ("status", "path", "cmd")}
+
         def on_status(sample):
             with lock:
                 statuses.append(json.loads(sample.payload.to_string()))
+                record["status"].write(sample.payload.to_string() + "\n")
 
         def on_path(sample):
             with lock:
                 paths.append(json.loads(sample.payload.to_string())["points"])
+                record["path"].write(sample.payload.to_string() + "\n")
+
+        def on_cmd(sample):
+            with lock:
+                record["cmd"].write(sample.payload.to_string() + "\n")
 
         sub = session.declare_subscriber("rovernav/rover1/status", on_status)
         sub_path = session.declare_subscriber("rovernav/rover1/path", on_path)
+        sub_cmd = session.declare_subscriber("rovernav/rover1/cmd", on_cmd)
         # the operator: send the goal once the service reports a vehicle, re-send until it plans
         deadline = t_wall0 + (timeout_s or (scn.duration_s / speedup + 30.0))
         sent = 0.0
@@ -163,6 +173,10 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
                 break
         sub.undeclare()
         sub_path.undeclare()
+        sub_cmd.undeclare()
+        with lock:
+            for f in record.values():
+                f.close()
     finally:
         rc_svc = _stop(svc)
         rc_sitl = _stop(sitl)

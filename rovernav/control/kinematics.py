@@ -34,7 +34,7 @@ class _Held:
 
 class TurnResponse:
     def __init__(self, limits: RobotLimits, *, compensate: bool = True, settle_s: float = 0.6,
-                 alpha: float = 0.03, max_boost: float = 1.5, mismatch_s: float = 1.5,
+                 alpha: float = 0.03, max_boost: float = 3.5, mismatch_s: float = 1.5,
                  min_samples: int = 20) -> None:
         self.limits = limits
         self.compensate = compensate and limits.is_car

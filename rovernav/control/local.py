@@ -638,10 +638,7 @@ class LocalController:
         pts = self.follower.window(fs.progress_m, fs.progress_m + self.rc.parked_check_m)
         if len(pts) < 2:
             return None
-        seg = np.diff(pts, axis=0)
-        n = np.maximum(np.ceil(np.hypot(seg[:, 0], seg[:, 1]) / 0.1).astype(int), 1)
-        samples = np.vstack([a + np.linspace(0, 1, k, endpoint=False)[:, None] * d for a, d, k in zip(pts[:-1], seg, n)]
-                            + [pts[-1:]])
+        samples = _resample(pts, 0.1)
         for k in np.flatnonzero(self.parked):
             i = int(obstacles.ids[k])
             if i in self._replanned_for:
@@ -674,18 +671,25 @@ def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyG
     obstacle corner makes the heading critic steer into the corner and stall there."""
     df = grid.distance_field
     need = radius + 0.5 * grid.resolution
-    for s in np.arange(fs.progress_m + lookahead, fs.progress_m, -0.25):
-        c = follower.point_at(float(s))
-        n = max(int(math.hypot(c[0] - xy[0], c[1] - xy[1]) / (0.5 * grid.resolution)), 1)
-        f = np.linspace(0.0, 1.0, n + 1)
-        px = xy[0] + f * (c[0] - xy[0])
-        py = xy[1] + f * (c[1] - xy[1])
+    s = np.arange(fs.progress_m + lookahead, fs.progress_m, -0.25)      # farthest first
+    if len(s):
+        s = np.minimum(s, follower.length)
+        cx = np.interp(s, follower.cum, follower.path[:, 0])
+        cy = np.interp(s, follower.cum, follower.path[:, 1])
+        # every candidate's line, sampled at most half a cell apart (all candidates at once)
+        n = max(int(math.ceil(float(np.hypot(cx - xy[0], cy - xy[1]).max()) / (0.5 * grid.resolution))), 1)
+        f = np.linspace(0.0, 1.0, n + 1)[None, :]
+        px = xy[0] + f * (cx[:, None] - xy[0])
+        py = xy[1] + f * (cy[:, None] - xy[1])
         col = np.floor((px - grid.origin[0]) / grid.resolution).astype(np.int64)
         row = np.floor((py - grid.origin[1]) / grid.resolution).astype(np.int64)
-        if ((row < 0) | (row >= grid.height) | (col < 0) | (col >= grid.width)).any():
-            continue
-        if (df[row, col] > need).all():
-            return c
+        inside = ((row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)).all(axis=1)
+        clear = np.zeros(len(s), bool)
+        if inside.any():
+            clear[inside] = (df[row[inside], col[inside]] > need).all(axis=1)
+        ok = np.flatnonzero(clear)
+        if len(ok):
+            return float(cx[ok[0]]), float(cy[ok[0]])
     return follower.point_at(fs.progress_m + min(lookahead, 1.0))
 
 
@@ -701,14 +705,19 @@ def _point_along(poly: np.ndarray, s: float) -> tuple[float, float]:
 
 
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:
+    """Points at most ``step`` apart along a polyline, its vertices kept (vectorized: a car's
+    drivable path has a vertex every few centimetres)."""
+    poly = np.asarray(poly, float).reshape(-1, 2)
     seg = np.diff(poly, axis=0)
     L = np.hypot(seg[:, 0], seg[:, 1])
-    pts = [poly[:1]]
-    for a, d, l in zip(poly[:-1], seg, L):
-        n = max(int(math.ceil(l / step)), 1)
-        f = (np.arange(1, n + 1) / n)[:, None]
-        pts.append(a + f * d)
-    return np.vstack(pts)
+    if not len(L):
+        return poly[:1].copy()
+    n = np.maximum(np.ceil(L / step).astype(np.int64), 1)
+    k = np.repeat(np.arange(len(L)), n)                        # segment of each new point
+    first = np.concatenate([[0], np.cumsum(n)[:-1]])
+    j = np.arange(int(n.sum())) - np.repeat(first, n) + 1      # 1..n within its segment
+    f = (j / np.repeat(n, n))[:, None]
+    return np.vstack([poly[:1], poly[k] + f * seg[k]])
 
 
 def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: float, look_s: float,
