@@ -128,6 +128,11 @@ def cmd_sim(args) -> int:
         from sitl.scenario import with_steering
         scn = with_steering(scn, args.steering)
     res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
+    if args.trace:
+        keys = ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state")
+        with open(args.trace, "w") as f:
+            for row in zip(*(res.trace[k] for k in keys)):
+                f.write(json.dumps({k: (round(float(v), 5) if k != "state" else v) for k, v in zip(keys, row)}) + "\n")
     if args.plot:
         from rovernav.plotting import plot_sim
         from rovernav.maps import load_map
@@ -203,6 +208,10 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--steering", choices=("skid", "car"), default=None,
                    help="vehicle kinematics, overriding the scenario's [rover] steering")
     m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
+    m.add_argument("--trace", metavar="OUT.jsonl",
+                   help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
+                        "frame), cmd_v, cmd_w (the controller's command), sent_w (after yaw-rate "
+                        "compensation), state")
     m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=cmd_sim)
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from rovernav.control import first_blocked
-from rovernav.errors import InObstacle, PlanningError
+from rovernav.errors import InObstacle, NoPath, PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.planning import PlannerConfig, PlanningMap, plan
 
@@ -74,7 +74,22 @@ class NavMap:
                 return self._plan_on(PlanningMap(grid, self.radius + self.margin), grid, start, goal, escape_first=True)
             except PlanningError:
                 pass
-        return self._plan_on(self.pmap, self.grid, start, goal)
+        try:
+            return self._plan_on(self.pmap, self.grid, start, goal)
+        except (NoPath, InObstacle) as e:
+            if isinstance(e, InObstacle) and "goal" not in str(e):
+                raise
+            # the margin closed a passage (or covers the goal) that the rover's bare radius
+            # fits: plan with the radius alone (the local planner keeps the footprint clear)
+            try:
+                return self._polyline(plan(self._tight_map(), start, goal, self.pcfg), start, goal)
+            except PlanningError:
+                raise e from None
+
+    def _tight_map(self) -> PlanningMap:
+        if self._tight is None:
+            self._tight = PlanningMap(self.grid, self.radius)
+        return self._tight
 
     def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal, escape_first: bool = False) -> np.ndarray:
         """Plan on ``pmap``. A start inside the planning margin (next to a newly seen or a
@@ -91,11 +106,7 @@ class NavMap:
         for how in tries:
             try:
                 if how == "tight":
-                    tight = PlanningMap(grid, self.radius)
-                    if pmap is self.pmap:
-                        if self._tight is None:
-                            self._tight = tight
-                        tight = self._tight
+                    tight = self._tight_map() if pmap is self.pmap else PlanningMap(grid, self.radius)
                     return self._polyline(plan(tight, start, goal, self.pcfg), start, goal)
                 free = _nearest_free(pmap.blocked, grid, start, max_m=2.0)
                 if free is not None:

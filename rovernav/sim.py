@@ -113,7 +113,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     paths.append(path)
     global_len = _polyline_length(path)
     ctl.set_path(path, 0.0, grid=nav.local_grid, pose=tuple(world.pose()[:3]))
-    trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "state",
+    trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state",
                                               "tracks", "admissible", "obstacles", "nudge")}
     replans = 0
     last_replan = -math.inf
@@ -156,7 +156,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
             probe(t, nav, ctl, cmd)
         if cfg.record:
             for k, val in (("t", t), ("x", x), ("y", y), ("yaw", yaw), ("v", v), ("w", w), ("cmd_v", cmd.v),
-                           ("cmd_w", cmd.w), ("state", cmd.state), ("tracks", len(tracks) if tracks is not None else 0),
+                           ("cmd_w", cmd.w), ("sent_w", sent[1]), ("state", cmd.state), ("tracks", len(tracks) if tracks is not None else 0),
                            ("admissible", cmd.dwa.admissible if cmd.dwa else 0),
                            ("obstacles", [(o[1], o[2]) for o in world.obstacle_states()]),
                            ("nudge", ctl.nudge_m)):

@@ -154,3 +154,24 @@ def test_admissible_means_no_contact_anywhere_on_the_arc(seed):
             px = x + v / w * (np.sin(th) - math.sin(state.yaw))
             py = y - v / w * (np.cos(th) - math.cos(state.yaw))
         assert exact_clearance(grid, np.column_stack([px, py])).min() > 0.0, (v, w)
+
+
+def test_the_maps_edge_is_an_obstacle_for_the_local_planner_and_the_planner():
+    from rovernav.control.dwa import evaluate_samples
+    from rovernav.errors import InObstacle
+    from rovernav.planning import PlanningMap, PlannerConfig, plan
+    grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25)          # 10 m, no walls drawn
+    df = grid.distance_field
+    assert np.isfinite(df).all() and df[0, 20] == pytest.approx(0.25) and df[20, 20] == pytest.approx(5.0)
+    # driving along the edge 0.1 m inside it: every arc that keeps the disc in the map is
+    # admissible, none that lets it cross the edge
+    fine = OccupancyGrid(np.zeros((200, 200), bool), 0.05)
+    st_ = RobotState(5.0, LIM.radius + 0.2, 0.0, 0.5, 0.0)
+    V = np.full(3, 0.5)
+    W = np.array([0.3, 0.0, -0.3])                                  # away, along, toward the edge
+    ev = evaluate_samples(st_, V, W, (9.0, 1.0), fine, LIM, DWAConfig())
+    assert list(ev.admissible) == [True, True, False]
+    with pytest.raises(InObstacle):                                 # the disc would cross the edge
+        plan(PlanningMap(grid, LIM.radius), (5.0, 5.0), (5.0, 0.1), PlannerConfig())
+    path = plan(PlanningMap(grid, LIM.radius), (1.0, 1.0), (9.0, 1.0), PlannerConfig()).waypoints_xy
+    assert (np.asarray(path)[:, 1] >= LIM.radius).all()

@@ -26,13 +26,7 @@ def test_stub_agrees_with_the_firmware_on_the_probe(frame):
         assert fw[0].yaw_rate == pytest.approx(0.6, rel=0.1)
 
 
-CAR_FLAKY = pytest.mark.xfail(strict=False, reason=(
-    "the firmware's car is not yet driven reliably: it arrives on every drive on an idle machine in most runs "
-    "(README table), but under load it has given up 1 m short of the aisle goal (three-point turns in a 1.7 m "
-    "aisle) and, before the stop-while-planning fix, grazed a wall; see the issue 10 closing note"))
-
-
-@pytest.mark.parametrize("frame", [pytest.param("car", marks=CAR_FLAKY), "skid"])
+@pytest.mark.parametrize("frame", ["car", "skid"])
 def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     from rovernav.firmware import run_frame
     drives = run_frame(frame, speedup=4.0, workdir=tmp_path)

@@ -135,3 +135,36 @@ def test_goal_approach_slows_and_stays():
     # it comes to rest inside the 0.3 m tolerance, not on its edge (braking aims at mid-ring)
     assert math.hypot(rover.x - goal[0], rover.y - goal[1]) < 0.25
     assert abs(rover.v) < 1e-3 and ctl.step(t, RobotState(rover.x, rover.y, rover.yaw), grid).v == 0.0
+
+
+def test_a_goal_blocked_by_a_parked_obstacle_ends_with_the_reason():
+    """A mover parked on the goal: the rover cannot reach the tolerance ring. It must not creep
+    around it until the time limit: it stops and says "goal blocked" with the closest approach."""
+    from rovernav.tracking import Tracks
+    n = 64
+    text = "; resolution = 0.25\n" + "\n".join("#" * n if r in (0, n - 1) else "#" + "." * (n - 2) + "#"
+                                               for r in range(n))
+    grid = parse_text_grid(text)
+    goal = (10.0, 8.0)
+    parked = Tracks(ids=np.array([7]), pos=np.array([goal]), vel=np.zeros((1, 2)), pos_cov=np.eye(2)[None] * 0.01,
+                    radius=np.array([0.4]), t=0.0)
+    ctl = LocalController(LIM, recovery=RecoveryConfig(approach_s=20.0))
+    ctl.set_path(np.array([[3.0, 8.0], goal]), 0.0)
+    rover = Rover(RoverSpec(start=(3.0, 8.0, 0.0), radius_m=LIM.radius, v_min=LIM.v_min, v_max=LIM.v_max))
+    t = 0.0
+    while t < 200.0:
+        cmd = ctl.step(t, RobotState(rover.x, rover.y, rover.yaw, rover.v, rover.w), grid, parked)
+        if cmd.replan:
+            ctl.set_path(np.array([[rover.x, rover.y], goal]), t, replanned=True)
+        if cmd.state == "failed":
+            break
+        rover.command(cmd.v, cmd.w)
+        for _ in range(5):
+            rover.step(0.02)
+        t += 0.1
+    assert cmd.state == "failed" and cmd.reason.startswith("goal blocked: closest approach"), cmd.reason
+    assert t < 2.0 * 20.0 + 30.0                                  # bounded: the watchdog, not the time limit
+    closest = float(cmd.reason.split("approach ")[1].split(" m")[0])
+    assert 0.5 < closest < 2.0
+    d = math.hypot(rover.x - goal[0], rover.y - goal[1])
+    assert d > 0.4 + LIM.radius                                   # never touched the parked obstacle

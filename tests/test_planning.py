@@ -271,3 +271,29 @@ def test_cli_paper_table1(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "-58.9%" in p.stdout and "paper30" in p.stdout
     assert len(list(tmp_path.glob("fig*.png"))) == 4
+
+
+def test_navmap_falls_back_to_the_bare_radius_where_the_margin_closes_a_passage():
+    """A 1.25 m gap: a 0.35 m rover fits (0.7 m), the 0.4 m planning margin closes it (1.5 m).
+    The plan takes the gap with the bare radius instead of refusing the goal; a goal really
+    unreachable for the bare radius is still refused with the reason."""
+    from rovernav.errors import PlanningError
+    from rovernav.navmap import NavMap
+    rows = ["#" * 40] + ["#" + "." * 38 + "#" for _ in range(18)] + ["#" * 40]
+    rows = [list(r) for r in rows]
+    for r in range(1, 19):
+        if not 8 <= r <= 12:                         # a wall across, with a 5-cell (1.25 m) gap
+            rows[r][20] = "#"
+    grid = parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows))
+    nav = NavMap(grid, 0.35, 0.4)
+    with pytest.raises(NoPath):
+        plan(nav.pmap, (2.0, 2.5), (8.0, 2.5), nav.pcfg)  # the margin alone closes it
+    path = nav.plan((2.0, 2.5), (8.0, 2.5))
+    assert path[0] == pytest.approx((2.0, 2.5)) and path[-1] == pytest.approx((8.0, 2.5))
+    x = np.interp(5.125, path[:, 0], path[:, 1]) if (np.diff(path[:, 0]) > 0).all() else None
+    assert x is None or 2.0 <= x <= 3.25                 # through the gap
+    for r in range(8, 13):
+        rows[r][20] = "#"                                 # closed
+    closed = NavMap(parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows)), 0.35, 0.4)
+    with pytest.raises(PlanningError):
+        closed.plan((2.0, 2.5), (8.0, 2.5))

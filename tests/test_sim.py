@@ -54,6 +54,21 @@ def test_cli_sim_json_and_plots(tmp_path, capsys):
         "head_on_fig6_trajectories.png", "head_on_fig7_velocity.png", "head_on_fig8_heading.png"]
 
 
+def test_cli_sim_trace_is_one_object_per_tick(tmp_path, capsys):
+    out = tmp_path / "trace.jsonl"
+    assert main(["sim", str(SCN / "head_on.toml"), "--json", "--trace", str(out)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(rows) > 100
+    assert set(rows[0]) == {"t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state"}
+    t = np.array([r["t"] for r in rows])
+    assert np.allclose(np.diff(t), 0.1, atol=1e-3)                 # one row per control tick
+    assert rows[0]["x"] == pytest.approx(3.0) and rows[-1]["state"] == "arrived"
+    # an independent referee: the path length from the trace matches the simulator's
+    xy = np.array([(r["x"], r["y"]) for r in rows])
+    assert np.hypot(*np.diff(xy, axis=0).T).sum() == pytest.approx(summary["path_length_m"], rel=0.02)
+
+
 def test_cli_suite_small(capsys):
     assert main(["suite", "--seeds", "2", "--jobs", "1", "--config", "full", "--json"]) == 0
     rows = [json.loads(x) for x in capsys.readouterr().out.splitlines()]

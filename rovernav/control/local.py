@@ -50,6 +50,11 @@ class RecoveryConfig:
     backup_m: float = 0.5
     backup_v: float = 0.15         # m/s, magnitude
     max_replans: int = 5
+    # the final approach always ends: within approach_radius_m of the goal for approach_s without
+    # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
+    # creeping around it), the controller stops with "goal blocked" and the closest approach
+    approach_radius_m: float = 2.0
+    approach_s: float = 45.0
     lookahead_m: float = 1.5
     yield_patience_s: float = 30.0  # how long to wait for moving obstacles before recovering
     # a track that stays within parked_radius_m of one spot for parked_after_s is parked: it is
@@ -140,6 +145,7 @@ class LocalController:
         self.segments: list = []             # its pieces between cusps: (points, direction)
         self._seg = 0
         self._presteer: tuple[float, bool] | None = None
+        self._approach: tuple[float, float] | None = None   # (since, closest distance) near the goal
         self.path = np.zeros((0, 2))
         self.sharp_corners = 0
 
@@ -202,6 +208,7 @@ class LocalController:
                 path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
         if not replanned:
             self.replans = 0
+            self._approach = None
         self._best_remaining = math.inf
         self._best_t = t
         if self.segments:
@@ -258,6 +265,16 @@ class LocalController:
         if self.follower is None or self.state in ("idle", "failed", "arrived"):
             return Command(0.0, 0.0, self.state, self.reason, events=ev)
         fs = self.follower.update(st.x, st.y)
+        gx, gy = self.goal_xy
+        d_goal = math.hypot(gx - st.x, gy - st.y)
+        if d_goal < self.rc.approach_radius_m and d_goal > self.dwa.goal_tolerance_m:
+            since, best = self._approach if self._approach is not None else (t, d_goal)
+            self._approach = (since, min(best, d_goal))
+            if t - since > self.rc.approach_s:
+                self._go(t, "failed", f"goal blocked: closest approach {min(best, d_goal):.2f} m (tolerance "
+                                      f"{self.dwa.goal_tolerance_m:.2f} m) after {self.rc.approach_s:.0f} s within "
+                                      f"{self.rc.approach_radius_m:.1f} m of it", ev)
+                return Command(0.0, 0.0, "failed", self.reason, fs, None, events=ev)
         if self.state == "replan" and self.segments:
             # a car's replan was asked for (mid-maneuver): wait for it (the pieces' ends are
             # cusps, not the goal)

@@ -96,12 +96,14 @@ class OccupancyGrid:
     def distance_field(self) -> np.ndarray:
         """Metres from each cell centre to the nearest occupied cell centre (0 inside obstacles).
 
-        float32, same shape as the grid; +inf everywhere when the map has no obstacle.
-        Computed once (exact Euclidean distance transform) and reused.
+        The map's edge is an obstacle: the ring of cells just outside the map counts as
+        occupied, so everything built on this field (the planner's inflation, the local
+        planner's collision checks, the recoveries, a car's drivable path) keeps the rover's
+        disc inside the map, as the referee does. float32, same shape as the grid. Computed once
+        (exact Euclidean distance transform) and reused.
         """
-        if not self.occupied.any():
-            return np.full(self.shape, np.inf, dtype=np.float32)
-        d = ndimage.distance_transform_edt(~self.occupied)
+        occ = np.pad(self.occupied, 1, constant_values=True)
+        d = ndimage.distance_transform_edt(~occ)[1:-1, 1:-1]
         return (d * self.resolution).astype(np.float32)
 
     def refined(self, max_resolution_m: float) -> "OccupancyGrid":

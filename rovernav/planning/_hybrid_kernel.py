@@ -39,8 +39,10 @@ def wrap(a):
 
 
 @njit(cache=True, nogil=True)
-def shot_free(df, ox, oy, res, x, y, yaw, gx, gy, R, need):
-    """True when the forward turn-then-straight path to (gx, gy) exists and keeps ``need``."""
+def shot_points(x, y, yaw, gx, gy, R, step):
+    """The forward turn-then-straight path (a Dubins "CS" path to a point) from (x, y, yaw) to
+    (gx, gy), sampled at most ``step`` apart: (xs, ys, yaws), empty when the goal lies inside
+    the turning circle."""
     c, s = math.cos(yaw), math.sin(yaw)
     bx = (gx - x) * c + (gy - y) * s
     by = -(gx - x) * s + (gy - y) * c
@@ -48,24 +50,38 @@ def shot_free(df, ox, oy, res, x, y, yaw, gx, gy, R, need):
     by = abs(by)
     D = math.hypot(bx, by - R)
     if D < R:
-        return False
+        return np.empty(0), np.empty(0), np.empty(0)
     beta = math.atan2(by - R, bx)
     phi = (beta - math.acos(R / D) + math.pi / 2) % (2 * math.pi)
     L = math.sqrt(max(D * D - R * R, 0.0))
-    step = 0.5 * res
     na = max(int(math.ceil(R * phi / step)), 1)
-    for i in range(1, na + 1):
-        th = phi * i / na
-        px, py = R * math.sin(th), side * R * (1 - math.cos(th))
-        if clearance_at(df, ox, oy, res, x + px * c - py * s, y + px * s + py * c) < need:
-            return False
     nl = max(int(math.ceil(L / step)), 1)
+    xs = np.empty(na + nl); ys = np.empty(na + nl); yaws = np.empty(na + nl)
+    for i in range(na):
+        th = phi * (i + 1) / na
+        px, py = R * math.sin(th), side * R * (1 - math.cos(th))
+        xs[i] = x + px * c - py * s
+        ys[i] = y + px * s + py * c
+        yaws[i] = wrap(yaw + side * th)
     ex, ey = R * math.sin(phi), side * R * (1 - math.cos(phi))
     dx, dy = math.cos(phi), side * math.sin(phi)
-    for i in range(1, nl + 1):
-        ls = L * i / nl
+    for i in range(nl):
+        ls = L * (i + 1) / nl
         px, py = ex + ls * dx, ey + ls * dy
-        if clearance_at(df, ox, oy, res, x + px * c - py * s, y + px * s + py * c) < need:
+        xs[na + i] = x + px * c - py * s
+        ys[na + i] = y + px * s + py * c
+        yaws[na + i] = wrap(yaw + side * phi)
+    return xs, ys, yaws
+
+
+@njit(cache=True, nogil=True)
+def shot_free(df, ox, oy, res, x, y, yaw, gx, gy, R, need):
+    """True when the forward turn-then-straight path to (gx, gy) exists and keeps ``need``."""
+    xs, ys, _ = shot_points(x, y, yaw, gx, gy, R, 0.5 * res)
+    if len(xs) == 0:
+        return False
+    for i in range(len(xs)):
+        if clearance_at(df, ox, oy, res, xs[i], ys[i]) < need:
             return False
     return True
 

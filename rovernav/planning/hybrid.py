@@ -177,35 +177,6 @@ def _heuristic(field: _Field, goal, cfg: HybridConfig):
     return dist, field.ox, field.oy, (H, W)
 
 
-def _shot(x: float, y: float, yaw: float, goal, R: float, res: float):
-    """The forward turn-then-straight path from (x, y, yaw) to the goal point (samples at most
-    half a cell apart, with their yaw), or None when the goal lies inside the turning circle."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    gx = (goal[0] - x) * c + (goal[1] - y) * s
-    gy = -(goal[0] - x) * s + (goal[1] - y) * c
-    side = 1.0 if gy >= 0 else -1.0
-    gy = abs(gy)
-    D = math.hypot(gx, gy - R)
-    if D < R:
-        return None
-    beta = math.atan2(gy - R, gx)
-    phi = (beta - math.acos(R / D) + math.pi / 2) % (2 * math.pi)
-    L = math.sqrt(max(D * D - R * R, 0.0))
-    step = 0.5 * res
-    na = max(int(math.ceil(R * phi / step)), 1)
-    th = np.linspace(0.0, phi, na + 1)[1:]
-    ax, ay = R * np.sin(th), R * (1 - np.cos(th))
-    nl = max(int(math.ceil(L / step)), 1)
-    ls = np.linspace(0.0, L, nl + 1)[1:]
-    lx = R * math.sin(phi) + ls * math.cos(phi)
-    ly = R * (1 - math.cos(phi)) + ls * math.sin(phi)
-    bx = np.concatenate([ax, lx]); by = side * np.concatenate([ay, ly])
-    byaw = side * np.concatenate([th, np.full(nl, phi)])
-    wx = x + bx * c - by * s
-    wy = y + bx * s + by * c
-    return wx, wy, wrap_angle(yaw + byaw), R * phi + L
-
-
 def hybrid_astar(distance_field: np.ndarray, origin, resolution: float, start, goal,
                  cfg: HybridConfig) -> DrivePath | None:
     """A drivable path from ``start`` (x, y, yaw) to within ``goal_tolerance_m`` of ``goal``
@@ -254,9 +225,10 @@ def hybrid_astar(distance_field: np.ndarray, origin, resolution: float, start, g
         dirs.extend([int(pdir[p])] * m)
     if shot:
         k = chain[-1]
-        sh = _shot(float(nx[k]), float(ny[k]), float(nyaw[k]), (gx, gy), cfg.turn_radius, resolution)
-        xs.extend(sh[0].tolist()); ys.extend(sh[1].tolist()); yaws.extend(np.asarray(sh[2]).tolist())
-        dirs.extend([1] * len(sh[0]))
+        sx_, sy_, syaw_ = _k.shot_points(float(nx[k]), float(ny[k]), float(nyaw[k]), gx, gy, cfg.turn_radius,
+                                         0.5 * resolution)
+        xs.extend(sx_.tolist()); ys.extend(sy_.tolist()); yaws.extend(syaw_.tolist())
+        dirs.extend([1] * len(sx_))
     dirs_a = np.array(dirs, np.int8)
     dirs_a[0] = dirs_a[1] if len(dirs_a) > 1 else 1
     return DrivePath(np.column_stack([xs, ys]), np.array(yaws), dirs_a, int(exp), bool(shot))
