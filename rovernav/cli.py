@@ -247,6 +247,26 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+_XY_OPTIONS = ("--start", "--goal")
+
+
+def _glue_coordinates(argv: list[str]) -> list[str]:
+    """``--start -3.5,2`` -> ``--start=-3.5,2``: argparse takes a value that starts with '-'
+    (and is not a plain number) for an option, and every map whose origin is negative has such
+    coordinates."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in _XY_OPTIONS and i + 1 < len(argv) and argv[i + 1].startswith("-") and "," in argv[i + 1]:
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv and argv[0] in ("demo", "faults", "firmware"):
@@ -256,7 +276,7 @@ def main(argv: list[str] | None = None) -> int:
             return mod.main(argv[1:])
         except KeyboardInterrupt:
             return 130
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(_glue_coordinates(argv))
     try:
         return args.func(args)
     except (RovernavError, ValueError) as e:

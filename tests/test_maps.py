@@ -152,9 +152,13 @@ def test_distance_field_and_inflation_match_brute_force(seed, radius):
     obst = np.argwhere(occ)
     cells = np.argwhere(np.ones_like(occ))
     d = np.sqrt(((cells[:, None, :] - obst[None, :, :]) ** 2).sum(-1)).min(1).reshape(occ.shape) * 0.5
-    assert np.allclose(g.distance_field, d, atol=1e-5)
+    assert np.allclose(g.obstacle_distance, d, atol=1e-5)
+    # the map's edge is an obstacle too: the ring of cells just outside the map counts
+    ring = np.array([(r, c) for r in range(-1, 13) for c in range(-1, 16) if r in (-1, 12) or c in (-1, 15)])
+    de = np.minimum(d, np.sqrt(((cells[:, None, :] - ring[None, :, :]) ** 2).sum(-1)).min(1).reshape(occ.shape) * 0.5)
+    assert np.allclose(g.distance_field, de, atol=1e-5)
     inf = g.inflate(radius)
-    assert np.array_equal(inf.occupied, occ | (d <= radius + 0.25 + 1e-9))
+    assert np.array_equal(inf.occupied, occ | (de <= radius + 0.25 + 1e-9))
 
 
 def test_bad_grid_values():

@@ -182,16 +182,19 @@ def test_vertices_are_region_corners():
 
 
 def test_endpoint_errors():
-    grid = parse_text_grid("; resolution = 0.5\n.....\n.#...\n.....\n")
+    grid = parse_text_grid("; resolution = 0.5\n" + "\n".join(["." * 9] * 3 + ["...#....."] + ["." * 9] * 3) + "\n")
     pm = PlanningMap(grid, robot_radius_m=0.3)
-    with pytest.raises(OutOfMap, match=r"goal \(9.00, 0.25\) m is outside the map"):
-        plan(pm, (0.25, 0.25), (9.0, 0.25))
+    assert len(plan(pm, (0.75, 0.75), (3.75, 0.75)).waypoints_xy) >= 2
+    with pytest.raises(OutOfMap, match=r"goal \(9.00, 0.75\) m is outside the map"):
+        plan(pm, (0.75, 0.75), (9.0, 0.75))
     with pytest.raises(InObstacle, match="inside an obstacle"):
-        plan(pm, (0.75, 0.75), (2.25, 0.25))
+        plan(pm, (1.75, 1.75), (3.75, 0.75))
     with pytest.raises(InObstacle, match="closer than the robot radius 0.30 m"):
-        plan(pm, (1.25, 0.75), (2.25, 0.25))
+        plan(pm, (2.25, 1.75), (3.75, 0.75))
+    with pytest.raises(InObstacle, match="closer than the robot radius 0.30 m"):
+        plan(pm, (0.75, 0.75), (4.25, 0.25))             # the map's edge is an obstacle
     with pytest.raises(OutOfMap, match="not a finite"):
-        plan(pm, (math.nan, 0.25), (2.25, 0.25))
+        plan(pm, (math.nan, 0.75), (3.75, 0.75))
 
 
 def test_turning_metric():
@@ -297,3 +300,18 @@ def test_navmap_falls_back_to_the_bare_radius_where_the_margin_closes_a_passage(
     closed = NavMap(parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows)), 0.35, 0.4)
     with pytest.raises(PlanningError):
         closed.plan((2.0, 2.5), (8.0, 2.5))
+
+
+def test_cli_plan_takes_negative_coordinates(shared_maps, tmp_path):
+    """A map_server map with a negative origin (Nav2's depot, its origin moved to (-4, -8) as
+    when the map frame starts where the rover does): a start with a negative coordinate after
+    --start is a value, not an option."""
+    (tmp_path / "depot.yaml").write_text((shared_maps / "depot.yaml").read_text()
+                                         .replace("image: depot.pgm", f"image: {shared_maps / 'depot.pgm'}")
+                                         .replace("origin: [0.0, 0.0, 0]", "origin: [-4.0, -8.0, 0]"))
+    p = run_cli("plan", "--map", str(tmp_path / "depot.yaml"), "--start", "-2.0,-6.0", "--goal", "4.5,-1.0",
+                "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert doc["path"][0] == pytest.approx([-2.0, -6.0], abs=0.05)       # its cell's centre
+    assert doc["path"][-1] == pytest.approx([4.5, -1.0], abs=0.05)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples,
-                                  rollout)
+                                  rollout, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -90,6 +90,7 @@ class RecoveryConfig:
     # the collision grid's cell size (they were tuned as half a cell and a cell of 0.25 m maps)
     line_margin_m: float = 0.125
     nudge_clearance_m: float = 0.25
+    evade: bool = True             # full DWA mode: step out of a track's way rather than stand in it
 
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
@@ -260,6 +261,48 @@ class LocalController:
 
     # -- one control period -----------------------------------------------------------------
     def step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
+        cmd = self._step(t, st, grid, obstacles)
+        if self.rc.evade and self.dwa.mode == "full" and abs(cmd.v) < 0.05 and obstacles is not None \
+                and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
+            cmd = self._evade(t, st, grid, obstacles, cmd)
+        return cmd
+
+    def _evade(self, t: float, st: RobotState, grid, obstacles, cmd: Command) -> Command:
+        """Evade, don't freeze: a rover about to stand (a stop, a wait, a yield) where a track is
+        predicted to walk into it moves out of the way instead: of the dynamic window's samples
+        (reversing included where allowed), the admissible one with the largest predicted gap to
+        the tracks. Only when standing is itself inadmissible (a predicted contact over the
+        horizon, with the rover at rest)."""
+        obstacles = self._settle_view(obstacles)
+        stand = evaluate_samples(st, np.zeros(1), np.zeros(1), self.goal_xy, grid, self.limits, self.dwa, obstacles)
+        if stand.admissible[0]:
+            return cmd
+        lim, cfg = self.limits, self.dwa
+        dt = cfg.control_dt
+        v_lo = max(lim.v_min, st.v - lim.dec_v * dt)
+        v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
+        V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
+        ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
+        if not ev_.admissible.any():
+            return cmd
+        gap = np.where(ev_.admissible, ev_.dynamic, -np.inf)
+        k = int(np.argmax(gap))
+        why = "evading: a track is predicted to walk into the standing rover"
+        if self.reason != why:
+            self.history.append((t, self.state, why))
+            cmd.events.append((t, self.state, why))
+            self.reason = why
+        return replace(cmd, v=float(V[k]), w=float(W[k]), reason=why)
+
+    def _settle_view(self, obstacles):
+        """The tracks as the last step predicted them (parked ones standing)."""
+        if not len(self.parked) or len(self.parked) != len(obstacles.pos) or not self.parked.any():
+            return obstacles
+        vel = obstacles.vel.copy()
+        vel[self.parked] = 0.0
+        return replace(obstacles, vel=vel)
+
+    def _step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
         ev: list = []
         obstacles = self._settle(t, obstacles)
         if self.follower is None or self.state in ("idle", "failed", "arrived"):

@@ -106,6 +106,15 @@ class OccupancyGrid:
         d = ndimage.distance_transform_edt(~occ)[1:-1, 1:-1]
         return (d * self.resolution).astype(np.float32)
 
+    @cached_property
+    def obstacle_distance(self) -> np.ndarray:
+        """As :attr:`distance_field` but to the occupied cells only (the map's edge is not an
+        obstacle here; +inf everywhere when the map has none): for metrics that measure the
+        clearance to what the map draws, as the paper's Table 1 does."""
+        if not self.occupied.any():
+            return np.full(self.shape, np.inf, dtype=np.float32)
+        return (ndimage.distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
+
     def refined(self, max_resolution_m: float) -> "OccupancyGrid":
         """The same obstacles on cells no larger than ``max_resolution_m`` (each cell split
         into k x k): the union of the small squares is exactly the big one, so collision bounds

@@ -41,7 +41,7 @@ def min_clearance(grid: OccupancyGrid, points_xy: np.ndarray) -> float:
     occ = grid.occupied
     if not occ.any():
         return math.inf
-    edt_cells = grid.distance_field.astype(np.float64) / grid.resolution
+    edt_cells = grid.obstacle_distance.astype(np.float64) / grid.resolution
     p = np.asarray(points_xy, dtype=float)
     cols = (p[:, 0] - grid.origin[0]) / grid.resolution - 0.5
     rows = (p[:, 1] - grid.origin[1]) / grid.resolution - 0.5
@@ -49,7 +49,7 @@ def min_clearance(grid: OccupancyGrid, points_xy: np.ndarray) -> float:
     best = math.inf
     if len(p) == 1:
         r, c = int(round(rows[0])), int(round(cols[0]))
-        return float(grid.distance_field[r, c])
+        return float(grid.obstacle_distance[r, c])
     for i in range(len(p) - 1):
         best = K.segment_min_dist(cols[i], rows[i], cols[i + 1], rows[i + 1], blocked, edt_cells,
                                   best, -1.0)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import threading
 import time
 from collections import Counter
 from dataclasses import replace
@@ -60,6 +61,10 @@ class Navigator:
         self.last_cmd = (0.0, 0.0)
         self.rejected = Counter()
         self.counters = Counter()
+        self._pose_lock = threading.Lock()
+        self._pending_pose: Pose | None = None
+        self._pose_scheduled = False
+        self._superseded = 0        # poses replaced by a newer one before the loop got to them
         self.loop_ms: list[float] = []
         self.latency_ms: list[float] = []
         self._slow = False
@@ -121,9 +126,28 @@ class Navigator:
 
     # -- thread -> loop ---------------------------------------------------------------------
     def _post_pose(self, pose: Pose) -> None:
+        """From the MAVLink reader thread. Only the newest pose is handled: when the loop falls
+        behind (a busy companion computer, a SITL speed-up), the poses queued behind it are
+        stale, and acting on them in turn would command from the past (counted as
+        ``pose_superseded``)."""
         self._last_pose_rx = pose.t_local
-        if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._on_pose, pose)
+        if self._loop is None:
+            return
+        with self._pose_lock:
+            if self._pending_pose is not None:
+                self._superseded += 1
+            self._pending_pose = pose
+            if self._pose_scheduled:
+                return
+            self._pose_scheduled = True
+        self._loop.call_soon_threadsafe(self._drain_pose)
+
+    def _drain_pose(self) -> None:
+        with self._pose_lock:
+            pose, self._pending_pose = self._pending_pose, None
+            self._pose_scheduled = False
+        if pose is not None:
+            self._on_pose(pose)
 
     def _post_detections(self, payload: bytes) -> None:
         if self._loop is not None:
@@ -154,7 +178,8 @@ class Navigator:
                 "warnings": self.warnings(),
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
-                "dropped": dict(self.rejected), "counters": dict(self.counters),
+                "dropped": dict(self.rejected),
+                "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
                 "controller": self.ctl.state, "kinematics": self.turn.status()}
 
