@@ -566,14 +566,15 @@ class Navigator:
             self._start_plan("local planner asked for a replan",
                              ctl.parked_discs())
             self._send(0.0, 0.0)
-        elif cmd.state == "arrived":
-            self._stop_rover("arrived", "within goal tolerance")
+        elif cmd.state in ("arrived", "failed"):
+            # the goal is cleared on disk before the state is published: whoever sees
+            # "arrived" (or a restart right after) must not find the goal still to resume
             self.goal = None
             self._save_goal()
-        elif cmd.state == "failed":
-            self._stop_rover("fault", cmd.reason)
-            self.goal = None
-            self._save_goal()
+            if cmd.state == "arrived":
+                self._stop_rover("arrived", "within goal tolerance")
+            else:
+                self._stop_rover("fault", cmd.reason)
         else:
             near_goal = self.goal is not None and self.limits.is_car and \
                 math.hypot(self.goal[0] - x, self.goal[1] - y) < 4.0 * self.limits.min_turn_radius
