@@ -295,7 +295,7 @@ class LocalController:
         return replace(cmd, v=float(V[k]), w=float(W[k]), reason=why)
 
     def _settle_view(self, obstacles):
-        """The tracks as the last step predicted them (parked ones standing)."""
+        """The tracks with the parked ones (as the last ``_settle`` marked them) standing."""
         if not len(self.parked) or len(self.parked) != len(obstacles.pos) or not self.parked.any():
             return obstacles
         vel = obstacles.vel.copy()
@@ -679,11 +679,7 @@ class LocalController:
         sig = np.sqrt(np.maximum(np.linalg.eigvalsh(obstacles.pos_cov[sel])[:, -1], 0.0)) if sel.any() else np.zeros(0)
         self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
                                               + self.rc.parked_radius_m])
-        if not parked.any():
-            return obstacles
-        vel = obstacles.vel.copy()
-        vel[parked] = 0.0
-        return replace(obstacles, vel=vel)
+        return self._settle_view(obstacles)
 
     def parked_discs(self) -> np.ndarray:
         """The parked tracks of the last step as (x, y, radius) discs, for a replan to go around
