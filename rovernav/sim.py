@@ -1,9 +1,10 @@
-"""Closed-loop simulation in-process: the sitl world driven in lockstep by rovernav's stack.
+"""Closed-loop simulation in-process: the sitl world driven in lockstep by the navigation core
+(:mod:`rovernav.core`, the same loop the service runs).
 
-Each control period: due sensor scans -> tracker (moving obstacles) and map updates (hidden
-static obstacles) -> replan if the path ahead is blocked -> tracker prediction -> local
-controller (DWA + recoveries) -> rover command -> world physics for one period. The world
-referees collisions and clearances; rovernav never reads the world's ground truth.
+Each control period: the sensor scans due by now -> ``NavCore.observe``; the measured pose ->
+``NavCore.step`` -> the rover's command; plan requests run in place -> world physics for one
+period. The world referees collisions and clearances; rovernav never reads the world's ground
+truth. This module holds no navigation logic of its own.
 """
 
 from __future__ import annotations
@@ -13,12 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import TurnResponse
+from rovernav.control import DWAConfig, RecoveryConfig, RobotLimits, RobotState
 from rovernav.control.local import RECOVERY_STATES
-from rovernav.errors import PlanningError
-from rovernav.navmap import NavMap
-from rovernav.tracking import Detection, Tracker, TrackerConfig
+from rovernav.core import CoreConfig, NavCore
+from rovernav.tracking import Detection, TrackerConfig
 from sitl.scenario import Scenario
 from sitl.world import World
 
@@ -37,6 +36,8 @@ class SimConfig:
     blind: bool = False              # ignore tracks (a check that a scenario is a real threat)
     dwa_overrides: tuple = ()        # (("field", value), ...) applied to DWAConfig
     recovery_overrides: tuple = ()   # (("field", value), ...) applied to RecoveryConfig
+    replan_deviation_m: float = 2.0  # as the service's planner.replan_deviation_m
+    record_inputs: bool = False
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -65,6 +66,7 @@ class SimResult:
     contacts: list = field(default_factory=list)
     trace: dict = field(default_factory=dict)      # per control tick arrays (when recording)
     paths: list = field(default_factory=list)      # global paths (initial, then replans)
+    inputs: list = field(default_factory=list)     # with record_inputs: what the core got and sent
 
     def summary(self) -> dict:
         keys = ("scenario", "planner", "dwa", "success", "final_state", "reason", "time_s", "path_length_m",
@@ -91,92 +93,83 @@ def _polyline_length(p: np.ndarray) -> float:
     return float(np.hypot(*np.diff(p, axis=0).T).sum()) if len(p) > 1 else 0.0
 
 
-def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, probe=None) -> SimResult:
-    """Run one scenario. ``probe(t, nav, ctl, cmd)`` (optional) is called every control tick."""
-    world = World(scn, seed)
-    lim = limits_of(scn)
-    # the rover's map: the scenario map, without the hidden obstacles
-    nav = NavMap(world.grid, scn.rover.radius_m, cfg.plan_margin_m, cfg.planner)
+def core_config(scn: Scenario, cfg: SimConfig = SimConfig()) -> CoreConfig:
+    """The navigation core's configuration for a scenario (what the service's config gives it)."""
     dcfg = DWAConfig(mode=cfg.dwa_mode, control_dt=cfg.control_dt,
                      goal_tolerance_m=scn.goal_tolerance_m, **dict(cfg.dwa_overrides))
-    ctl = LocalController(lim, dcfg, RecoveryConfig(**dict(cfg.recovery_overrides)))
-    turn = TurnResponse(lim)
-    sent = (0.0, 0.0)
-    x0, x1, y0, y1 = world.grid.extent
-    tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1), meas_std_m=max(scn.sensor.noise_m, 0.02)))
-    start = (scn.rover.start[0], scn.rover.start[1])
-    paths = []
-    try:
-        path = nav.plan(start, scn.goal)
-    except PlanningError as e:
-        return _result(scn, cfg, world, False, "failed", f"no initial plan: {e}", 0.0, 0.0, 0, ctl, {}, paths)
-    paths.append(path)
-    global_len = _polyline_length(path)
-    ctl.set_path(path, 0.0, grid=nav.local_grid, pose=tuple(world.pose()[:3]))
+    return CoreConfig(limits=limits_of(scn), dwa=dcfg, recovery=RecoveryConfig(**dict(cfg.recovery_overrides)),
+                      tracker=TrackerConfig(meas_std_m=max(scn.sensor.noise_m, 0.02)), planner=cfg.planner,
+                      plan_margin_m=cfg.plan_margin_m, replan_min_interval_s=cfg.replan_min_interval_s,
+                      max_map_replans=cfg.max_map_replans, replan_deviation_m=cfg.replan_deviation_m,
+                      blind=cfg.blind)
+
+
+def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, probe=None) -> SimResult:
+    """Run one scenario: the world and the navigation core in lockstep. Each control period the
+    scans due by now go to the core, then the measured pose; the core's command goes to the
+    rover, its plan requests are run in place. ``probe(t, core, out)`` (optional) is called every
+    control tick. With ``cfg.record_inputs`` the result keeps what the core was given and what it
+    commanded (``SimResult.inputs``), to replay it through the service."""
+    world = World(scn, seed)
+    # the rover's map: the scenario map, without the hidden obstacles
+    core = NavCore(world.grid, core_config(scn, cfg))
     trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state",
                                               "tracks", "admissible", "obstacles", "nudge")}
-    replans = 0
-    last_replan = -math.inf
+    inputs: list = []
+    pose = world.pose()         # the first tick's pose: the plan starts from it
+    x, y, yaw, _, _ = pose
+    if cfg.record_inputs:
+        inputs.append(("goal", 0.0, scn.goal))
+    req = core.set_goal(0.0, scn.goal, (x, y, yaw))
+    for ev in core.accept(core.plan(req), 0.0):
+        if ev[1] == "refused":
+            return _result(scn, cfg, world, False, "failed", f"no initial plan: {ev[2]}", 0.0, 0.0, core, {}, inputs)
+    global_len = _polyline_length(core.path)
     n_ticks = int(math.ceil(scn.duration_s / cfg.control_dt))
-    t = 0.0
-    for _ in range(n_ticks):
+    for tick in range(n_ticks):
         t = world.t
         for ob in world.observations():
             dets = [Detection(d.x, d.y, d.vx, d.vy, d.radius, None, d.id) for d in ob.detections]
-            tracker.update(ob.t_meas, dets)
-            if nav.add_static_points(ob.static_points) and ctl.follower is not None \
-                    and ctl.state not in ("arrived", "failed") and nav.blocked_ahead(ctl.follower, ctl.path_clearance) \
-                    and t - last_replan >= cfg.replan_min_interval_s and replans < cfg.max_map_replans:
-                x, y, *_ = world.pose()
-                try:
-                    path = nav.plan((x, y), scn.goal)
-                    ctl.set_path(path, t, replanned=True, grid=nav.local_grid, pose=(x, y, world.pose()[2]))
-                    ctl.history.append((t, "replan", "path blocked by a newly seen obstacle"))
-                    paths.append(path)
-                except PlanningError as e:
-                    ctl.fail(t, f"path blocked and no new path: {e}")
-                replans += 1
-                last_replan = t
-        x, y, yaw, v, w = world.pose()
-        turn.observe(t, sent[0], sent[1], v, w)
-        tracks = None if cfg.blind else tracker.predict(t)
-        cmd = ctl.step(t, RobotState(x, y, yaw, v, w), nav.local_grid, tracks)
-        if cmd.replan and t - last_replan >= cfg.replan_min_interval_s:
-            try:
-                path = nav.plan((x, y), scn.goal, ctl.parked_discs())
-                ctl.set_path(path, t, replanned=True, grid=nav.local_grid, pose=(x, y, yaw))
-                paths.append(path)
-            except PlanningError as e:
-                ctl.fail(t, f"replan found no path: {e}")
-            replans += 1
-            last_replan = t
-        sent = (cmd.v, turn.command(cmd.v, cmd.w))
-        world.command(*sent)
+            core.observe(ob.t_meas, dets, ob.static_points)
+            if cfg.record_inputs:
+                inputs.append(("obs", t, ob.t_meas, dets, np.asarray(ob.static_points, float)))
+        if tick:
+            pose = world.pose()
+        x, y, yaw, v, w = pose
+        out = core.step(t, RobotState(x, y, yaw, v, w))
+        if out.plan is not None:
+            core.accept(core.plan(out.plan), t)
+        world.command(out.v, out.sent_w)
+        if cfg.record_inputs:
+            inputs.append(("pose", t, (x, y, yaw, v, w), (out.v, out.sent_w)))
         if probe is not None:
-            probe(t, nav, ctl, cmd)
+            probe(t, core, out)
         if cfg.record:
-            for k, val in (("t", t), ("x", x), ("y", y), ("yaw", yaw), ("v", v), ("w", w), ("cmd_v", cmd.v),
-                           ("cmd_w", cmd.w), ("sent_w", sent[1]), ("state", cmd.state), ("tracks", len(tracks) if tracks is not None else 0),
-                           ("admissible", cmd.dwa.admissible if cmd.dwa else 0),
+            cmd = out.control
+            tracks = out.tracks
+            for k, val in (("t", t), ("x", x), ("y", y), ("yaw", yaw), ("v", v), ("w", w), ("cmd_v", out.v),
+                           ("cmd_w", out.w), ("sent_w", out.sent_w), ("state", cmd.state if cmd else out.state),
+                           ("tracks", len(tracks) if tracks is not None else 0),
+                           ("admissible", cmd.dwa.admissible if cmd is not None and cmd.dwa else 0),
                            ("obstacles", [(o[1], o[2]) for o in world.obstacle_states()]),
-                           ("nudge", ctl.nudge_m)):
+                           ("nudge", core.ctl.nudge_m)):
                 trace[k].append(val)
-        if ctl.state in ("arrived", "failed"):
+        if core.state in ("arrived", "failed"):
             break
         world.advance(cfg.control_dt)
-    state = ctl.state
+    state = core.state
     tr = world.truth
     success = state == "arrived" and tr.collisions_moving == 0 and tr.collisions_static == 0
-    reason = ctl.reason if state in ("arrived", "failed") else f"time limit {scn.duration_s:.0f} s reached ({state})"
-    return _result(scn, cfg, world, success, state, reason, world.t, global_len, replans, ctl, trace, paths)
+    reason = core.reason if state in ("arrived", "failed") else f"time limit {scn.duration_s:.0f} s reached ({state})"
+    return _result(scn, cfg, world, success, state, reason, world.t, global_len, core, trace, inputs)
 
 
-def _result(scn, cfg, world, success, state, reason, t, global_len, replans, ctl, trace, paths) -> SimResult:
+def _result(scn, cfg, world, success, state, reason, t, global_len, core, trace, inputs) -> SimResult:
     tr = world.truth
-    rec = [(round(t_, 2), s, r) for t_, s, r in ctl.history if s in RECOVERY_STATES]
+    rec = [(round(t_, 2), s, r) for t_, s, r in core.ctl.history if s in RECOVERY_STATES]
     if trace:
         trace = {k: (np.array(v) if k not in ("state", "obstacles") else v) for k, v in trace.items()}
     return SimResult(scn.name, cfg.planner, cfg.dwa_mode, bool(success), state, reason, float(t), tr.path_length_m,
                      global_len, tr.collisions, tr.collisions_moving, tr.collisions_stopped, tr.collisions_static,
-                     tr.min_clearance_static, tr.min_clearance_dynamic, replans, rec, list(tr.contacts), trace,
-                     paths)
+                     tr.min_clearance_static, tr.min_clearance_dynamic, core.replans, rec, list(tr.contacts), trace,
+                     list(core.paths), inputs)

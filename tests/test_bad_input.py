@@ -58,13 +58,13 @@ def test_detections_never_crash_and_bad_ones_are_counted(nav, data):
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(payload)
 def test_goals_never_crash_and_only_valid_ones_are_taken(nav, data):
-    nav.goal = None
+    nav.core.goal = None
     nav._on_goal(data)
     if nav.goal is not None:
         x, y = nav.goal
         assert math.isfinite(x) and math.isfinite(y)
         assert not nav.nav.pmap.blocked[nav.nav.grid.world_to_cell(x, y)]
-        nav.goal = None
+        nav.core.goal = None
 
 
 def test_flood_of_detections_is_bounded(nav):

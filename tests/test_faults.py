@@ -111,8 +111,10 @@ def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
     assert "obstacle detections again" in reasons
     assert statuses[-1]["state"] == "arrived"
     rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
-    # from 1.5 s into the stall (timeout 1 s of wall = 2 s of simulation at 2x, plus braking) to its end
-    during = [r for r in rows if 18.0 + 2.0 + 1.0 <= r["t"] < 21.0]
+    # from the timeout (1 s of vehicle time after the last scan) plus braking (1 m/s to 0.3 m/s
+    # takes about 1.2 s) to the stall's end
+    during = [r for r in rows if 18.0 + 1.0 + 1.5 <= r["t"] < 21.0]
+    assert len(during) >= 5
     assert all(abs(r["v"]) <= 0.3 + 0.05 for r in during)
     assert rows[-1]["collisions_moving"] == 0
 

@@ -84,6 +84,8 @@ class MapConfig:
 class PlannerSection:
     planner: str = _f("improved", choices=("classic", "improved"))
     replan_deviation_m: float = _f(2.0, min=0.2, max=50.0)
+    # replans (for a blocked path, a deviation, the local planner's request) at most this often
+    replan_min_interval_s: float = _f(1.0, min=0.0, max=60.0)
     max_goal_distance_m: float = _f(500.0, min=1.0, max=1e5)
     # goals closer together in time are refused (counted): a flood must not keep the planner busy
     goal_min_interval_s: float = _f(1.0, min=0.0, max=3600.0)
@@ -111,7 +113,14 @@ class DwaSection:
 
 
 @dataclass(frozen=True)
+class TrackingSection:
+    meas_std_m: float = _f(0.2, min=0.005, max=5.0)     # a detection's position std without a cov
+    max_coast_s: float = _f(1.5, min=0.1, max=30.0)     # a track unseen this long is deleted
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
+    # no obstacle observation for this long (vehicle seconds): speed limited to safe_speed
     detections_timeout_s: float = _f(1.0, min=0.1, max=30.0)
     safe_speed: float = _f(0.3, min=0.0, max=5.0)
 
@@ -132,6 +141,7 @@ class ServiceConfig:
     planner: PlannerSection = field(default_factory=PlannerSection)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     dwa: DwaSection = field(default_factory=DwaSection)
+    tracking: TrackingSection = field(default_factory=TrackingSection)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     state: StateConfig = field(default_factory=StateConfig)
     source: str = ""

@@ -22,42 +22,50 @@ from dataclasses import replace
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import TurnResponse
+from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import load_map
-from rovernav.navmap import NavMap
 from rovernav.service.config import ServiceConfig
+from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
-from rovernav.tracking import Detection, Tracker, TrackerConfig
+from rovernav.tracking import TrackerConfig
 
-MAX_DETECTIONS = 512
-MAX_PAYLOAD = 256 * 1024
+
+def core_config(cfg: ServiceConfig) -> CoreConfig:
+    """The navigation core's configuration from the service's."""
+    lim = cfg.limits
+    limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
+                         dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m,
+                         steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m)
+    dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
+                    goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
+    return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
+                      tracker=TrackerConfig(meas_std_m=cfg.tracking.meas_std_m, max_coast_s=cfg.tracking.max_coast_s),
+                      planner=cfg.planner.planner, plan_margin_m=cfg.map.plan_margin_m,
+                      replan_min_interval_s=cfg.planner.replan_min_interval_s,
+                      replan_deviation_m=cfg.planner.replan_deviation_m,
+                      yaw_rate_compensation=cfg.vehicle.yaw_rate_compensation,
+                      perception_timeout_s=cfg.safety.detections_timeout_s, safe_speed=cfg.safety.safe_speed)
 
 
 class Navigator:
-    def __init__(self, cfg: ServiceConfig, *, notify=None, clock=time.monotonic) -> None:
+    """``link``: a vehicle link to use instead of the one the config names (a test double);
+    ``plan_inline``: run plans in the caller's thread (a replay that must be deterministic)."""
+
+    def __init__(self, cfg: ServiceConfig, *, notify=None, clock=time.monotonic, link=None,
+                 plan_inline: bool = False) -> None:
         self.cfg = cfg
         self.clock = clock
         self.notify = notify
         self.grid = load_map(cfg.map.file)
-        self.nav = NavMap(self.grid, cfg.map.robot_radius_m, cfg.map.plan_margin_m, cfg.planner.planner)
-        lim = cfg.limits
-        self.limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
-                                  dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m,
-                                  steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m)
-        self.turn = TurnResponse(self.limits, compensate=cfg.vehicle.yaw_rate_compensation)
-        self._sent = (0.0, 0.0)
-        self.dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
-                             goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
-        self.ctl = LocalController(self.limits, self.dwa, RecoveryConfig())
-        x0, x1, y0, y1 = self.grid.extent
-        self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+        self.core = NavCore(self.grid, core_config(cfg))
+        self.nav = self.core.nav
+        self.limits = self.core.limits
+        self.dwa = self.core.cfg.dwa
+        self.plan_inline = plan_inline
         self.state = "waiting_vehicle"
         self.reason = "no heartbeat yet"
-        self.goal: tuple[float, float] | None = None
-        self.path: np.ndarray | None = None
         self.pose: Pose | None = None
-        self.last_detections_local: float | None = None
         self.last_cmd = (0.0, 0.0)
         self.rejected = Counter()
         self.counters = Counter()
@@ -67,7 +75,6 @@ class Navigator:
         self._superseded = 0        # poses replaced by a newer one before the loop got to them
         self.loop_ms: list[float] = []
         self.latency_ms: list[float] = []
-        self._slow = False
         self._last_cmd_pub = -1.0
         self._last_pose_pub = -1.0
         self._last_tracks_pub = -1.0
@@ -75,7 +82,7 @@ class Navigator:
         self._last_cmd_state = ""
         self._pose_times: list[float] = []
         self._pose_locals: list[float] = []
-        self._relocation: list[Pose] = []       # consistent poses far from the accepted one
+        self.gate = PoseGate()
         self._last_goal_local: float | None = None
         self._last_mode_request = -1e9
         self.warn_state = ""
@@ -86,7 +93,9 @@ class Navigator:
         common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
                       map_yaw=cfg.vehicle.map_yaw_rad, clock=clock,
                       heartbeat_timeout_s=cfg.vehicle.heartbeat_timeout_s)
-        if cfg.vehicle.autopilot == "px4":
+        if link is not None:
+            self.link = link
+        elif cfg.vehicle.autopilot == "px4":
             from rovernav.service.px4_link import Px4Link
             # MAVSDK callbacks run in this event loop already: no thread hop for poses
             self.link = Px4Link(cfg.vehicle.mavlink, on_pose=self._on_pose, allow_mode_change=cfg.vehicle.allow_mode_change,
@@ -104,6 +113,27 @@ class Navigator:
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
         self._warm_up()
+
+    # the core's parts, for status and tests
+    @property
+    def goal(self) -> tuple[float, float] | None:
+        return self.core.goal
+
+    @property
+    def path(self) -> np.ndarray | None:
+        return self.core.path
+
+    @property
+    def ctl(self) -> LocalController:
+        return self.core.ctl
+
+    @property
+    def tracker(self):
+        return self.core.tracker
+
+    @property
+    def turn(self):
+        return self.core.turn
 
     def _warm_up(self) -> None:
         """Load (or compile) every numba kernel before the link comes up: a first call while
@@ -226,41 +256,15 @@ class Navigator:
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_goal(self, payload: bytes) -> None:
-        if len(payload) > 4096:
-            self.rejected["goal_malformed"] += 1
-            self._go(self.state, "goal refused: payload larger than 4096 bytes")
-            return
         try:
-            msg = json.loads(payload)
-            if not isinstance(msg, dict):
-                raise ValueError("goal must be a JSON object")
-            if "lat" in msg or "lon" in msg:
-                org = self.link.state.ekf_origin
-                if org is None:
-                    raise ValueError("lat/lon goal but the vehicle's EKF origin is not known yet")
-                lat, lon = float(msg["lat"]), float(msg["lon"])
-                n = math.radians(lat - org[0]) * 6378137.0
-                e = math.radians(lon - org[1]) * 6378137.0 * math.cos(math.radians(org[0]))
-                x, y, _ = self.link.ned_to_map(n, e, 0.0)
-            else:
-                if msg.get("frame", "map") != "map":
-                    raise ValueError(f"frame must be 'map', got {msg.get('frame')!r}")
-                x, y = float(msg["x"]), float(msg["y"])
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise ValueError("goal coordinates must be finite")
-        except (ValueError, KeyError, TypeError) as e:
-            self.rejected["goal_malformed"] += 1
+            x, y = parse_goal(payload, self.link.state.ekf_origin, self.link.ned_to_map)
+        except Refused as e:
+            self.rejected[e.counter] += 1
             self._go(self.state, f"goal refused: {e}")
             return
         if self.pose is not None and math.hypot(x - self.pose.x, y - self.pose.y) > self.cfg.planner.max_goal_distance_m:
             self.rejected["goal_too_far"] += 1
             self._go(self.state, f"goal refused: farther than planner.max_goal_distance_m")
-            return
-        try:
-            self.nav.pmap.cell_of((x, y), "goal")
-        except PlanningError as e:
-            self.rejected["goal_invalid"] += 1
-            self._go(self.state, f"goal refused: {e}")
             return
         if self.goal == (x, y) and self.state in ("planning", "driving", "holding", "waiting_guided"):
             self.rejected["goal_duplicate"] += 1        # already on it: no replan
@@ -271,56 +275,30 @@ class Navigator:
             self._go(self.state, f"goal refused: less than planner.goal_min_interval_s = "
                                  f"{self.cfg.planner.goal_min_interval_s} s after the previous goal")
             return
+        p = self.pose
+        try:
+            req = self.core.set_goal(p.t_vehicle if p else 0.0, (x, y), (p.x, p.y, p.yaw) if p else None)
+        except PlanningError as e:
+            self.rejected["goal_invalid"] += 1
+            self._go(self.state, f"goal refused: {e}")
+            return
         self._last_goal_local = now
-        self.goal = (x, y)
-        self.path = None
         self.counters["goals"] += 1
         self._save_goal()
-        self._start_plan("new goal")
+        if req is None:
+            self._go("waiting_vehicle", "new goal: waiting for a pose to plan from")
+        else:
+            self._run_plan(req)
 
     def _on_detections(self, payload: bytes, t_local: float) -> None:
-        if len(payload) > MAX_PAYLOAD:
-            self.rejected["detections_too_large"] += 1
+        ob = parse_detections(payload, self.rejected)
+        if ob is None:
             return
-        try:
-            msg = json.loads(payload)
-            stamp = float(msg["stamp"])
-            if msg.get("frame") != "map":
-                raise ValueError("frame")
-            dets_in = msg["detections"]
-            if not isinstance(dets_in, list):
-                raise ValueError("detections")
-        except (ValueError, KeyError, TypeError):
-            self.rejected["detections_malformed"] += 1
-            return
-        if not math.isfinite(stamp):
-            self.rejected["detections_malformed"] += 1
-            return
-        dets = []
-        for d in dets_in[:MAX_DETECTIONS]:
-            try:
-                cov = d.get("cov")
-                dets.append(Detection(float(d["x"]), float(d["y"]), d.get("vx"), d.get("vy"), d.get("radius"),
-                                      tuple(map(tuple, cov)) if cov is not None else None,
-                                      str(d["id"]) if d.get("id") is not None else None))
-            except (KeyError, TypeError, ValueError, AttributeError):
-                self.rejected["detection_malformed"] += 1
-        if len(dets_in) > MAX_DETECTIONS:
-            self.rejected["too_many"] += len(dets_in) - MAX_DETECTIONS
-        rep = self.tracker.update(stamp, dets)
+        # (a newly seen obstacle on the path makes the core's next step ask for a plan)
+        rep = self.core.observe(ob.stamp, ob.detections, ob.static_points,
+                                t_now=self.pose.t_vehicle if self.pose else None)
         for k, n in rep.rejected.items():
             self.rejected[f"detection_{k}"] += n
-        self.last_detections_local = t_local
-        pts = msg.get("static_points") or []
-        try:
-            pts = np.asarray(pts, float).reshape(-1, 2)
-            pts = pts[np.isfinite(pts).all(axis=1)]
-        except (ValueError, TypeError):
-            self.rejected["static_points_malformed"] += 1
-            pts = np.zeros((0, 2))
-        if self.nav.add_static_points(pts) and self.state == "driving" and self.ctl.follower is not None \
-                and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
-            self._start_plan("path blocked by a newly seen obstacle")
 
     # -- persisted goal ---------------------------------------------------------------------
     def _save_goal(self) -> None:
@@ -363,82 +341,66 @@ class Navigator:
                 self._go(self.state, f"{self.reason}; resumed from {self.cfg.state.file}")
 
     # -- planning ---------------------------------------------------------------------------
-    def _start_plan(self, why: str, keep_out=None) -> None:
-        if self.pose is None:
+    def _start_plan(self, why: str) -> None:
+        """A plan from the present pose (a vehicle that became ready, restarted or relocated)."""
+        p = self.pose
+        if p is None:
             self._go("waiting_vehicle", f"{why}: waiting for a pose to plan from")
             return
+        req = self.core.request_plan(p.t_vehicle, (p.x, p.y, p.yaw), why)
+        if req is not None:
+            self._run_plan(req)
+
+    def _run_plan(self, req: PlanRequest) -> None:
+        """Run the core's plan request: off the loop (an executor), or in place when
+        ``plan_inline``; the rover is held still meanwhile."""
         if self._planning is not None and not self._planning.done():
             self._planning.cancel()
-        self._go("planning", why)
-        start = (self.pose.x, self.pose.y)
-        goal = self.goal
-        self._planning = asyncio.ensure_future(self._plan(start, goal, why, keep_out))
+        self._go("planning", req.why)
+        if self.plan_inline or self._loop is None:
+            p = self.pose
+            self._accept(self.core.plan(req, (p.x, p.y, p.yaw) if p else None))
+        else:
+            self._planning = asyncio.ensure_future(self._plan(req))
 
-    async def _plan(self, start, goal, why, keep_out=None) -> None:
+    async def _plan(self, req: PlanRequest) -> None:
         loop = asyncio.get_running_loop()
-        try:
-            path = await loop.run_in_executor(None, self.nav.plan, start, goal, keep_out)
-        except PlanningError as e:
-            self.goal = None
-            self._save_goal()
-            self._go("idle", f"goal refused: {e}")
-            self.rejected["goal_unreachable"] += 1
-            return
-        if goal != self.goal:
-            return
-        drive = None
-        if self.limits.is_car and self.pose is not None:
+        res = await loop.run_in_executor(None, self.core.plan_route, req)
+        if res.path is not None and self.limits.is_car and self.pose is not None:
             # a car's drivable path starts at its pose now (it is held still while planning)
             p = self.pose
-            drive = await loop.run_in_executor(None, self.ctl.drivable, path, (p.x, p.y, p.yaw), self.nav.local_grid)
-            if goal != self.goal:
-                return
-            if drive is None:
+            res.drive = await loop.run_in_executor(None, self.core.plan_drive, res.path, (p.x, p.y, p.yaw))
+            if res.drive is None:
                 self.counters["car_path_fallback"] += 1
-        self.path = path
-        self.ctl.set_path(path, self.pose.t_vehicle if self.pose else 0.0, replanned=why != "new goal",
-                          grid=self.nav.local_grid, drive=drive)
-        self.counters["plans"] += 1
-        if self.zenoh:
-            self.zenoh.publish("path", {"stamp": self.pose.t_vehicle if self.pose else None, "frame": "map",
-                                        "points": self.ctl.path.tolist(), "reason": why,
-                                        "cusps": drive.cusps if drive is not None else 0})
-        self._go("driving", why)
+        self._accept(res)
 
-    # -- pose sanity ------------------------------------------------------------------------
-    # a pose that moved more than JUMP_SLACK_M + JUMP_SPEED * min(dt, JUMP_DT_CAP) since the last
-    # accepted one is a jump, not motion (the cap keeps a run of jumped poses from becoming
-    # "consistent" just because the accepted pose ages; after a long gap the run rule below
-    # takes over and replans)
-    JUMP_SLACK_M = 1.0
-    JUMP_SPEED = 10.0           # m/s: far above any rover, far below a glitch
-    JUMP_DT_CAP = 0.2
-    RELOCATE_AFTER = 10         # consistent poses at the new place before it is believed
-
-    @classmethod
-    def _consistent(cls, a: Pose, b: Pose) -> bool:
-        dt = b.t_vehicle - a.t_vehicle
-        return dt > 0 and math.hypot(b.x - a.x, b.y - a.y) <= cls.JUMP_SLACK_M + cls.JUMP_SPEED * min(dt, cls.JUMP_DT_CAP)
-
-    def _new_epoch(self, pose: Pose) -> bool:
-        """True once RELOCATE_AFTER poses in a row agree with each other but not with the
-        accepted pose: the autopilot restarted (clock behind) or reset its position estimate (EKF
-        reset, GPS glitch recovered). Believe it then (and replan) rather than hold forever."""
-        if self._relocation and not self._consistent(self._relocation[-1], pose):
-            self._relocation.clear()
-        self._relocation.append(pose)
-        if len(self._relocation) >= self.RELOCATE_AFTER:
-            self._relocation.clear()
-            return True
-        return False
+    def _accept(self, res: PlanResult) -> None:
+        t = self.pose.t_vehicle if self.pose else 0.0
+        for _, kind, text in self.core.accept(res, t):
+            if kind == "refused":
+                self._save_goal()
+                self.rejected["goal_unreachable"] += 1
+                self._go("idle", text)
+            elif kind == "failed":
+                self._save_goal()
+                self._stop_rover("fault", text)
+            elif kind == "plan":
+                self.counters["plans"] += 1
+                drive = self.ctl.drive
+                if self.zenoh:
+                    self.zenoh.publish("path", {"stamp": t, "frame": "map", "points": self.ctl.path.tolist(),
+                                                "reason": text, "cusps": drive.cusps if drive is not None else 0})
+                self._go("driving", text)
 
     # -- control ----------------------------------------------------------------------------
-    def _send(self, v: float, w: float) -> None:
-        """Send the planned (v, w): a car's yaw rate scaled by its measured turn-rate shortfall
-        (``TurnResponse``); ``cmd`` on Zenoh shows the planned values."""
-        sent_w = self.turn.command(v, w)
+    def _send(self, v: float, w: float, sent_w: float | None = None) -> None:
+        """Send the planned (v, w) with ``sent_w``, the yaw rate the core scaled by a car's
+        measured turn-rate shortfall; without it (a stop outside the core) ``w`` as it is.
+        ``cmd`` on Zenoh shows the planned values."""
+        if sent_w is None:
+            sent_w = w
+            self.core.note_sent(v, sent_w)
         self.link.send_velocity(v, sent_w)
-        self._sent = (v, sent_w)
         self.last_cmd = (v, w)
         if self.first_setpoint_s is None and (v != 0.0 or w != 0.0):
             self.first_setpoint_s = self.clock() - self._t_start
@@ -465,27 +427,19 @@ class Navigator:
                 self._stop_rover("fault", f"internal error in the control path: {e!r}")
             finally:
                 self.link.send_velocity(0.0, 0.0)
-                self._sent = (0.0, 0.0)
+                self.core.note_sent(0.0, 0.0)
             return
         self._last_control_done = self.clock()
 
     def _handle_pose(self, pose: Pose) -> None:
         t0 = self.clock()
         prev = self.pose
-        if prev is not None and prev.t_vehicle - 1.0 <= pose.t_vehicle <= prev.t_vehicle:
-            self.rejected["pose_out_of_order"] += 1     # late, duplicated or reordered on the link
-            return
-        if prev is not None and (pose.t_vehicle < prev.t_vehicle or not self._consistent(prev, pose)):
-            # a clock far behind or a position far away: one such frame is dropped; a run of them
-            # that agree with each other is the autopilot restarting or resetting its estimate
-            if not self._new_epoch(pose):
-                self.rejected["pose_time_backwards" if pose.t_vehicle < prev.t_vehicle else "pose_jump"] += 1
-                return
-            if pose.t_vehicle < prev.t_vehicle:
+        verdict = self.gate.check(prev, pose)
+        if verdict in ("restarted", "relocated"):
+            if verdict == "restarted":
                 # the autopilot restarted: its clock (and the detections' stamps) start again
                 self.counters["vehicle_time_reset"] += 1
-                x0, x1, y0, y1 = self.grid.extent
-                self.tracker = Tracker(TrackerConfig(bounds=(x0, x1, y0, y1)))
+                self.core.reset_tracks()
                 why = "vehicle restarted"
             else:
                 self.counters["pose_relocated"] += 1
@@ -494,7 +448,9 @@ class Navigator:
             if self.goal is not None and self.state in ("driving", "holding", "planning"):
                 self.pose = pose
                 self._start_plan(why)
-        self._relocation.clear()
+        elif verdict != "ok":
+            self.rejected[verdict] += 1
+            return
         self.pose = pose
         self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
         self._pose_locals = self._pose_locals[-40:] + [pose.t_local]
@@ -535,59 +491,30 @@ class Navigator:
         if self.state != "driving":
             return
         # latency compensation: the pose is half a round trip old and the setpoint takes half a
-        # round trip to act, so the controller plans from where the rover will be then
+        # round trip to act, so the core plans from where the rover will be then
         lat = self.latency_s() + self.cfg.vehicle.response_time_s
-        t_ctl = pose.t_vehicle + lat
-        x, y, yaw = pose.x, pose.y, pose.yaw
-        if lat > 0.0:
-            mid = yaw + 0.5 * pose.w * lat
-            x, y, yaw = x + pose.v * lat * math.cos(mid), y + pose.v * lat * math.sin(mid), yaw + pose.w * lat
-        tracks = self.tracker.predict(t_ctl)
-        self.turn.observe(pose.t_vehicle, self._sent[0], self._sent[1], pose.v, pose.w)
-        ctl = self.ctl
-        silent = self.last_detections_local is None or \
-            self.clock() - self.last_detections_local > self.cfg.safety.detections_timeout_s
-        if silent:
-            if not self._slow:
-                self._slow = True
-                self._go("driving", f"no obstacle detections for {self.cfg.safety.detections_timeout_s} s: "
-                                    f"speed limited to {self.cfg.safety.safe_speed} m/s")
-            ctl.limits = replace(self.limits, v_max=max(self.cfg.safety.safe_speed, 0.01),
-                                 v_min=max(self.limits.v_min, -self.cfg.safety.safe_speed))
+        out = self.core.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), lat)
+        for _, kind, text in out.events:
+            if kind == "speed":
+                self.counters["speed_limit_changes"] += 1
+                self._go("driving", text)
+        if self.core.speed_limited:
             self.counters["slow_no_detections"] += 1
-        else:
-            if self._slow:
-                self._slow = False
-                self._go("driving", "obstacle detections again")
-            ctl.limits = self.limits
-        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, pose.v, pose.w), self.nav.local_grid, tracks)
-        if cmd.replan:
-            # obstacles that stopped on the way are planned around, as static ones
-            self._start_plan("local planner asked for a replan",
-                             ctl.parked_discs())
+        if out.plan is not None:
+            self._run_plan(out.plan)
             self._send(0.0, 0.0)
-        elif cmd.state in ("arrived", "failed"):
+        elif out.state in ("arrived", "failed"):
             # the goal is cleared on disk before the state is published: whoever sees
             # "arrived" (or a restart right after) must not find the goal still to resume
-            self.goal = None
             self._save_goal()
-            if cmd.state == "arrived":
+            if out.state == "arrived":
                 self._stop_rover("arrived", "within goal tolerance")
             else:
-                self._stop_rover("fault", cmd.reason)
+                self._stop_rover("fault", out.reason)
         else:
-            near_goal = self.goal is not None and self.limits.is_car and \
-                math.hypot(self.goal[0] - x, self.goal[1] - y) < 4.0 * self.limits.min_turn_radius
-            if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.planner.replan_deviation_m \
-                    and not near_goal and cmd.state == "driving":
-                # (not for a car near its goal: a path from where it is straight to the goal is
-                # one it cannot drive, its recoveries turn it toward the goal instead; not during
-                # a recovery manoeuvre, which leaves the path on purpose)
-                self._start_plan(f"deviated {cmd.follow.cross_track_m:.1f} m from the path")
-                self._send(0.0, 0.0)
-            else:
-                self._send(cmd.v, cmd.w)
-        if self.zenoh and (pose.t_vehicle - self._last_tracks_pub >= 0.1):
+            self._send(out.v, out.w, out.sent_w)
+        tracks = out.tracks
+        if self.zenoh and tracks is not None and (pose.t_vehicle - self._last_tracks_pub >= 0.1):
             self._last_tracks_pub = pose.t_vehicle
             self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [
                 {"id": int(i), "x": float(p[0]), "y": float(p[1]), "vx": float(v[0]), "vy": float(v[1]),

@@ -1,0 +1,291 @@
+"""The navigation core: the one loop that turns poses, observations and goals into commands.
+
+Pure: no sockets, no clocks, no threads. Time is an argument (vehicle seconds). ``rovernav sim``
+drives it in lockstep with the simulated world; the service drives it from MAVLink poses and
+Zenoh messages and keeps only I/O, its own state machine (link, mode, staleness) and publishing.
+
+One control period (:meth:`NavCore.step`):
+
+1. the pose is predicted ``latency_s`` ahead (the link round trip plus the vehicle's response
+   time: the command takes effect then);
+2. the tracks are predicted to that time; with no observation for
+   ``perception_timeout_s`` of vehicle time the speed is limited to ``safe_speed``;
+3. the local controller (DWA, car pursuit, recoveries) gives a command;
+4. a plan is requested when the controller asks for one, when a newly seen obstacle blocks the
+   path ahead, or when the rover strayed ``replan_deviation_m`` from the path; while a plan is
+   outstanding the command is a stop;
+5. a car's yaw-rate demand is scaled by its measured turn response.
+
+Planning is split off (:meth:`plan` runs a :class:`PlanRequest`, :meth:`accept` takes its
+result) so that the service can run it off its event loop; the simulation runs it in place.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.control.kinematics import TurnResponse
+from rovernav.errors import PlanningError
+from rovernav.maps import OccupancyGrid
+from rovernav.navmap import NavMap
+from rovernav.planning.hybrid import DrivePath
+from rovernav.tracking import Detection, Tracker, TrackerConfig, UpdateReport
+
+
+@dataclass(frozen=True)
+class CoreConfig:
+    limits: RobotLimits
+    dwa: DWAConfig = DWAConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
+    tracker: TrackerConfig = TrackerConfig()     # bounds None: the map's extent
+    planner: str = "improved"
+    plan_margin_m: float = 0.4                   # extra clearance the global plan prefers
+    replan_min_interval_s: float = 1.0
+    max_map_replans: int = 20                    # replans for newly seen obstacles, per goal
+    replan_deviation_m: float = 2.0              # cross-track error that makes a replan
+    yaw_rate_compensation: bool = True
+    perception_timeout_s: float = 1.0            # no observation for this long: safe_speed
+    safe_speed: float = 0.3
+    blind: bool = False                          # ignore the tracks (a check that a world is a threat)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    seq: int
+    t: float
+    pose: tuple[float, float, float]            # x, y, yaw the plan starts from
+    goal: tuple[float, float]
+    why: str
+    keep_out: np.ndarray | None = None
+    replanned: bool = False                     # answers a replan (the controller's budget runs on)
+
+
+@dataclass
+class PlanResult:
+    request: PlanRequest
+    path: np.ndarray | None = None
+    drive: DrivePath | None = None
+    error: str | None = None
+
+
+@dataclass
+class Output:
+    v: float                                     # the planned command
+    w: float
+    sent_w: float                                # the yaw rate to send (turn response applied)
+    state: str                                   # idle | planning | driving | arrived | failed
+    reason: str
+    control: Command | None = None
+    plan: PlanRequest | None = None              # run it, then hand the result to accept()
+    tracks: object = None
+    events: list = field(default_factory=list)   # (t, kind, text)
+
+
+class NavCore:
+    def __init__(self, grid: OccupancyGrid, cfg: CoreConfig) -> None:
+        self.cfg = cfg
+        self.limits = cfg.limits
+        self.nav = NavMap(grid, cfg.limits.radius, cfg.plan_margin_m, cfg.planner)
+        self.ctl = LocalController(cfg.limits, cfg.dwa, cfg.recovery)
+        self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
+        self.tracker = self._new_tracker(grid)
+        self.state = "idle"
+        self.reason = "no goal"
+        self.goal: tuple[float, float] | None = None
+        self.path: np.ndarray | None = None
+        self.t = -math.inf                       # the last step's time
+        self.pending: PlanRequest | None = None
+        self.paths: list[np.ndarray] = []        # every accepted global path of the goal
+        self.replans = 0
+        self._seq = 0
+        self._last_replan = -math.inf
+        self._map_replans = 0
+        self._map_blocked = False
+        self._last_obs_t: float | None = None
+        self._slow = False
+        self._sent = (0.0, 0.0)
+
+    def _new_tracker(self, grid: OccupancyGrid) -> Tracker:
+        tc = self.cfg.tracker
+        if tc.bounds is None:
+            tc = replace(tc, bounds=grid.extent)
+        return Tracker(tc)
+
+    def reset_tracks(self) -> None:
+        """The vehicle restarted (its clock, and the observations' stamps, start again)."""
+        self.tracker = self._new_tracker(self.nav.base)
+        self._last_obs_t = None
+
+    # -- goals ------------------------------------------------------------------------------
+    def set_goal(self, t: float, goal: tuple[float, float], pose) -> PlanRequest | None:
+        """A new goal: raises PlanningError (with the reason) for a goal off the map; otherwise a
+        plan request from ``pose`` (x, y, yaw), or None while no pose is known (then
+        :meth:`request_plan` asks when one is)."""
+        self.nav.pmap.cell_of(goal, "goal")
+        self.goal = (float(goal[0]), float(goal[1]))
+        self.path = None
+        self.paths = []
+        self._map_replans = 0
+        self._map_blocked = False
+        self.pending = None
+        self._set(t, "planning", "new goal")
+        return self.request_plan(t, pose, "new goal", replanned=False) if pose is not None else None
+
+    def cancel(self, t: float, reason: str) -> None:
+        self.goal, self.path, self.pending = None, None, None
+        self._set(t, "idle", reason)
+
+    def request_plan(self, t: float, pose, why: str, keep_out=None, replanned: bool | None = None) -> PlanRequest | None:
+        """A plan from ``pose`` to the goal. ``replanned`` (default: a path to the goal was
+        accepted before) makes a failure end the goal as "failed"; otherwise it is refused."""
+        if self.goal is None:
+            return None
+        if replanned is None:
+            replanned = self.path is not None
+        self._seq += 1
+        x, y, yaw = (float(pose[0]), float(pose[1]), float(pose[2]))
+        self.pending = PlanRequest(self._seq, t, (x, y, yaw), self.goal, why,
+                                   None if keep_out is None else np.asarray(keep_out, float), replanned)
+        self._last_replan = t
+        self._set(t, "planning", why)
+        return self.pending
+
+    def plan(self, req: PlanRequest, pose=None) -> PlanResult:
+        """Run a plan request (pure; the service runs it in an executor). A car's drivable path
+        starts at ``pose`` when given (where it stands now: it is held still while planning),
+        else at the request's pose."""
+        res = self.plan_route(req)
+        if res.path is not None:
+            res.drive = self.plan_drive(res.path, req.pose if pose is None else pose)
+        return res
+
+    def plan_route(self, req: PlanRequest) -> PlanResult:
+        try:
+            return PlanResult(req, self.nav.plan(req.pose[:2], req.goal, req.keep_out))
+        except PlanningError as e:
+            return PlanResult(req, error=str(e))
+
+    def plan_drive(self, path: np.ndarray, pose) -> DrivePath | None:
+        return self.ctl.drivable(path, tuple(pose[:3]), self.nav.local_grid) if self.limits.is_car else None
+
+    def accept(self, res: PlanResult, t: float) -> list:
+        """A plan's result; stale ones (a newer request or another goal) are ignored. Returns
+        events: ("plan", why), ("refused", why) for a new goal without a path, ("failed", why)
+        for a replan without one."""
+        req = res.request
+        if self.pending is None or req.seq != self.pending.seq or req.goal != self.goal:
+            return []
+        self.pending = None
+        if res.error is not None:
+            if not req.replanned:
+                self.goal, self.path = None, None
+                self._set(t, "idle", f"goal refused: {res.error}")
+                return [(t, "refused", self.reason)]
+            self.ctl.fail(t, f"{req.why} and no new path: {res.error}")
+            self._set(t, "failed", self.ctl.reason)
+            return [(t, "failed", self.reason)]
+        self.path = res.path
+        self.paths.append(res.path)
+        if req.replanned:
+            self.replans += 1
+        self.ctl.set_path(res.path, t, replanned=req.replanned, grid=self.nav.local_grid,
+                          pose=req.pose, drive=res.drive)
+        if req.replanned:
+            self.ctl.history.append((t, "replan", req.why))
+        self._set(t, "driving", req.why)
+        return [(t, "plan", req.why)]
+
+    # -- observations -----------------------------------------------------------------------
+    def observe(self, t_meas: float, detections: list[Detection], static_points=None,
+                t_now: float | None = None) -> UpdateReport:
+        """One perception update: detections to the tracker, sensed static points to the map.
+        When a new obstacle blocks the path ahead, the next step asks for a plan. ``t_now``: the
+        vehicle time it arrived at (default: the last step's), for the staleness rule."""
+        rep = self.tracker.update(t_meas, detections)
+        self._last_obs_t = self.t if t_now is None else t_now
+        pts = np.zeros((0, 2)) if static_points is None else static_points
+        if self.nav.add_static_points(pts) and self.state == "driving" and self.ctl.follower is not None \
+                and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
+            self._map_blocked = True
+        return rep
+
+    # -- control ----------------------------------------------------------------------------
+    def note_sent(self, v: float, w: float) -> None:
+        """What the caller sent outside :meth:`step` (a stop while holding): the turn response
+        estimate compares the vehicle's motion with what it was last told."""
+        self._sent = (v, w)
+
+    def step(self, t: float, st: RobotState, latency_s: float = 0.0) -> Output:
+        self.t = t
+        ev: list = []
+        if self.state != "driving":
+            return self._out(0.0, 0.0, ev)
+        lat = max(latency_s, 0.0)
+        x, y, yaw = st.x, st.y, st.yaw
+        if lat > 0.0:
+            mid = yaw + 0.5 * st.w * lat
+            x, y, yaw = x + st.v * lat * math.cos(mid), y + st.v * lat * math.sin(mid), yaw + st.w * lat
+        t_ctl = t + lat
+        tracks = self.tracker.predict(t_ctl)
+        self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
+        self._speed_rule(t, ev)
+        ctl = self.ctl
+        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w), self.nav.local_grid,
+                       None if self.cfg.blind else tracks)
+        ev.extend((t_, "controller", f"{s}: {r}") for t_, s, r in cmd.events)
+        pose = (x, y, yaw)
+        can_replan = t - self._last_replan >= self.cfg.replan_min_interval_s
+        if cmd.replan:
+            if can_replan:
+                # obstacles that stopped on the way are planned around, as static ones
+                return self._out(0.0, 0.0, ev, cmd, tracks,
+                                 self.request_plan(t, pose, f"local planner: {cmd.reason}", ctl.parked_discs()))
+            return self._out(0.0, 0.0, ev, cmd, tracks)
+        if cmd.state in ("arrived", "failed"):
+            self.goal = None
+            self._set(t, cmd.state, cmd.reason if cmd.state == "failed" else "within goal tolerance")
+            ev.append((t, cmd.state, self.reason))
+            return self._out(0.0, 0.0, ev, cmd, tracks)
+        if self._map_blocked and can_replan and self._map_replans < self.cfg.max_map_replans:
+            self._map_blocked = False
+            self._map_replans += 1
+            return self._out(0.0, 0.0, ev, cmd, tracks,
+                             self.request_plan(t, pose, "path blocked by a newly seen obstacle"))
+        near_goal = self.goal is not None and self.limits.is_car and \
+            math.hypot(self.goal[0] - x, self.goal[1] - y) < 4.0 * self.limits.min_turn_radius
+        if cmd.follow is not None and cmd.follow.cross_track_m > self.cfg.replan_deviation_m \
+                and not near_goal and cmd.state == "driving" and can_replan:
+            # (not for a car near its goal: a path from where it is straight to the goal is one
+            # it cannot drive, its recoveries turn it toward the goal instead; not during a
+            # recovery manoeuvre, which leaves the path on purpose)
+            return self._out(0.0, 0.0, ev, cmd, tracks,
+                             self.request_plan(t, pose, f"deviated {cmd.follow.cross_track_m:.1f} m from the path"))
+        return self._out(cmd.v, cmd.w, ev, cmd, tracks)
+
+    def _speed_rule(self, t: float, ev: list) -> None:
+        """Never drive fast on stale perception: with no observation for perception_timeout_s
+        (vehicle time) the speed is limited to safe_speed until observations come again."""
+        c = self.cfg
+        silent = self._last_obs_t is None or t - self._last_obs_t > c.perception_timeout_s
+        if silent != self._slow:
+            self._slow = silent
+            ev.append((t, "speed", f"no obstacle detections for {c.perception_timeout_s} s: speed limited "
+                                   f"to {c.safe_speed} m/s" if silent else "obstacle detections again"))
+        self.ctl.limits = replace(self.limits, v_max=max(c.safe_speed, 0.01),
+                                  v_min=max(self.limits.v_min, -c.safe_speed)) if silent else self.limits
+
+    @property
+    def speed_limited(self) -> bool:
+        return self._slow
+
+    def _out(self, v, w, ev, cmd=None, tracks=None, plan=None) -> Output:
+        sent_w = self.turn.command(v, w)
+        self._sent = (v, sent_w)
+        return Output(v, w, sent_w, self.state, self.reason, cmd, plan, tracks, ev)
+
+    def _set(self, t: float, state: str, reason: str) -> None:
+        self.state, self.reason = state, reason

@@ -1,0 +1,109 @@
+"""One navigation core: the service, fed a recorded ``rovernav sim`` run's inputs through test
+doubles of its adapters, sends the same commands the simulation gave its rover."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from rovernav.service.config import parse_config
+from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, Pose, VehicleState
+from rovernav.service.navigator import Navigator
+from rovernav.sim import SimConfig, run
+from sitl.scenario import load_scenario, with_steering
+
+SCN = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+
+
+class Clock:
+    """Local time of the replay: it follows the recorded vehicle time."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class LinkDouble:
+    """The MAVLink adapter's test double: a connected, armed vehicle in GUIDED that records the
+    setpoints it is given."""
+
+    rtt_s = None
+    motion_allowed = True
+
+    def __init__(self, clock: Clock) -> None:
+        self.state = VehicleState(connected=True, mode=ARDUPILOT_GUIDED, armed=True)
+        self.clock = clock
+        self.sent: list[tuple[float, float]] = []
+
+    def send_velocity(self, v: float, w: float) -> None:
+        self.sent.append((v, w))
+
+    def ned_to_map(self, north: float, east: float, yaw: float):
+        return east, north, yaw
+
+    def start(self) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+
+def _service_config(scn, tmp_path):
+    r = scn.rover
+    doc = {
+        "vehicle": {"steering": r.steering, "min_turn_radius_m": r.min_turn_radius_m, "control_rate_hz": 10.0},
+        "map": {"file": str(scn.map_file), "robot_radius_m": r.radius_m, "plan_margin_m": 0.4},
+        "planner": {"planner": "improved", "goal_min_interval_s": 0.0},
+        "limits": {"v_min": r.v_min, "v_max": r.v_max, "w_max": r.w_max, "acc_v": r.acc_v, "dec_v": r.dec_v,
+                   "acc_w": r.acc_w, "dec_w": r.dec_w},
+        "dwa": {"mode": "full", "goal_tolerance_m": scn.goal_tolerance_m, "n_v": 25, "n_w": 41},
+        "tracking": {"meas_std_m": max(scn.sensor.noise_m, 0.02)},
+    }
+    return parse_config(doc, str(tmp_path / "replay.toml"), tmp_path)
+
+
+def _detections_msg(t_meas, dets, pts) -> bytes:
+    out = []
+    for d in dets:
+        m = {"x": d.x, "y": d.y, "radius": d.radius}
+        if d.vx is not None:
+            m["vx"], m["vy"] = d.vx, d.vy
+        if d.id is not None:
+            m["id"] = d.id
+        out.append(m)
+    return json.dumps({"stamp": t_meas, "frame": "map", "detections": out,
+                       "static_points": pts.tolist()}).encode()
+
+
+@pytest.mark.parametrize("name,steering", [("head_on", "skid"), ("parked", "skid"), ("unmapped", "skid"), ("cross", "car")])
+def test_service_fed_a_sim_runs_inputs_sends_the_same_commands(name, steering, tmp_path):
+    scn = with_steering(load_scenario(SCN / f"{name}.toml"), steering)
+    sim = run(scn, SimConfig(record=False, record_inputs=True))
+    assert sim.final_state == "arrived", sim.reason
+    clock = Clock()
+    link = LinkDouble(clock)
+    nav = Navigator(_service_config(scn, tmp_path), clock=clock, link=link, plan_inline=True)
+    compared = 0
+    for item in sim.inputs:
+        kind, t = item[0], item[1]
+        clock.t = t
+        if kind == "goal":
+            nav._on_goal(json.dumps({"x": item[2][0], "y": item[2][1]}).encode())
+        elif kind == "obs":
+            nav._on_detections(_detections_msg(item[2], item[3], item[4]), t)
+        else:
+            (x, y, yaw, v, w), want = item[2], item[3]
+            n = len(link.sent)
+            nav._on_pose(Pose(x, y, yaw, v, w, t, t))
+            assert len(link.sent) > n, f"t={t}: the service sent nothing ({nav.state}: {nav.reason})"
+            got = link.sent[-1]
+            assert got == pytest.approx(want, abs=1e-9), f"t={t}: service {got}, sim {want} ({nav.state}: {nav.reason})"
+            compared += 1
+    assert nav.state == "arrived", nav.reason
+    assert compared > 100
+    assert sum(1 for c in link.sent if c[0] != 0.0) > 50          # it drove, not only stood
+    assert nav.counters["plans"] == len(sim.paths)
