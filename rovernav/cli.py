@@ -156,12 +156,18 @@ def cmd_sim(args) -> int:
 
 
 def cmd_suite(args) -> int:
-    from rovernav.suite import ABLATION, format_table, run_suite
-    configs = ABLATION if args.config == "all" else [c for c in ABLATION if c[1:] == ("improved", args.config)]
+    from rovernav.suite import ABLATION, FREEZE, format_table, run_suite
+    from sitl.random_scenario import FAMILIES
+    configs = {"all": ABLATION, "freeze": (FREEZE,), "evade": (ABLATION[-1], FREEZE)}.get(args.config) or \
+        [c for c in ABLATION if c[1:3] == ("improved", args.config)]
+    families = FAMILIES if args.family == "all" else tuple(args.family.split(","))
+    for f in families:
+        if f not in FAMILIES:
+            raise SystemExit(f"rovernav suite: --family {f!r}: not one of {', '.join(FAMILIES)} (or all)")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     steering = ("skid", "car") if args.steering == "both" else (args.steering,)
     rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress,
-                     steering=steering)
+                     steering=steering, families=families)
     if args.json:
         for r in rows:
             print(json.dumps(r, default=_jsonable))
@@ -219,8 +225,11 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--seeds", type=int, default=200)
     u.add_argument("--first-seed", type=int, default=0)
     u.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPUs, at most 4)")
-    u.add_argument("--config", choices=("all", "classic", "paper", "full"), default="all",
-                   help="all: the four ablation rows; otherwise only the improved A* row with that DWA")
+    u.add_argument("--config", choices=("all", "classic", "paper", "full", "freeze", "evade"), default="all",
+                   help="all: the four ablation rows; classic, paper, full: only the improved A* row with "
+                        "that DWA; freeze: the full DWA without evasion; evade: full and freeze side by side")
+    u.add_argument("--family", default="yard", metavar="F[,F...]|all",
+                   help="world generators (sitl.random_scenario): yard, narrow, edge, noreverse, stopgo, crowd")
     u.add_argument("--steering", choices=("skid", "car", "both"), default="skid",
                    help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")

@@ -125,7 +125,7 @@ class NavCore:
         """A new goal: raises PlanningError (with the reason) for a goal off the map; otherwise a
         plan request from ``pose`` (x, y, yaw), or None while no pose is known (then
         :meth:`request_plan` asks when one is)."""
-        self.nav.pmap.cell_of(goal, "goal")
+        self.nav.reachable_goal(goal, self.cfg.dwa.goal_tolerance_m)
         self.goal = (float(goal[0]), float(goal[1]))
         self.path = None
         self.paths = []
@@ -165,7 +165,8 @@ class NavCore:
 
     def plan_route(self, req: PlanRequest) -> PlanResult:
         try:
-            return PlanResult(req, self.nav.plan(req.pose[:2], req.goal, req.keep_out))
+            return PlanResult(req, self.nav.plan(req.pose[:2], req.goal, req.keep_out,
+                                                 tolerance_m=self.cfg.dwa.goal_tolerance_m))
         except PlanningError as e:
             return PlanResult(req, error=str(e))
 
@@ -192,6 +193,11 @@ class NavCore:
         self.paths.append(res.path)
         if req.replanned:
             self.replans += 1
+        # a path that ends short of the goal (the goal itself is too close to an obstacle): the
+        # rover must reach its end closer, so that it is within the tolerance of the goal
+        short = math.hypot(res.path[-1][0] - req.goal[0], res.path[-1][1] - req.goal[1])
+        self.ctl.dwa = replace(self.cfg.dwa, goal_tolerance_m=self.cfg.dwa.goal_tolerance_m - short) \
+            if short > 1e-6 else self.cfg.dwa
         self.ctl.set_path(res.path, t, replanned=req.replanned, grid=self.nav.local_grid,
                           pose=req.pose, drive=res.drive)
         if req.replanned:

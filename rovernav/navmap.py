@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from rovernav.control import first_blocked
-from rovernav.errors import InObstacle, NoPath, PlanningError
+from rovernav.errors import InObstacle, PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.planning import PlannerConfig, PlanningMap, plan
 
 
-LOCAL_RESOLUTION_M = 0.1
+LOCAL_RESOLUTION_M = 0.05
 
 
 class NavMap:
@@ -22,13 +21,20 @@ class NavMap:
         self.occ = grid.occupied.copy()
         self.base = grid
         self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved")
+        # the inflation cost falls to zero at twice the margin: at the margin itself a step still
+        # costs 1 + cost_weight / 4 times its length, so the plan keeps about the margin where
+        # there is room (measured: the 200-seed suite's success equals the hard margin's, 97 %,
+        # where a band of one margin lost 3 points to paths that hugged corners)
+        self.cost_band_m = 2.0 * self.margin
+        self.new_cells_xy = np.zeros((0, 2))      # the cells the last add_static_points marked
         self._rebuild()
 
     def _rebuild(self) -> None:
         g = self.base
         self.grid = OccupancyGrid(self.occ.copy(), g.resolution, g.origin, source=g.source)
-        self.pmap = PlanningMap(self.grid, self.radius + self.margin)
-        self._tight = None
+        # lethal within the rover's radius, an inflation cost beyond it: the plan keeps its
+        # clearance where there is room and takes a passage the bare radius fits
+        self.pmap = PlanningMap(self.grid, self.radius, self.cost_band_m)
         # the local planner's collision grid: the same obstacles on cells of at most
         # LOCAL_RESOLUTION_M (its true lower bound of the clearance gives away about 1.4 cells:
         # 0.35 m on a 0.25 m map, which closed passages a car cannot turn out of)
@@ -48,11 +54,19 @@ class NavMap:
         if not new.any():
             return False
         self.occ[row[new], col[new]] = True
+        cells = np.unique(np.stack([row[new], col[new]], 1), axis=0)
+        self.new_cells_xy = g.cells_to_world(cells)
         self._rebuild()
         return True
 
-    def plan(self, start: tuple[float, float], goal: tuple[float, float], keep_out=None) -> np.ndarray:
+    def plan(self, start: tuple[float, float], goal: tuple[float, float], keep_out=None,
+             tolerance_m: float = 0.0) -> np.ndarray:
         """Polyline from start to goal (raises PlanningError subclasses with a reason).
+
+        A goal the rover cannot stand on (within its radius of an obstacle or of the map's
+        edge) is replaced by the nearest point it can stand on within ``tolerance_m - 0.05`` of
+        it: the path then ends there (the caller tightens the arrival tolerance accordingly). A
+        goal whose tolerance disc holds no such point is refused with the reason.
 
         ``keep_out``: discs (x, y, radius) planned around for this plan only, e.g. obstacles that
         were tracked as moving and have stopped on the path. When no path avoids them (a disc
@@ -62,60 +76,52 @@ class NavMap:
         if len(discs):
             occ = self.occ.copy()
             g = self.base
-            infl = self.radius + self.margin + g.resolution
+            infl = self.radius + g.resolution
             for x, y, r in discs:
-                # a disc that would cover the goal is shrunk to leave it free; one the rover
-                # stands in is kept whole: the plan first escapes to the nearest free cell
-                r = min(r, np.hypot(goal[0] - x, goal[1] - y) - infl)
+                # a tracked obstacle's place is uncertain and the local planner keeps a gap to
+                # tracks: the disc is grown by the margin (a hard one, not a cost). A disc that
+                # would cover the goal is shrunk to leave it free; one the rover stands in is kept
+                # whole: the plan first escapes to the nearest free cell
+                r = min(r + self.margin, np.hypot(goal[0] - x, goal[1] - y) - infl)
                 if r > 0:
                     _mark_disc(occ, g, x, y, r)
             grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source)
             try:
-                return self._plan_on(PlanningMap(grid, self.radius + self.margin), grid, start, goal, escape_first=True)
+                return self._plan_on(PlanningMap(grid, self.radius, self.cost_band_m), grid, start,
+                                     self.reachable_goal(goal, tolerance_m))
             except PlanningError:
                 pass
+        return self._plan_on(self.pmap, self.grid, start, self.reachable_goal(goal, tolerance_m))
+
+    def reachable_goal(self, goal, tolerance_m: float = 0.0) -> tuple[float, float]:
+        """``goal``, or the nearest point within tolerance_m - 0.05 of it where the rover can
+        stand (raises InObstacle / OutOfMap with the reason when there is none)."""
         try:
-            return self._plan_on(self.pmap, self.grid, start, goal)
-        except (NoPath, InObstacle) as e:
-            if isinstance(e, InObstacle) and "goal" not in str(e):
-                raise
-            # the margin closed a passage (or covers the goal) that the rover's bare radius
-            # fits: plan with the radius alone (the local planner keeps the footprint clear)
-            try:
-                return self._polyline(plan(self._tight_map(), start, goal, self.pcfg), start, goal)
-            except PlanningError:
-                raise e from None
+            self.pmap.cell_of(goal, "goal")
+            return float(goal[0]), float(goal[1])
+        except InObstacle as e:
+            r, c = self.grid.world_to_cell(float(goal[0]), float(goal[1]))
+            if self.grid.occupied[r, c]:
+                raise                             # inside an obstacle: refused, whatever the tolerance
+            reach = tolerance_m - 0.05
+            q = _nearest_free(self.pmap.blocked, self.grid, goal, max_m=reach) if reach > 0 else None
+            if q is None:
+                raise InObstacle(f"{e}, and no point within its tolerance ({tolerance_m:.2f} m) is free") from None
+            return q
 
-    def _tight_map(self) -> PlanningMap:
-        if self._tight is None:
-            self._tight = PlanningMap(self.grid, self.radius)
-        return self._tight
-
-    def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal, escape_first: bool = False) -> np.ndarray:
-        """Plan on ``pmap``. A start inside the planning margin (next to a newly seen or a
-        parked obstacle) is handled by planning with the bare footprint, or by a first leg to the
-        nearest cell outside the margin; ``escape_first`` tries the latter first (around a parked
-        obstacle the bare-footprint path would squeeze past it)."""
+    def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal) -> np.ndarray:
+        """Plan on ``pmap``. A start in the lethal zone (the rover's disc touches a newly seen
+        or a parked obstacle) gets a first leg to the nearest cell outside it."""
         try:
             return self._polyline(plan(pmap, start, goal, self.pcfg), start, goal)
         except InObstacle as e:
             if "start" not in str(e):
                 raise
-            first = e
-        tries = ("escape", "tight") if escape_first else ("tight", "escape")
-        for how in tries:
-            try:
-                if how == "tight":
-                    tight = self._tight_map() if pmap is self.pmap else PlanningMap(grid, self.radius)
-                    return self._polyline(plan(tight, start, goal, self.pcfg), start, goal)
-                free = _nearest_free(pmap.blocked, grid, start, max_m=2.0)
-                if free is not None:
-                    path = self._polyline(plan(pmap, free, goal, self.pcfg), free, goal)
-                    return np.vstack([np.asarray(start, float)[None], path])
-            except InObstacle as e2:
-                if "start" not in str(e2):
-                    raise
-        raise first
+            free = _nearest_free(pmap.blocked, grid, start, max_m=2.0)
+            if free is None:
+                raise
+            path = self._polyline(plan(pmap, free, goal, self.pcfg), free, goal)
+            return np.vstack([np.asarray(start, float)[None], path])
 
     @staticmethod
     def _polyline(res, start, goal) -> np.ndarray:
@@ -125,20 +131,21 @@ class NavMap:
         return path
 
     def blocked_ahead(self, follower, clearance: float | None = None) -> bool:
-        """The path ahead of the follower crosses the planning inflation (a path planned on
-        this map), or, with ``clearance``, comes closer than that to an obstacle square (a car's
-        drivable path, which may pass closer than the planning margin)."""
-        if clearance is None:
-            pts = follower.samples_ahead(self.grid.resolution / 2)
-            return first_blocked(pts, self.pmap.blocked, self.grid.origin, self.grid.resolution) >= 0
-        g = self.local_grid
-        pts = follower.samples_ahead(g.resolution / 2)
-        col = np.floor((pts[:, 0] - g.origin[0]) / g.resolution).astype(np.int64)
-        row = np.floor((pts[:, 1] - g.origin[1]) / g.resolution).astype(np.int64)
-        ok = (row >= 0) & (row < g.height) & (col >= 0) & (col < g.width)
-        if not ok.all():
-            return True
-        return bool((g.distance_field[row, col] - g.resolution * np.sqrt(2) < clearance).any())
+        """The path ahead of the follower passes within ``clearance`` (default: the radius plus
+        half the planning margin) of an obstacle cell the last map update added. Only new cells
+        count: a plan through a narrow passage that is known already is not "blocked" again by
+        every map update."""
+        new = self.new_cells_xy
+        if not len(new):
+            return False
+        need = self.radius + 0.5 * self.margin if clearance is None else clearance
+        pts = follower.samples_ahead(self.grid.resolution / 2)
+        half_diag = self.grid.resolution * np.sqrt(0.5)
+        for k in range(0, len(new), 256):
+            d = np.hypot(pts[:, None, 0] - new[None, k:k + 256, 0], pts[:, None, 1] - new[None, k:k + 256, 1])
+            if (d.min(axis=1) - half_diag < need).any():
+                return True
+        return False
 
 
 def _mark_disc(occ: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) -> None:

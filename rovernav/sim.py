@@ -59,6 +59,7 @@ class SimResult:
     collisions_moving: int
     collisions_stopped: int
     collisions_static: int
+    collisions_in_motion: int
     min_clearance_static: float
     min_clearance_dynamic: float
     replans: int
@@ -71,7 +72,8 @@ class SimResult:
     def summary(self) -> dict:
         keys = ("scenario", "planner", "dwa", "success", "final_state", "reason", "time_s", "path_length_m",
                 "global_path_length_m", "collisions", "collisions_moving", "collisions_stopped",
-                "collisions_static", "min_clearance_static", "min_clearance_dynamic", "replans")
+                "collisions_static", "collisions_in_motion", "min_clearance_static", "min_clearance_dynamic",
+                "replans")
         out = {k: getattr(self, k) for k in keys}
         for k in ("time_s", "path_length_m", "global_path_length_m", "min_clearance_static", "min_clearance_dynamic"):
             out[k] = round(float(out[k]), 4) if math.isfinite(out[k]) else None
@@ -171,5 +173,5 @@ def _result(scn, cfg, world, success, state, reason, t, global_len, core, trace,
         trace = {k: (np.array(v) if k not in ("state", "obstacles") else v) for k, v in trace.items()}
     return SimResult(scn.name, cfg.planner, cfg.dwa_mode, bool(success), state, reason, float(t), tr.path_length_m,
                      global_len, tr.collisions, tr.collisions_moving, tr.collisions_stopped, tr.collisions_static,
-                     tr.min_clearance_static, tr.min_clearance_dynamic, core.replans, rec, list(tr.contacts), trace,
+                     tr.collisions_in_motion, tr.min_clearance_static, tr.min_clearance_dynamic, core.replans, rec, list(tr.contacts), trace,
                      list(core.paths), inputs)

@@ -1,8 +1,18 @@
-"""Seeded random scenarios for the suite: a yard with random blocks, a start and a goal across
-it, and 3-8 moving obstacles that cross, meet head-on or are overtaken on the start-goal line.
+"""Seeded random scenarios for the suite, in families (:data:`FAMILIES`):
 
-Each obstacle is timed to reach its conflict point on the line when a rover at 80 % of its top
-speed would, then walks back and forth along its course (so no obstacle parks on the route).
+- ``yard``: a yard with random blocks, a start and a goal across it, and 3-8 moving obstacles
+  that cross, meet head-on or are overtaken on the start-goal line. Each is timed to reach its
+  conflict point on the line when a rover at 80 % of its top speed would, then walks back and
+  forth along its course.
+- ``narrow``: walls across the yard whose passages are just wider than the rover.
+- ``edge``: goals at the map's edge or right next to a block.
+- ``noreverse``: another generator's yards (0.1 m cells, ~12 % rectangles, opposite corners), a
+  0.35 m rover that cannot reverse and accelerates at 0.5 m/s^2, a 0.5 m goal tolerance, and
+  movers that cross, cut obliquely, come head-on or are overtaken.
+- ``stopgo``: movers that stop and start on the route, and movers that walk to a spot near
+  the goal and park there.
+- ``crowd``: an open plaza with 30-150 pedestrians that avoid each other (social force, groups;
+  :mod:`sitl.crowd`), crossed over about 20 m.
 """
 
 from __future__ import annotations
@@ -30,12 +40,27 @@ def _free_connected(occ: np.ndarray, res: float, r: float, a_rc, b_rc) -> bool:
     return lab[a_rc] == lab[b_rc] != 0
 
 
-def random_scenario(seed: int, out_dir: str | Path, *, size_m: float = 30.0, res: float = 0.25,
-                    v_max: float = 1.0, n_obstacles: tuple[int, int] = (3, 8)) -> Scenario:
-    rng = np.random.default_rng(seed)
-    n = int(round(size_m / res))
+FAMILIES = ("yard", "narrow", "edge", "noreverse", "stopgo", "crowd")
+
+
+def random_scenario(seed: int, out_dir: str | Path, *, family: str = "yard", size_m: float = 30.0,
+                    res: float = 0.25, v_max: float = 1.0, n_obstacles: tuple[int, int] = (3, 8)) -> Scenario:
+    """The scenario of ``family`` for ``seed`` (the same seed gives the same world). ``yard`` is
+    the original suite; the other families draw from their own seeded streams."""
+    if family not in FAMILIES:
+        raise ValueError(f"family must be one of {FAMILIES}, got {family!r}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if family == "yard":
+        return _yard(seed, out_dir, size_m, res, v_max, n_obstacles)
+    rng = np.random.default_rng([seed, FAMILIES.index(family)])
+    return {"narrow": _narrow, "edge": _edge, "noreverse": _noreverse, "stopgo": _stopgo,
+            "crowd": _crowd}[family](seed, rng, out_dir)
+
+
+def _yard(seed, out_dir, size_m, res, v_max, n_obstacles) -> Scenario:
+    rng = np.random.default_rng(seed)
+    n = int(round(size_m / res))
     for attempt in range(100):
         occ = np.zeros((n, n), bool)
         occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
@@ -56,23 +81,51 @@ def random_scenario(seed: int, out_dir: str | Path, *, size_m: float = 30.0, res
             break
     else:
         raise RuntimeError(f"seed {seed}: no connected random map in 100 attempts")
-    lines = [f"; random suite map, seed {seed}", f"; resolution = {res}", "; origin = 0.0, 0.0"]
-    lines += ["".join("#" if c else "." for c in row) for row in occ[::-1]]
-    map_path = out_dir / f"suite_{seed}.txt"
-    map_path.write_text("\n".join(lines) + "\n")
+    map_path = _write_map(occ, res, out_dir / f"suite_{seed}.txt", f"random suite map, seed {seed}")
+    obstacles = _movers(rng, a, b, size_m, v_max, n_obstacles)
+    return _scenario(f"suite_{seed}", seed, out_dir, map_path, a, b, obstacles)
 
+
+def _write_map(occ: np.ndarray, res: float, path: Path, title: str) -> Path:
+    lines = [f"; {title}", f"; resolution = {res}", "; origin = 0.0, 0.0"]
+    lines += ["".join("#" if c else "." for c in row) for row in occ[::-1]]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _scenario(name, seed, out_dir, map_path, a, b, obstacles, *, rover=None, tolerance=0.3, duration=120.0,
+              crowd=None, family="yard") -> Scenario:
+    heading = math.atan2(b[1] - a[1], b[0] - a[0])
+    doc = {
+        "name": name, "duration_s": duration, "seed": int(seed),
+        "map": {"file": str(map_path)},
+        "rover": {"start": [float(a[0]), float(a[1]), heading], "radius_m": 0.3, "v_max": 1.0, **(rover or {})},
+        "goal": {"xy": [float(b[0]), float(b[1])], "tolerance_m": tolerance},
+        "sensor": {"range_m": 8.0, "rate_hz": 10.0, "noise_m": 0.05, "miss_prob": 0.05, "latency_s": 0.05},
+        "obstacles": obstacles, "extra": {"family": family},
+    }
+    if crowd is not None:
+        doc["crowd"] = crowd
+    return parse_scenario(doc, name, out_dir)
+
+
+def _movers(rng, a, b, size_m, v_max, n_obstacles, patterns=PATTERNS, rover_speed=0.8) -> list[dict]:
+    """Movers timed to meet the rover on the start-goal line (see the module doc)."""
     line = b - a
     L = float(np.hypot(*line))
     u = line / L
     heading = math.atan2(u[1], u[0])
     obstacles = []
     for i in range(int(rng.integers(n_obstacles[0], n_obstacles[1] + 1))):
-        pattern = PATTERNS[int(rng.integers(0, 3))]
+        pattern = patterns[int(rng.integers(0, len(patterns)))]
         f = rng.uniform(0.3, 0.8)
         P = a + f * line
-        t_p = f * L / (0.8 * v_max)
+        t_p = f * L / (rover_speed * v_max)
         if pattern == "crossing":
             ang = heading + rng.choice([-1, 1]) * rng.uniform(math.radians(60), math.radians(120))
+            speed = rng.uniform(0.2, 0.8) * v_max
+        elif pattern == "oblique":
+            ang = heading + rng.choice([-1, 1]) * rng.uniform(math.radians(20), math.radians(50)) + math.pi
             speed = rng.uniform(0.2, 0.8) * v_max
         elif pattern == "head_on":
             ang = heading + math.pi + rng.uniform(-math.radians(15), math.radians(15))
@@ -99,15 +152,198 @@ def random_scenario(seed: int, out_dir: str | Path, *, size_m: float = 30.0, res
         obstacles.append({"id": f"{pattern}{i}", "radius_m": float(rng.uniform(0.25, 0.4)),
                           "waypoints": [A.tolist(), B.tolist()], "speed": float(speed), "loop": True,
                           "start_delay_s": float(max(delay, 0.0))})
-    doc = {
-        "name": f"suite_{seed}", "duration_s": 120.0, "seed": int(seed),
-        "map": {"file": str(map_path)},
-        "rover": {"start": [float(a[0]), float(a[1]), heading], "radius_m": 0.3, "v_max": v_max},
-        "goal": {"xy": [float(b[0]), float(b[1])], "tolerance_m": 0.3},
-        "sensor": {"range_m": 8.0, "rate_hz": 10.0, "noise_m": 0.05, "miss_prob": 0.05, "latency_s": 0.05},
-        "obstacles": obstacles,
-    }
-    return parse_scenario(doc, f"suite_{seed}", out_dir)
+    return obstacles
+
+
+def _blocks(rng, occ, res, size_m, n, keep, wh=(1.0, 4.0), keep_m=3.5) -> None:
+    """``n`` random rectangles, none with its centre within keep_m of a point of ``keep``."""
+    for _ in range(n):
+        w, h = rng.uniform(*wh, 2)
+        x, y = rng.uniform(1.0, size_m - 1.0 - w), rng.uniform(1.0, size_m - 1.0 - h)
+        cx, cy = x + w / 2, y + h / 2
+        if min(np.hypot(cx - p[0], cy - p[1]) for p in keep) < keep_m:
+            continue
+        occ[int(y / res):int((y + h) / res), int(x / res):int((x + w) / res)] = True
+
+
+def _corners(rng, size_m, lo=2.0, hi=6.0):
+    a = np.array([rng.uniform(lo, hi), rng.uniform(lo, hi)])
+    b = np.array([rng.uniform(size_m - hi, size_m - lo), rng.uniform(size_m - hi, size_m - lo)])
+    if rng.random() < 0.5:
+        a[1], b[1] = size_m - a[1], size_m - b[1]
+    return a, b
+
+
+def _rc(p, res):
+    return int(p[1] / res), int(p[0] / res)
+
+
+def _narrow(seed, rng, out_dir) -> Scenario:
+    """Walls across the yard (perpendicular to the start-goal direction) whose one or two
+    passages are 0.2-0.4 m wider than the rover's diameter; a few blocks between them."""
+    size_m, res, r = 30.0, 0.1, 0.3
+    n = int(round(size_m / res))
+    for _ in range(100):
+        occ = np.zeros((n, n), bool)
+        a, b = _corners(rng, size_m)
+        for k, xw in enumerate(np.sort(rng.uniform(8.0, 22.0, int(rng.integers(2, 4))))):
+            t = int(round(0.3 / res))
+            c0 = int(xw / res)
+            occ[:, c0:c0 + t] = True
+            for _g in range(int(rng.integers(1, 3))):
+                gap = 2 * r + rng.uniform(0.2, 0.4)
+                y0 = rng.uniform(2.0, size_m - 2.0 - gap)
+                g0 = int(y0 / res)                # whole cells: the opening is at least gap wide
+                occ[g0:g0 + int(np.ceil(gap / res - 1e-9)), c0:c0 + t] = False
+        if rng.random() < 0.5:
+            occ = occ.T.copy()                    # walls across y instead of x
+        _blocks(rng, occ, res, size_m, int(rng.integers(2, 6)), [a, b], (0.8, 2.5))
+        # connected for a disc that keeps half a cell off the cell faces, as a planner must
+        if _free_connected(occ, res, r + 0.5 * res + 0.01, _rc(a, res), _rc(b, res)):
+            break
+    else:
+        raise RuntimeError(f"narrow seed {seed}: no connected map in 100 attempts")
+    mp = _write_map(occ, res, out_dir / f"narrow_{seed}.txt", f"narrow passages, seed {seed}")
+    return _scenario(f"narrow_{seed}", seed, out_dir, mp, a, b, _movers(rng, a, b, size_m, 1.0, (1, 4)),
+                     duration=150.0, family="narrow")
+
+
+def _edge(seed, rng, out_dir) -> Scenario:
+    """The goal at the map's edge (no wall: the edge itself) or right beside a block, its
+    clearance 0.02-0.4 m more than the rover's radius (sometimes inside the planner's lethal
+    zone: part of its tolerance disc is reachable)."""
+    size_m, res, r = 30.0, 0.1, 0.3
+    n = int(round(size_m / res))
+    for _ in range(100):
+        occ = np.zeros((n, n), bool)
+        a, b = _corners(rng, size_m)
+        _blocks(rng, occ, res, size_m, int(rng.integers(5, 11)), [a, b])
+        gap = r + rng.uniform(0.02, 0.4)
+        side = int(rng.integers(0, 4))
+        along = rng.uniform(4.0, size_m - 4.0)
+        if rng.random() < 0.5:                    # at the edge of the map
+            b = [np.array([gap, along]), np.array([size_m - gap, along]),
+                 np.array([along, gap]), np.array([along, size_m - gap])][side]
+        else:                                     # beside a block's face
+            w, h = rng.uniform(1.0, 3.0, 2)
+            b = np.array([rng.uniform(size_m - 8.0, size_m - 4.0), rng.uniform(size_m - 8.0, size_m - 4.0)])
+            if a[1] > size_m / 2:
+                b[1] = size_m - b[1]
+            x0 = [b[0] + gap, b[0] - gap - w, b[0] - w / 2, b[0] - w / 2][side]
+            y0 = [b[1] - h / 2, b[1] - h / 2, b[1] + gap, b[1] - gap - h][side]
+            occ[max(int(round(y0 / res)), 0):int(round((y0 + h) / res)),
+                max(int(round(x0 / res)), 0):int(round((x0 + w) / res))] = True
+        if np.hypot(*(b - a)) > 12.0 and _free_connected(occ, res, r + 0.01, _rc(a, res), _nearest_ok(occ, res, r, b)):
+            break
+    else:
+        raise RuntimeError(f"edge seed {seed}: no connected map in 100 attempts")
+    mp = _write_map(occ, res, out_dir / f"edge_{seed}.txt", f"goal at an edge, seed {seed}")
+    return _scenario(f"edge_{seed}", seed, out_dir, mp, a, b, _movers(rng, a, b, size_m, 1.0, (2, 6)),
+                     family="edge")
+
+
+def _nearest_ok(occ, res, r, b):
+    """The cell of the goal, or when the rover cannot stand on it the nearest cell within 0.3 m
+    where it can (the goal's tolerance disc)."""
+    k = int(math.ceil(r / res))
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    from scipy import ndimage as _nd
+    free = ~_nd.binary_dilation(np.pad(occ, 1, constant_values=True), structure=(xx ** 2 + yy ** 2) * res * res <= r * r)[1:-1, 1:-1]
+    rc = _rc(b, res)
+    if free[rc]:
+        return rc
+    m = int(math.ceil(0.3 / res))
+    best = None
+    for dr in range(-m, m + 1):
+        for dc in range(-m, m + 1):
+            rr, cc = rc[0] + dr, rc[1] + dc
+            if 0 <= rr < occ.shape[0] and 0 <= cc < occ.shape[1] and free[rr, cc] and dr * dr + dc * dc <= m * m:
+                if best is None or dr * dr + dc * dc < best[0]:
+                    best = (dr * dr + dc * dc, (rr, cc))
+    return best[1] if best else rc
+
+
+def _noreverse(seed, rng, out_dir) -> Scenario:
+    """Another generator's yards, as tried by a new user: 0.1 m cells, about 12 % of the area in
+    rectangles, start and goal at opposite corners, a 0.35 m rover without reverse accelerating
+    at 0.5 m/s^2, a 0.5 m goal tolerance, 3-8 movers crossing, cutting obliquely, head-on or
+    overtaken."""
+    size_m, res, r = 30.0, 0.1, 0.35
+    n = int(round(size_m / res))
+    for _ in range(100):
+        occ = np.zeros((n, n), bool)
+        a, b = _corners(rng, size_m, 1.5, 3.0)
+        tries = 0
+        while occ.mean() < 0.12 and tries < 200:
+            tries += 1
+            _blocks(rng, occ, res, size_m, 1, [a, b], (0.8, 3.5), keep_m=2.5)
+        if _free_connected(occ, res, r + 0.01, _rc(a, res), _rc(b, res)):
+            break
+    else:
+        raise RuntimeError(f"noreverse seed {seed}: no connected map in 100 attempts")
+    mp = _write_map(occ, res, out_dir / f"noreverse_{seed}.txt", f"no-reverse yard, seed {seed}")
+    movers = _movers(rng, a, b, size_m, 1.0, (3, 8), ("crossing", "oblique", "head_on", "overtaking"), rover_speed=0.6)
+    return _scenario(f"noreverse_{seed}", seed, out_dir, mp, a, b, movers, tolerance=0.5, duration=150.0,
+                     rover={"radius_m": r, "v_min": 0.0, "acc_v": 0.5}, family="noreverse")
+
+
+def _stopgo(seed, rng, out_dir) -> Scenario:
+    """Movers that stop for 2-6 s where they cross the route and go on, and one or two that walk
+    to a spot 0.9-1.6 m from the goal and park there."""
+    size_m, res = 30.0, 0.25
+    n = int(round(size_m / res))
+    for _ in range(100):
+        occ = np.zeros((n, n), bool)
+        occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+        a, b = _corners(rng, size_m)
+        _blocks(rng, occ, res, size_m, int(rng.integers(5, 11)), [a, b])
+        if _free_connected(occ, res, 0.5, _rc(a, res), _rc(b, res)):
+            break
+    else:
+        raise RuntimeError(f"stopgo seed {seed}: no connected map in 100 attempts")
+    mp = _write_map(occ, res, out_dir / f"stopgo_{seed}.txt", f"stop-and-go movers, seed {seed}")
+    movers = _movers(rng, a, b, size_m, 1.0, (2, 5))
+    for m in movers:                               # they stop where they cross the route
+        A, B = np.array(m["waypoints"][0]), np.array(m["waypoints"][1])
+        P = A + rng.uniform(0.3, 0.7) * (B - A)
+        m["waypoints"] = [A.tolist(), P.tolist(), B.tolist(), P.tolist()]
+        m["pauses"] = [0.0, float(rng.uniform(2.0, 6.0)), 0.0, float(rng.uniform(0.0, 3.0))]
+    L = float(np.hypot(*(b - a)))
+    for i in range(int(rng.integers(1, 3))):
+        ang = rng.uniform(-math.pi, math.pi)
+        park = b + rng.uniform(0.9, 1.6) * np.array([math.cos(ang), math.sin(ang)])
+        A = park + rng.uniform(4.0, 8.0) * np.array([math.cos(ang + rng.uniform(-1, 1)), math.sin(ang + rng.uniform(-1, 1))])
+        A = np.clip(A, 1.0, size_m - 1.0)
+        speed = float(rng.uniform(0.3, 0.7))
+        delay = max(L / 0.8 - np.hypot(*(park - A)) / speed - rng.uniform(0.0, 10.0), 0.0)
+        movers.append({"id": f"parker{i}", "radius_m": float(rng.uniform(0.25, 0.4)),
+                       "waypoints": [A.tolist(), park.tolist()], "speed": speed, "loop": False,
+                       "start_delay_s": float(delay)})
+    return _scenario(f"stopgo_{seed}", seed, out_dir, mp, a, b, movers, family="stopgo")
+
+
+def _crowd(seed, rng, out_dir) -> Scenario:
+    """An open plaza (a few pillars) with 30-150 pedestrians; the rover crosses it over ~20 m."""
+    size_m, res = 30.0, 0.25
+    n = int(round(size_m / res))
+    occ = np.zeros((n, n), bool)
+    occ[0, :] = occ[-1, :] = occ[:, 0] = occ[:, -1] = True
+    y0 = rng.uniform(6.0, 24.0)
+    a = np.array([5.0, y0])
+    ang = rng.uniform(-0.4, 0.4)
+    b = a + 20.0 * np.array([math.cos(ang), math.sin(ang)])
+    b = np.clip(b, 3.0, size_m - 3.0)
+    _blocks(rng, occ, res, size_m, int(rng.integers(2, 6)), [a, b], (0.5, 1.5), keep_m=3.0)
+    mp = _write_map(occ, res, out_dir / f"crowd_{seed}.txt", f"pedestrian plaza, seed {seed}")
+    crowd = {"n": int(rng.integers(30, 151)), "area": [1.0, 1.0, size_m - 1.0, size_m - 1.0],
+             "group_fraction": float(rng.uniform(0.2, 0.5)), "seed": int(seed)}
+    return _scenario(f"crowd_{seed}", seed, out_dir, mp, a, b, [], crowd=crowd, family="crowd")
+
+
+def free_space(scn: Scenario) -> Scenario:
+    """The same world without its movers and crowd: the reference time of a run."""
+    from dataclasses import replace
+    return replace(scn, obstacles=(), crowd=None, name=f"{scn.name}_free")
 
 
 def _inside_len(p: np.ndarray, d: np.ndarray, size: float, margin: float) -> float:

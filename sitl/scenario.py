@@ -122,6 +122,22 @@ class ObstacleSpec:
     loop: bool = False
     start_delay_s: float = 0.0
     velocity: tuple[float, float] | None = None
+    pauses: np.ndarray | None = None  # (N,) seconds it stands at each waypoint (stop and go)
+
+
+@dataclass(frozen=True)
+class CrowdSpec:
+    """Pedestrians that walk between random points of ``area`` and avoid each other and the
+    map's obstacles (a social-force model, :mod:`sitl.crowd`); they do not see the rover, as
+    recorded pedestrian trajectories replayed do not."""
+    n: int = 0
+    area: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)   # x0, y0, x1, y1
+    group_fraction: float = 0.3       # share of the agents that walk in groups of 2-4
+    speed_min: float = 0.5            # desired walking speed range (m/s)
+    speed_max: float = 1.2
+    radius_min: float = 0.2
+    radius_max: float = 0.3
+    seed: int = 0
 
 
 @dataclass(frozen=True)
@@ -141,6 +157,7 @@ class Scenario:
     sensor: SensorSpec = SensorSpec()
     obstacles: tuple[ObstacleSpec, ...] = ()
     hidden: tuple[HiddenSpec, ...] = ()
+    crowd: CrowdSpec | None = None
     duration_s: float = 120.0
     seed: int = 0
     physics_dt_s: float = 0.02
@@ -213,7 +230,7 @@ def _spec(src, prefix, cls, d: dict):
 def _obstacle(src, i, d) -> ObstacleSpec:
     pre = f"obstacles[{i}]."
     _unknown(src, pre, d, {"id", "radius_m", "waypoints", "speed", "speeds", "loop", "start_delay_s",
-                           "start", "velocity"})
+                           "start", "velocity", "pauses"})
     oid = d.get("id", f"obs{i}")
     if not isinstance(oid, str) or not oid:
         raise ScenarioError(src, pre + "id", f"must be a non-empty string, got {oid!r}")
@@ -244,7 +261,35 @@ def _obstacle(src, i, d) -> ObstacleSpec:
         speeds = np.array([_num(src, f"{pre}speeds[{j}]", s, lo=0.0, lo_open=True) for j, s in enumerate(sp)])
     else:
         speeds = np.full(nseg, _num(src, pre + "speed", d.get("speed", 0.5), lo=0.0, lo_open=True))
-    return ObstacleSpec(oid, radius, pts, speeds, loop, delay, None)
+    pauses = None
+    if "pauses" in d:
+        pz = d["pauses"]
+        if not isinstance(pz, list) or len(pz) != len(pts):
+            raise ScenarioError(src, pre + "pauses", f"must be a list of {len(pts)} durations (one per waypoint)")
+        pauses = np.array([_num(src, f"{pre}pauses[{j}]", x, lo=0.0) for j, x in enumerate(pz)])
+    return ObstacleSpec(oid, radius, pts, speeds, loop, delay, None, pauses)
+
+
+def _crowd(src, d) -> CrowdSpec:
+    pre = "crowd."
+    _unknown(src, pre, d, {f.name for f in fields(CrowdSpec)})
+    n = d.get("n", 0)
+    if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= 1000:
+        raise ScenarioError(src, pre + "n", f"must be an integer in [0, 1000], got {n!r}")
+    seed = d.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(src, pre + "seed", f"must be an integer >= 0, got {seed!r}")
+    if "area" not in d:
+        raise ScenarioError(src, pre + "area", "required: [x0, y0, x1, y1]")
+    area = _vec(src, pre + "area", d["area"], 4)
+    if not (area[0] < area[2] and area[1] < area[3]):
+        raise ScenarioError(src, pre + "area", "needs x0 < x1 and y0 < y1")
+    kw = {k: _num(src, pre + k, d[k], lo=0.0, lo_open=k != "group_fraction")
+          for k in ("group_fraction", "speed_min", "speed_max", "radius_min", "radius_max") if k in d}
+    c = CrowdSpec(n=n, area=area, seed=seed, **kw)
+    if c.group_fraction > 1 or c.speed_min > c.speed_max or c.radius_min > c.radius_max:
+        raise ScenarioError(src, pre[:-1], "needs group_fraction <= 1, speed_min <= speed_max, radius_min <= radius_max")
+    return c
 
 
 def _hidden(src, i, d) -> HiddenSpec:
@@ -265,7 +310,7 @@ def _hidden(src, i, d) -> HiddenSpec:
 
 def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None = None) -> Scenario:
     top = {"name", "description", "duration_s", "seed", "physics_dt_s", "map", "rover", "goal", "sensor",
-           "obstacles", "hidden", "extra"}
+           "obstacles", "hidden", "crowd", "extra"}
     _unknown(src, "", doc, top)
     base = base or Path.cwd()
     m = _table(src, "map", doc.get("map", None) if "map" in doc else _missing(src, "map"))
@@ -306,6 +351,7 @@ def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None 
         name=name, path=Path(src) if isinstance(src, (str, Path)) and str(src) != "<scenario>" else None,
         map_file=map_file, rover=rover, goal=goal, goal_tolerance_m=tol, sensor=sensor,
         obstacles=obstacles, hidden=hidden,
+        crowd=_crowd(src, _table(src, "crowd", doc["crowd"])) if "crowd" in doc else None,
         duration_s=_num(src, "duration_s", doc.get("duration_s", 120.0), lo=0.0, lo_open=True),
         seed=seed,
         physics_dt_s=_num(src, "physics_dt_s", doc.get("physics_dt_s", 0.02), lo=0.0, hi=0.1, lo_open=True),

@@ -7,8 +7,11 @@ lockstep, and the networked SITL stub wraps it in MAVLink and Zenoh endpoints.
 It is the referee, so it checks collisions itself: the rover is a disc, map obstacles are the
 exact squares of occupied cells (not cell centres, not an inflated map), hidden obstacles are
 exact boxes and discs, moving obstacles are discs. A collision is counted once per contact
-(rising edge), as "moving" when the rover's speed exceeds ``moving_speed`` and "stopped"
-otherwise (the rover was standing still and was hit: not an avoidance failure).
+(rising edge). With a moving obstacle it is "moving" when the rover drove into it: its own
+velocity toward the obstacle exceeded ``moving_speed``; otherwise "stopped": the rover stood, or
+was getting out of the way, and the obstacle walked into it (the movers do not see the rover).
+``collisions_in_motion`` counts, in addition, every contact while the rover moved faster than
+``moving_speed`` in any direction (an evasion that was too slow), so that no contact hides.
 """
 
 from __future__ import annotations
@@ -119,12 +122,27 @@ class MovingObstacle:
         self.radius = spec.radius_m
         if spec.velocity is None:
             pts = spec.waypoints
+            speeds = spec.speeds
             if spec.loop:
                 pts = np.vstack([pts, pts[:1]])
+            if spec.pauses is not None and spec.pauses.any():
+                # a pause is a segment of zero length that lasts that long (stop and go)
+                P, S, T = [pts[0]], [], []
+                for i in range(1, len(pts)):
+                    j = i % len(spec.waypoints) if spec.loop else i
+                    P.append(pts[i]); S.append(speeds[i - 1]); T.append(None)
+                    if spec.pauses[j] > 0 and (i < len(pts) - 1 or spec.loop):
+                        P.append(pts[i]); S.append(1.0); T.append(float(spec.pauses[j]))
+                pts, speeds = np.array(P), np.array(S)
+                seg = np.diff(pts, axis=0)
+                self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+                self.seg_t = np.array([L / sp if t is None else t for L, sp, t in zip(self.seg_len, speeds, T)])
+            else:
+                seg = np.diff(pts, axis=0)
+                self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+                self.seg_t = self.seg_len / speeds
             self.pts = pts
-            seg = np.diff(pts, axis=0)
-            self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
-            self.seg_t = self.seg_len / spec.speeds
+            self.speeds = speeds
             self.cum_t = np.concatenate([[0.0], np.cumsum(self.seg_t)])
 
     def state(self, t: float) -> tuple[float, float, float, float]:
@@ -148,7 +166,7 @@ class MovingObstacle:
         f = (tau - self.cum_t[i]) / self.seg_t[i] if self.seg_t[i] > 0 else 0.0
         a, b = self.pts[i], self.pts[i + 1]
         d = b - a
-        sp = s.speeds[i] / self.seg_len[i] if self.seg_len[i] > 0 else 0.0
+        sp = self.speeds[i] / self.seg_len[i] if self.seg_len[i] > 0 else 0.0
         return float(a[0] + f * d[0]), float(a[1] + f * d[1]), float(d[0] * sp), float(d[1] * sp)
 
 
@@ -176,6 +194,7 @@ class GroundTruth:
     collisions_moving: int = 0
     collisions_stopped: int = 0
     collisions_static: int = 0
+    collisions_in_motion: int = 0     # contacts (any kind) while |v| > moving_speed
     min_clearance_static: float = math.inf
     min_clearance_dynamic: float = math.inf
     path_length_m: float = 0.0
@@ -196,6 +215,12 @@ class World:
         self.t = 0.0
         self.rover = Rover(scn.rover)
         self.obstacles = [MovingObstacle(o) for o in scn.obstacles]
+        self.crowd = None
+        if scn.crowd is not None and scn.crowd.n > 0:
+            from sitl.crowd import Crowd
+            sx, sy = scn.rover.start[:2]
+            self.crowd = Crowd(scn.crowd, self.grid, [(sx, sy, scn.rover.radius_m + 1.5)])
+            self.obstacles += self.crowd.agents
         self.hidden = list(scn.hidden)
         self.truth = GroundTruth()
         occ = np.argwhere(self.grid.occupied)
@@ -263,6 +288,8 @@ class World:
         dt = self.scn.physics_dt_s if dt is None else dt
         x, y = self.rover.x, self.rover.y
         self.rover.step(dt)
+        if self.crowd is not None:
+            self.crowd.step(dt)
         self.t += dt
         self.truth.path_length_m += math.hypot(self.rover.x - x, self.rover.y - y)
         self.check(self.t)
@@ -289,23 +316,39 @@ class World:
         now: set[str] = set()
         if ds < 0:
             now.add("static")
-        for o in self.obstacles:
+        where: dict[str, tuple[float, float]] = {}
+        n_scripted = len(self.scn.obstacles)
+        for o in self.obstacles[:n_scripted]:
             ox, oy, _, _ = o.state(t)
             dd = math.hypot(r.x - ox, r.y - oy) - R - o.radius
             tr.min_clearance_dynamic = min(tr.min_clearance_dynamic, dd)
             if dd < 0:
                 now.add(o.id)
+                where[o.id] = (ox, oy)
+        if self.crowd is not None:
+            c = self.crowd
+            dd = np.hypot(c.pos[:, 0] - r.x, c.pos[:, 1] - r.y) - R - c.radius
+            tr.min_clearance_dynamic = min(tr.min_clearance_dynamic, float(dd.min()))
+            for i in np.nonzero(dd < 0)[0]:
+                now.add(c.agents[i].id)
+                where[c.agents[i].id] = (float(c.pos[i, 0]), float(c.pos[i, 1]))
         for what in now - self._in_contact:
             speed = abs(r.v)
+            if speed > self.moving_speed:
+                tr.collisions_in_motion += 1
             if what == "static":
                 kind = "static"
                 tr.collisions_static += 1
-            elif speed > self.moving_speed:
-                kind = "moving"
-                tr.collisions_moving += 1
             else:
-                kind = "stopped"
-                tr.collisions_stopped += 1
+                ox, oy = where[what]
+                d = math.hypot(ox - r.x, oy - r.y)
+                closing = r.v * ((ox - r.x) * math.cos(r.yaw) + (oy - r.y) * math.sin(r.yaw)) / d if d > 1e-9 else speed
+                if closing > self.moving_speed:
+                    kind = "moving"
+                    tr.collisions_moving += 1
+                else:
+                    kind = "stopped"
+                    tr.collisions_stopped += 1
             tr.contacts.append((round(t, 3), kind, what, round(speed, 3)))
         self._in_contact = now
 

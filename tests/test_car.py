@@ -97,9 +97,10 @@ def test_dubins_reaches_the_pose_and_is_shortest_among_words():
 def test_u_turn_around_a_wall_end_gets_a_drivable_approach():
     scn = load_scenario(SCN / "uturn_car.toml")
     grid = load_map(scn.map_file).refined(0.1)
-    from rovernav.navmap import NavMap
-    nav = NavMap(load_map(scn.map_file), 0.3, 0.4)
-    path = nav.plan(scn.rover.start[:2], scn.goal)
+    # (the corners of a path planned with a hard 0.4 m margin; the service's cost-grid plan is
+    # refined by the Hybrid A*, this rounding is its fallback)
+    from rovernav.planning import PlanningMap, plan
+    path = plan(PlanningMap(load_map(scn.map_file), 0.3 + 0.4), scn.rover.start[:2], scn.goal).waypoints_xy
     out, sharp = round_corners(path, 0.99, grid.distance_field, grid.origin, grid.resolution, 0.3 + 0.3 + 0.05)
     assert sharp == 0
     df = grid.distance_field

@@ -276,10 +276,10 @@ def test_cli_paper_table1(tmp_path):
     assert len(list(tmp_path.glob("fig*.png"))) == 4
 
 
-def test_navmap_falls_back_to_the_bare_radius_where_the_margin_closes_a_passage():
-    """A 1.25 m gap: a 0.35 m rover fits (0.7 m), the 0.4 m planning margin closes it (1.5 m).
-    The plan takes the gap with the bare radius instead of refusing the goal; a goal really
-    unreachable for the bare radius is still refused with the reason."""
+def test_navmap_takes_a_passage_the_radius_fits_and_the_margin_does_not():
+    """A 1.25 m gap: a 0.35 m rover fits (0.7 m), a hard 0.4 m planning margin would close it
+    (1.5 m). On the cost grid the margin is a cost, not a wall: the plan goes through the gap. A
+    goal really unreachable for the bare radius is still refused with the reason."""
     from rovernav.errors import PlanningError
     from rovernav.navmap import NavMap
     rows = ["#" * 40] + ["#" + "." * 38 + "#" for _ in range(18)] + ["#" * 40]
@@ -288,18 +288,66 @@ def test_navmap_falls_back_to_the_bare_radius_where_the_margin_closes_a_passage(
         if not 8 <= r <= 12:                         # a wall across, with a 5-cell (1.25 m) gap
             rows[r][20] = "#"
     grid = parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows))
-    nav = NavMap(grid, 0.35, 0.4)
     with pytest.raises(NoPath):
-        plan(nav.pmap, (2.0, 2.5), (8.0, 2.5), nav.pcfg)  # the margin alone closes it
+        plan(PlanningMap(grid, 0.35 + 0.4), (2.0, 2.5), (8.0, 2.5))   # a hard margin closes it
+    nav = NavMap(grid, 0.35, 0.4)
     path = nav.plan((2.0, 2.5), (8.0, 2.5))
     assert path[0] == pytest.approx((2.0, 2.5)) and path[-1] == pytest.approx((8.0, 2.5))
-    x = np.interp(5.125, path[:, 0], path[:, 1]) if (np.diff(path[:, 0]) > 0).all() else None
-    assert x is None or 2.0 <= x <= 3.25                 # through the gap
+    assert _clearance(grid, path)[0] >= 0.35
     for r in range(8, 13):
         rows[r][20] = "#"                                 # closed
     closed = NavMap(parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows)), 0.35, 0.4)
-    with pytest.raises(PlanningError):
+    with pytest.raises(PlanningError, match="no collision-free path"):
         closed.plan((2.0, 2.5), (8.0, 2.5))
+
+
+def _clearance(grid, path, step=0.02):
+    """(the smallest distance field value along the polyline, its length)."""
+    pts = [a + np.linspace(0.0, 1.0, int(np.ceil(np.hypot(*(b - a)) / step)) + 1)[:, None] * (b - a)
+           for a, b in zip(path[:-1], path[1:])]
+    p = np.vstack(pts)
+    r = np.floor((p[:, 1] - grid.origin[1]) / grid.resolution).astype(int)
+    c = np.floor((p[:, 0] - grid.origin[0]) / grid.resolution).astype(int)
+    return float(grid.distance_field[r, c].min()), float(np.hypot(*np.diff(path, axis=0).T).sum())
+
+
+@pytest.mark.parametrize("planner", ["classic", "improved"])
+def test_the_inflation_cost_keeps_clearance_where_there_is_room(planner):
+    """Around a block in an open yard, the planner on the cost grid keeps about the margin off
+    it (the cost-free search hugs its corner at the bare radius); the polyline optimization
+    keeps that clearance: its shortcuts may not cut through the high-cost band for free."""
+    rows = [["."] * 80 for _ in range(80)]
+    for r in range(25, 55):
+        for c in range(30, 50):
+            rows[r][c] = "#"
+    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join("".join(r) for r in rows[::-1]))
+    cfg = PlannerConfig(planner=planner)
+    with_cost = plan(PlanningMap(grid, 0.3, 0.4), (1.0, 4.0), (7.0, 3.9), cfg)
+    without = plan(PlanningMap(grid, 0.3), (1.0, 4.0), (7.0, 3.9), cfg)
+    c_cost, len_cost = _clearance(grid, with_cost.waypoints_xy)
+    c_free, len_free = _clearance(grid, without.waypoints_xy)
+    assert c_free <= 0.45 and c_cost >= 0.55, (c_free, c_cost)
+    assert len_cost <= 1.1 * len_free                 # a little longer, not a detour
+
+
+def test_a_shortcut_may_not_cross_the_high_cost_band_for_free():
+    """The connectivity check on a cost grid: a chord that is shorter but runs along the
+    lethal boundary costs more than the path around it, so it is refused; without costs (the
+    paper's rule) the same chord is taken."""
+    from rovernav.planning import _kernels as K
+    H, W = 30, 30
+    blocked = np.zeros((H, W), np.uint8)
+    edt = np.full((H, W), 99.0, np.float32)
+    cost = np.zeros((H, W), np.float32)
+    cost[10:12, 0:W] = 1.0                            # a high-cost band along rows 10-11
+    pts = np.array([[10.5, 2.0], [20.0, 15.0], [10.5, 28.0]])    # (row, col): around, via row 20
+    flags = np.zeros(2, np.bool_)
+    out_free, _, ch_free = K.shortcut_pass(pts.copy(), flags.copy(), blocked, edt, 0.8, 4, cost, 0.0)
+    out_cost, _, ch_cost = K.shortcut_pass(pts.copy(), flags.copy(), blocked, edt, 0.8, 4, cost, 20.0)
+    assert ch_free and len(out_free) == 2              # the chord along the band
+    assert not ch_cost and len(out_cost) == 3          # kept around it
+    assert K.segment_cost(pts[0], pts[2], cost, 20.0) > K.segment_cost(pts[0], pts[1], cost, 20.0) + \
+        K.segment_cost(pts[1], pts[2], cost, 20.0)
 
 
 def test_cli_plan_takes_negative_coordinates(shared_maps, tmp_path):

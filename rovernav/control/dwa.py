@@ -198,6 +198,21 @@ def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.nda
     return out
 
 
+def _path_clearance(path: np.ndarray, grid: OccupancyGrid) -> float:
+    """The smallest distance-field value along a polyline (sampled every half cell)."""
+    seg = np.diff(path, axis=0)
+    L = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.concatenate([[0.0], np.cumsum(L)])
+    if cum[-1] <= 0:
+        return math.inf
+    s = np.arange(0.0, cum[-1] + 1e-9, 0.5 * grid.resolution)
+    x = np.interp(s, cum, path[:, 0])
+    y = np.interp(s, cum, path[:, 1])
+    col = np.clip(np.floor((x - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
+    row = np.clip(np.floor((y - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
+    return float(grid.distance_field[row, col].min())
+
+
 def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo: float, v_hi: float):
     """The (v, w) samples of the dynamic window: n_v speeds in [v_lo, v_hi] x n_w yaw rates in
     the reachable band around the present yaw rate (plus w = 0 where the band holds it). For a
@@ -259,7 +274,14 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
         v_hi = v_lo
     V, W = window_samples(state, limits, cfg, v_lo, v_hi)
-    ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles)
+    d_carrot = math.hypot(carrot[0] - state.x, carrot[1] - state.y)
+    final = d_goal < cfg.slow_radius_m and math.hypot(carrot[0] - goal[0], carrot[1] - goal[1]) < 1e-6
+    # a carrot within the reach of the fastest rollout (the path turns behind a corner, or
+    # threads a passage): the heading at the end points flips for every rollout that passes it,
+    # and standing still would score best; the progress toward it is scored instead (the
+    # trajectories' closest approach to it, as on the final approach to the goal)
+    near = not final and d_carrot < limits.v_max * cfg.horizon_s
+    ev = evaluate_samples(state, V, W, carrot if near else goal, grid, limits, cfg, obstacles)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist
     endx, endy, endyaw = ev.end[:, 0], ev.end[:, 1], ev.end[:, 2]
@@ -268,15 +290,22 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if n_adm == 0:
         reason = "no admissible trajectory: every sample collides or cannot brake in time"
         return DWAResult(0.0, 0.0, reason, stop, {}, 0, S)
-    clearance = np.minimum(clear, cfg.clearance_cap_m)
+    cap = cfg.clearance_cap_m
+    if path is not None and len(path) >= 2:
+        # where the path itself threads a passage with less clearance than the cap, trajectories
+        # that keep the path's clearance are not worse than standing outside it: without this the
+        # clearance critic keeps the rover in front of every passage just wider than it
+        cap = min(cap, max(_path_clearance(path, grid) - limits.radius, 0.02))
+    clearance = np.minimum(clear, cap)
     dynamic = np.minimum(dyn, cfg.dynamic_cap_m)
 
     # heading: toward the carrot from each end point (pi - |error|: higher is better); on the
     # final approach (carrot at the goal, inside slow_radius) the progress made toward the goal
     # (closest approach along the trajectory), which has no reversal when an arc passes the goal
-    final = d_goal < cfg.slow_radius_m and math.hypot(carrot[0] - goal[0], carrot[1] - goal[1]) < 1e-6
     if final:
         heading = np.maximum(d_goal - goal_d, 0.0)
+    elif near:
+        heading = np.maximum(d_carrot - goal_d, 0.0)
     else:
         bearing = np.arctan2(carrot[1] - endy, carrot[0] - endx)
         heading = math.pi - np.abs(wrap_angle(bearing - endyaw))

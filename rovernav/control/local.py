@@ -723,8 +723,13 @@ class LocalController:
 def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyGrid, radius: float,
                    lookahead: float) -> tuple[float, float]:
     """The farthest point of the path within ``lookahead`` that the rover can see, i.e. whose
-    straight line from the rover keeps the footprint off obstacles. A carrot behind an
-    obstacle corner makes the heading critic steer into the corner and stall there."""
+    straight line from the rover keeps the footprint ``radius`` off obstacles. A carrot behind an
+    obstacle corner makes the heading critic steer into the corner and stall there.
+
+    Where the path itself passes closer than that (a passage just wider than the rover, which
+    the planner's cost allows), the line needs only the clearance the path has on its way to
+    the point: otherwise every point beyond the passage is hidden, the carrot sits right in
+    front of the rover, and the heading critic prefers standing still to overshooting it."""
     df = grid.distance_field
     need = radius + 0.5 * grid.resolution
     s = np.arange(fs.progress_m + lookahead, fs.progress_m, -0.25)      # farthest first
@@ -732,6 +737,15 @@ def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyG
         s = np.minimum(s, follower.length)
         cx = np.interp(s, follower.cum, follower.path[:, 0])
         cy = np.interp(s, follower.cum, follower.path[:, 1])
+        # the path's own clearance up to each candidate (nearest first for the running minimum)
+        along = np.arange(fs.progress_m, s[0] + 1e-9, 0.5 * grid.resolution)
+        ax = np.interp(along, follower.cum, follower.path[:, 0])
+        ay = np.interp(along, follower.cum, follower.path[:, 1])
+        acol = np.clip(np.floor((ax - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
+        arow = np.clip(np.floor((ay - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
+        run_min = np.minimum.accumulate(df[arow, acol])
+        k = np.clip(np.searchsorted(along, s, side="right") - 1, 0, len(along) - 1)
+        need_i = np.minimum(need, np.maximum(run_min[k] - 0.5 * grid.resolution, 0.0))
         # every candidate's line, sampled at most half a cell apart (all candidates at once)
         n = max(int(math.ceil(float(np.hypot(cx - xy[0], cy - xy[1]).max()) / (0.5 * grid.resolution))), 1)
         f = np.linspace(0.0, 1.0, n + 1)[None, :]
@@ -742,7 +756,7 @@ def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyG
         inside = ((row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)).all(axis=1)
         clear = np.zeros(len(s), bool)
         if inside.any():
-            clear[inside] = (df[row[inside], col[inside]] > need).all(axis=1)
+            clear[inside] = (df[row[inside], col[inside]] > need_i[inside, None]).all(axis=1)
         ok = np.flatnonzero(clear)
         if len(ok):
             return float(cx[ok[0]]), float(cy[ok[0]])

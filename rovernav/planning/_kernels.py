@@ -105,13 +105,15 @@ def _heuristic(r, c, gr, gc, improved, p_weight, sat):
 
 @njit(cache=True)
 def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exclude_mode,
-                 soft_penalty, g, parent, stamp, sid):
+                 soft_penalty, g, parent, stamp, sid, cost, cost_weight):
     """8-connected A* on ``blocked`` (uint8, 1 = not traversable) from (sr, sc) to (gr, gc).
 
     Plain algorithm (paper 2.1): pop the open node with the lowest f = g + h; if it is the goal,
     walk the parents back; otherwise close it and relax its 8 neighbours, skipping blocked cells,
     closed cells, and diagonal moves whose two orthogonal neighbours are not both free (no corner
-    cutting). Step costs are 1 and sqrt(2) (Euclidean g). With ``improved`` the heuristic is
+    cutting). Step costs are 1 and sqrt(2) (Euclidean g), times 1 + cost_weight x the mean of the
+    two cells' ``cost`` (the inflation cost in [0, 1], Nav2-style: it only makes a step dearer,
+    so the Euclidean heuristic stays admissible). With ``improved`` the heuristic is
     weighted by eq. 12; with ``exclude_mode`` HARD, cells flagged in ``excluded`` (neighbours of
     obstacle vertices, eq. 15) are never entered except the goal; SOFT charges them a penalty.
 
@@ -170,6 +172,8 @@ def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exc
             if stamp[m] == closed_tag:
                 continue
             step = _COST[k]
+            if cost_weight > 0.0:
+                step *= 1.0 + cost_weight * 0.5 * (cost[r, c] + cost[nr, nc])
             if exclude_mode != 0 and excluded[nr, nc] and m != goal:
                 if exclude_mode == 1:
                     continue
@@ -316,12 +320,42 @@ def remove_collinear(pts, flags, eps, blocked, edt, d_safe, d_touch):
 
 
 @njit(cache=True)
-def shortcut_pass(pts, flags, blocked, edt, d_safe, patience):
+def segment_cost(a, b, cost, cost_weight):
+    """The cost of driving the straight segment a -> b ((row, col) cell units): its length
+    weighted by 1 + cost_weight x the inflation cost of the cells it crosses (midpoint rule on
+    pieces of at most half a cell)."""
+    L = math.hypot(b[0] - a[0], b[1] - a[1])
+    if cost_weight <= 0.0 or L == 0.0:
+        return L
+    H, W = cost.shape
+    n = max(1, int(math.ceil(L / 0.5)))
+    acc = 0.0
+    for k in range(n):
+        t = (k + 0.5) / n
+        r = int(math.floor(a[0] + t * (b[0] - a[0]) + 0.5))
+        c = int(math.floor(a[1] + t * (b[1] - a[1]) + 0.5))
+        r = min(max(r, 0), H - 1)
+        c = min(max(c, 0), W - 1)
+        acc += 1.0 + cost_weight * cost[r, c]
+    return acc * L / n
+
+
+@njit(cache=True)
+def shortcut_pass(pts, flags, blocked, edt, d_safe, patience, cost, cost_weight):
     """Connectivity check (3.2.2): from P_i, try P_{i+2}, P_{i+3}, ... and keep the farthest P_j
     whose segment P_i P_j is farther than ``d_safe`` from every obstacle (eq. 14); the scan gives up
     after ``patience`` consecutive failures. Intermediate points are removed; the new segment is
-    flagged as a verified shortcut. Returns new (pts, flags, changed)."""
+    flagged as a verified shortcut. Returns new (pts, flags, changed).
+
+    On a cost grid (``cost_weight`` > 0) a shortcut must also cost no more than the stretch of
+    path it replaces (:func:`segment_cost`): the straight line may not cut through the
+    high-cost band beside an obstacle for free. Without costs this always holds (a chord is
+    never longer than the path), which is the paper's rule."""
     n = pts.shape[0]
+    cum = np.zeros(n)
+    if cost_weight > 0.0:
+        for k in range(n - 1):
+            cum[k + 1] = cum[k] + segment_cost(pts[k], pts[k + 1], cost, cost_weight)
     out = np.empty_like(pts)
     oflags = np.empty(max(n - 1, 0), np.bool_)
     out[0] = pts[0]
@@ -333,7 +367,9 @@ def shortcut_pass(pts, flags, blocked, edt, d_safe, patience):
         fails = 0
         j = i + 2
         while j < n and fails < patience:
-            if _seg_ok(pts[i], pts[j], blocked, edt, d_safe):
+            if _seg_ok(pts[i], pts[j], blocked, edt, d_safe) and (
+                    cost_weight <= 0.0
+                    or segment_cost(pts[i], pts[j], cost, cost_weight) <= (cum[j] - cum[i]) * (1.0 + 1e-9)):
                 best = j
                 fails = 0
             else:

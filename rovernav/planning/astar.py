@@ -45,6 +45,8 @@ class PlannerConfig:
         an accepted segment cannot clip a blocked cell.
     shortcut_patience: consecutive failed shortcut candidates before the scan from P_i stops.
     max_rounds: bound on the forward/reverse optimization rounds (3.2.3).
+    cost_weight: on a map with an inflation cost (``PlanningMap(..., cost_margin_m=...)``), a
+        step next to the lethal zone costs up to 1 + cost_weight times its length; 0 ignores it.
     """
 
     planner: str = "improved"
@@ -58,6 +60,7 @@ class PlannerConfig:
     safety_distance_m: float | None = None
     shortcut_patience: int = 4
     max_rounds: int = 10
+    cost_weight: float = 10.0
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -70,6 +73,8 @@ class PlannerConfig:
             raise ValueError(f"safety_distance_m must be >= 0 m, got {self.safety_distance_m}")
         if not 0 <= self.collinear_eps < 1:
             raise ValueError(f"collinear_eps must be in [0, 1), got {self.collinear_eps}")
+        if not (math.isfinite(self.cost_weight) and self.cost_weight >= 0):
+            raise ValueError(f"cost_weight must be >= 0, got {self.cost_weight}")
         if self.shortcut_patience < 1 or self.max_rounds < 1:
             raise ValueError("shortcut_patience and max_rounds must be >= 1")
 
@@ -79,13 +84,27 @@ class PlanningMap:
 
     Built once per (map, robot radius); searches on it are serialised by a lock because they share
     work arrays (a search touches only the cells it visits, so there is no per-search O(N) cost).
+
+    Cells where the robot's disc would touch an obstacle (or leave the map) are lethal. With
+    ``cost_margin_m`` > 0 the cells beyond carry an inflation cost, as Nav2's inflation layer
+    does: 1 at the lethal boundary, falling quadratically to 0 at ``cost_margin_m`` further out
+    (``cost``, float32 in [0, 1]). The planner then prefers clearance and still takes a passage
+    that the radius fits. Without a margin the map is the paper's: blocked or free.
     """
 
-    def __init__(self, grid: OccupancyGrid, robot_radius_m: float = 0.0) -> None:
+    def __init__(self, grid: OccupancyGrid, robot_radius_m: float = 0.0, cost_margin_m: float = 0.0) -> None:
         self.grid = grid
         self.robot_radius_m = float(robot_radius_m)
+        self.cost_margin_m = float(cost_margin_m)
         self.inflated = grid.inflate(robot_radius_m)
         blocked = self.inflated.occupied
+        if self.cost_margin_m > 0:
+            lethal = robot_radius_m + 0.5 * grid.resolution
+            x = np.clip((grid.distance_field - lethal) / self.cost_margin_m, 0.0, 1.0)
+            self.cost = ((1.0 - x) ** 2).astype(np.float32)
+            self.cost[blocked] = 1.0
+        else:
+            self.cost = np.zeros((1, 1), np.float32)
         self.blocked = blocked.view(np.uint8)
         H, W = blocked.shape
         # summed-area table of blocked cells, with a zero row/column in front: O(1) rectangle counts
@@ -204,7 +223,7 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
             path, expanded, generated, cost = K.astar_search(
                 pmap.blocked, s[0], s[1], g[0], g[1], use_p, float(cfg.obstacle_weight_p),
                 pmap.sat, pmap.excluded, mode, float(cfg.soft_penalty_cells),
-                pmap._g, pmap._parent, pmap._stamp, sid)
+                pmap._g, pmap._parent, pmap._stamp, sid, pmap.cost, _cost_weight(pmap, cfg))
             stats["expanded_nodes"] += int(expanded)
             stats["generated_nodes"] += int(generated)
             stats["searches"] += 1
@@ -236,6 +255,10 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
     return PlanResult(path, path_xy, waypoints_xy, flags, stats)
 
 
+def _cost_weight(pmap: PlanningMap, cfg: PlannerConfig) -> float:
+    return float(cfg.cost_weight) if pmap.cost_margin_m > 0 else 0.0
+
+
 def safety_distance_cells(pmap: PlanningMap, cfg: PlannerConfig) -> float:
     d = 1.0 if cfg.safety_distance_m is None else cfg.safety_distance_m / pmap.grid.resolution
     return max(d, math.sqrt(0.5) + 1e-6)
@@ -255,13 +278,14 @@ def optimize_polyline(pmap: PlanningMap, pts: np.ndarray, cfg: PlannerConfig
     if len(pts) < 3:
         return pts, flags, 0
     args = (pmap.blocked, pmap.edt)
+    cost = (pmap.cost, _cost_weight(pmap, cfg))
     rounds = 0
     for rounds in range(1, cfg.max_rounds + 1):
         n_before = len(pts)
         pts, flags = K.remove_collinear(pts, flags, cfg.collinear_eps, *args, d_safe, d_touch)
-        pts, flags, ch1 = K.shortcut_pass(pts, flags, *args, d_safe, cfg.shortcut_patience)
+        pts, flags, ch1 = K.shortcut_pass(pts, flags, *args, d_safe, cfg.shortcut_patience, *cost)
         rp, rf, ch2 = K.shortcut_pass(pts[::-1].copy(), flags[::-1].copy(), *args, d_safe,
-                                      cfg.shortcut_patience)
+                                      cfg.shortcut_patience, *cost)
         pts, flags = rp[::-1].copy(), rf[::-1].copy()
         pts, flags = K.remove_collinear(pts, flags, cfg.collinear_eps, *args, d_safe, d_touch)
         if not (ch1 or ch2) and len(pts) == n_before:
