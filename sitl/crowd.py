@@ -4,8 +4,9 @@ Each pedestrian walks toward a goal at its desired speed, is pushed away from th
 exponential repulsion, stronger for those in front of it) and from the map's obstacles (the
 gradient of the map's distance field), and, walking in a group, is pulled toward the group's
 centre. On reaching its goal it takes a new random one in the crowd's area, so the density
-stays. The pedestrians do not see the rover: like recorded trajectories replayed, they walk
-into a rover that stands in their way, which is what the navigation has to handle.
+stays. With ``see_rover`` the rover pushes them as another pedestrian would (people step
+around a robot they see); without it they walk into a rover that stands in their way, as
+recorded trajectories replayed do.
 
 Pure and seeded: the world steps it with its physics step.
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from rovernav.maps import OccupancyGrid
 from sitl.scenario import CrowdSpec
@@ -78,6 +80,7 @@ class Crowd:
         e = self.goal - self.pos
         e /= np.maximum(np.hypot(e[:, 0], e[:, 1]), 1e-9)[:, None]
         self.vel = e * self.v0[:, None] * 0.5
+        self.n_groups = int(self.group.max()) + 1 if n else 0
         self.agents = [Pedestrian(self, j) for j in range(n)]
 
     def _group_anchor(self, j: int):
@@ -112,44 +115,15 @@ class Crowd:
         r, c = self._cells(p)
         return float(self.df[r, c])
 
-    def step(self, dt: float) -> None:
+    def step(self, dt: float, rover: tuple[float, float, float] | None = None) -> None:
+        """``rover``: (x, y, radius), pushed on the pedestrians when the spec lets them see it."""
         n = len(self.pos)
         if n == 0:
             return
-        pos, vel = self.pos, self.vel
-        to_goal = self.goal - pos
-        dg = np.hypot(to_goal[:, 0], to_goal[:, 1])
-        e = to_goal / np.maximum(dg, 1e-9)[:, None]
-        f = (self.v0[:, None] * e - vel) / TAU_S
-        # pedestrians push each other apart (stronger for what is ahead)
-        d = pos[:, None, :] - pos[None, :, :]
-        dist = np.hypot(d[..., 0], d[..., 1])
-        np.fill_diagonal(dist, np.inf)
-        near = dist < INTERACT_M
-        if near.any():
-            nij = d / np.maximum(dist, 1e-9)[..., None]
-            rij = self.radius[:, None] + self.radius[None, :]
-            mag = np.where(near, A_PED * np.exp((rij - dist) / B_PED), 0.0)
-            cosphi = -(nij * e[:, None, :]).sum(-1)
-            w = LAMBDA + (1 - LAMBDA) * (1 + cosphi) / 2
-            f += ((mag * w)[..., None] * nij).sum(1)
-        # and are pushed off the map's obstacles
-        r, c = self._cells(pos)
-        dw = self.df[r, c]
-        f += (A_WALL * np.exp((self.radius - dw) / B_WALL))[:, None] * self.grad[r, c]
-        # groups keep together
-        for gid in np.unique(self.group[self.group >= 0]):
-            m = self.group == gid
-            centre = pos[m].mean(0)
-            off = centre - pos[m]
-            od = np.hypot(off[:, 0], off[:, 1])
-            comfort = 0.4 * m.sum()
-            f[m] += GROUP_K * np.where(od > comfort, 1.0, 0.0)[:, None] * off
-        vel += f * dt
-        sp = np.hypot(vel[:, 0], vel[:, 1])
-        cap = 1.3 * self.v0
-        vel *= np.minimum(1.0, cap / np.maximum(sp, 1e-9))[:, None]
-        pos += vel * dt
+        g = self.grid
+        rx, ry, rr = rover if (rover is not None and self.spec.see_rover) else (0.0, 0.0, -1.0)
+        dg = _step(self.pos, self.vel, self.goal, self.v0, self.radius, self.group, self.n_groups, self.df, self.grad,
+                   float(g.origin[0]), float(g.origin[1]), float(g.resolution), dt, rx, ry, rr)
         # arrived: a new goal (a group follows its first member's)
         done = dg < 0.6
         if done.any():
@@ -160,3 +134,91 @@ class Crowd:
                 else:
                     m = self.group == g
                     self.goal[m] = self._free_point(0.6, [], None)
+
+
+@njit(cache=True)
+def _step(pos, vel, goal, v0, radius, group, n_groups, df, grad, ox, oy, res, dt, rx, ry, rr):
+    """One explicit Euler step of the social forces, in place; returns each agent's distance to
+    its goal before the step."""
+    n = pos.shape[0]
+    H, W = df.shape
+    f = np.zeros((n, 2))
+    dg = np.empty(n)
+    ex = np.empty(n)
+    ey = np.empty(n)
+    for i in range(n):
+        tx = goal[i, 0] - pos[i, 0]
+        ty = goal[i, 1] - pos[i, 1]
+        d = math.sqrt(tx * tx + ty * ty)
+        dg[i] = d
+        ex[i] = tx / max(d, 1e-9)
+        ey[i] = ty / max(d, 1e-9)
+        f[i, 0] = (v0[i] * ex[i] - vel[i, 0]) / TAU_S
+        f[i, 1] = (v0[i] * ey[i] - vel[i, 1]) / TAU_S
+    # pedestrians push each other apart (stronger for what is ahead)
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            if d >= INTERACT_M or d < 1e-9:
+                continue
+            nx = dx / d
+            ny = dy / d
+            mag = A_PED * math.exp((radius[i] + radius[j] - d) / B_PED)
+            wi = LAMBDA + (1 - LAMBDA) * (1 - (nx * ex[i] + ny * ey[i])) / 2
+            wj = LAMBDA + (1 - LAMBDA) * (1 + (nx * ex[j] + ny * ey[j])) / 2
+            f[i, 0] += mag * wi * nx
+            f[i, 1] += mag * wi * ny
+            f[j, 0] -= mag * wj * nx
+            f[j, 1] -= mag * wj * ny
+    # a rover they see pushes them as a pedestrian does (rr < 0: they do not see it)
+    if rr > 0:
+        for i in range(n):
+            dx = pos[i, 0] - rx
+            dy = pos[i, 1] - ry
+            d = math.sqrt(dx * dx + dy * dy)
+            if d >= INTERACT_M or d < 1e-9:
+                continue
+            nx = dx / d
+            ny = dy / d
+            wi = LAMBDA + (1 - LAMBDA) * (1 - (nx * ex[i] + ny * ey[i])) / 2
+            mag = A_PED * math.exp((radius[i] + rr - d) / B_PED) * wi
+            f[i, 0] += mag * nx
+            f[i, 1] += mag * ny
+    # and are pushed off the map's obstacles (the distance field's gradient)
+    for i in range(n):
+        c = min(max(int((pos[i, 0] - ox) / res), 0), W - 1)
+        r = min(max(int((pos[i, 1] - oy) / res), 0), H - 1)
+        k = A_WALL * math.exp((radius[i] - df[r, c]) / B_WALL)
+        f[i, 0] += k * grad[r, c, 0]
+        f[i, 1] += k * grad[r, c, 1]
+    # groups keep together: a pull toward the centre beyond a comfort radius
+    if n_groups > 0:
+        cx = np.zeros(n_groups)
+        cy = np.zeros(n_groups)
+        cnt = np.zeros(n_groups)
+        for i in range(n):
+            if group[i] >= 0:
+                cx[group[i]] += pos[i, 0]
+                cy[group[i]] += pos[i, 1]
+                cnt[group[i]] += 1
+        for i in range(n):
+            gi = group[i]
+            if gi >= 0:
+                ox_ = cx[gi] / cnt[gi] - pos[i, 0]
+                oy_ = cy[gi] / cnt[gi] - pos[i, 1]
+                if math.sqrt(ox_ * ox_ + oy_ * oy_) > 0.4 * cnt[gi]:
+                    f[i, 0] += GROUP_K * ox_
+                    f[i, 1] += GROUP_K * oy_
+    for i in range(n):
+        vel[i, 0] += f[i, 0] * dt
+        vel[i, 1] += f[i, 1] * dt
+        sp = math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2)
+        cap = 1.3 * v0[i]
+        if sp > cap:
+            vel[i, 0] *= cap / sp
+            vel[i, 1] *= cap / sp
+        pos[i, 0] += vel[i, 0] * dt
+        pos[i, 1] += vel[i, 1] * dt
+    return dg

@@ -11,8 +11,10 @@
   movers that cross, cut obliquely, come head-on or are overtaken.
 - ``stopgo``: movers that stop and start on the route, and movers that walk to a spot near
   the goal and park there.
-- ``crowd``: an open plaza with 30-150 pedestrians that avoid each other (social force, groups;
-  :mod:`sitl.crowd`), crossed over about 20 m.
+- ``crowd``: an open plaza with 30-150 pedestrians that avoid each other and the rover (social
+  force, groups; :mod:`sitl.crowd`), crossed over about 20 m.
+- ``crowd_blind``: the same plazas and crowds, but the pedestrians do not see the rover (as
+  recorded trajectories replayed do not).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ def _free_connected(occ: np.ndarray, res: float, r: float, a_rc, b_rc) -> bool:
     return lab[a_rc] == lab[b_rc] != 0
 
 
-FAMILIES = ("yard", "narrow", "edge", "noreverse", "stopgo", "crowd")
+FAMILIES = ("yard", "narrow", "edge", "noreverse", "stopgo", "crowd", "crowd_blind")
 
 
 def random_scenario(seed: int, out_dir: str | Path, *, family: str = "yard", size_m: float = 30.0,
@@ -54,6 +56,8 @@ def random_scenario(seed: int, out_dir: str | Path, *, family: str = "yard", siz
     if family == "yard":
         return _yard(seed, out_dir, size_m, res, v_max, n_obstacles)
     rng = np.random.default_rng([seed, FAMILIES.index(family)])
+    if family == "crowd_blind":
+        return _crowd(seed, np.random.default_rng([seed, FAMILIES.index("crowd")]), out_dir, see_rover=False)
     return {"narrow": _narrow, "edge": _edge, "noreverse": _noreverse, "stopgo": _stopgo,
             "crowd": _crowd}[family](seed, rng, out_dir)
 
@@ -186,7 +190,10 @@ def _narrow(seed, rng, out_dir) -> Scenario:
     for _ in range(100):
         occ = np.zeros((n, n), bool)
         a, b = _corners(rng, size_m)
-        for k, xw in enumerate(np.sort(rng.uniform(8.0, 22.0, int(rng.integers(2, 4))))):
+        walls = np.sort(rng.uniform(8.0, 22.0, int(rng.integers(2, 4))))
+        if (np.diff(walls) < 2.5).any():
+            continue                              # walls close together make a corridor, not a passage
+        for k, xw in enumerate(walls):
             t = int(round(0.3 / res))
             c0 = int(xw / res)
             occ[:, c0:c0 + t] = True
@@ -322,8 +329,10 @@ def _stopgo(seed, rng, out_dir) -> Scenario:
     return _scenario(f"stopgo_{seed}", seed, out_dir, mp, a, b, movers, family="stopgo")
 
 
-def _crowd(seed, rng, out_dir) -> Scenario:
-    """An open plaza (a few pillars) with 30-150 pedestrians; the rover crosses it over ~20 m."""
+def _crowd(seed, rng, out_dir, see_rover: bool = True) -> Scenario:
+    """An open plaza (a few pillars) with 30-150 pedestrians; the rover crosses it over ~20 m.
+    ``crowd`` pedestrians see the rover and step around it as around one another;
+    ``crowd_blind`` ones (the same plazas and crowds) do not, as replayed recordings."""
     size_m, res = 30.0, 0.25
     n = int(round(size_m / res))
     occ = np.zeros((n, n), bool)
@@ -336,8 +345,9 @@ def _crowd(seed, rng, out_dir) -> Scenario:
     _blocks(rng, occ, res, size_m, int(rng.integers(2, 6)), [a, b], (0.5, 1.5), keep_m=3.0)
     mp = _write_map(occ, res, out_dir / f"crowd_{seed}.txt", f"pedestrian plaza, seed {seed}")
     crowd = {"n": int(rng.integers(30, 151)), "area": [1.0, 1.0, size_m - 1.0, size_m - 1.0],
-             "group_fraction": float(rng.uniform(0.2, 0.5)), "seed": int(seed)}
-    return _scenario(f"crowd_{seed}", seed, out_dir, mp, a, b, [], crowd=crowd, family="crowd")
+             "group_fraction": float(rng.uniform(0.2, 0.5)), "seed": int(seed), "see_rover": see_rover}
+    fam = "crowd" if see_rover else "crowd_blind"
+    return _scenario(f"{fam}_{seed}", seed, out_dir, mp, a, b, [], crowd=crowd, family=fam)
 
 
 def free_space(scn: Scenario) -> Scenario:

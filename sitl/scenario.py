@@ -138,6 +138,7 @@ class CrowdSpec:
     radius_min: float = 0.2
     radius_max: float = 0.3
     seed: int = 0
+    see_rover: bool = True            # the rover pushes them as a pedestrian would
 
 
 @dataclass(frozen=True)
@@ -286,7 +287,10 @@ def _crowd(src, d) -> CrowdSpec:
         raise ScenarioError(src, pre + "area", "needs x0 < x1 and y0 < y1")
     kw = {k: _num(src, pre + k, d[k], lo=0.0, lo_open=k != "group_fraction")
           for k in ("group_fraction", "speed_min", "speed_max", "radius_min", "radius_max") if k in d}
-    c = CrowdSpec(n=n, area=area, seed=seed, **kw)
+    see = d.get("see_rover", True)
+    if not isinstance(see, bool):
+        raise ScenarioError(src, pre + "see_rover", f"must be true or false, got {see!r}")
+    c = CrowdSpec(n=n, area=area, seed=seed, see_rover=see, **kw)
     if c.group_fraction > 1 or c.speed_min > c.speed_max or c.radius_min > c.radius_max:
         raise ScenarioError(src, pre[:-1], "needs group_fraction <= 1, speed_min <= speed_max, radius_min <= radius_max")
     return c

@@ -289,7 +289,7 @@ class World:
         x, y = self.rover.x, self.rover.y
         self.rover.step(dt)
         if self.crowd is not None:
-            self.crowd.step(dt)
+            self.crowd.step(dt, (self.rover.x, self.rover.y, self.scn.rover.radius_m))
         self.t += dt
         self.truth.path_length_m += math.hypot(self.rover.x - x, self.rover.y - y)
         self.check(self.t)

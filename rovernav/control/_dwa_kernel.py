@@ -23,7 +23,7 @@ HALF_DIAG = 0.7071067811865476
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
-             adm, clear, dyn, endx, endy, endyaw, goal_d):
+             adm, clear, dyn, endx, endy, endyaw, goal_d, commit):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -33,6 +33,10 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     the rover stopped at the end point and obstacles moving on for ``extend_s``.
     ``clear_len``: the arc length over which static clearance is compared (see below).
     ``goal_d``: the closest approach of the trajectory to (gx, gy).
+    ``commit`` (per sample): a predicted contact with a moving obstacle makes the sample
+    inadmissible only up to this time (the rover can still brake after it, and re-decides every
+    period); later ones count in the dynamic critic only. Static obstacles, and tracks with zero
+    velocity, are checked over the whole horizon.
     """
     S = V.shape[0]
     K = opos.shape[0]
@@ -131,12 +135,14 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             if g2 < gd2:
                 gd2 = g2
             worst = 1e30
+            committed = t <= commit[s]
             for j in range(n):
                 dx = x - bx[j] - bvx[j] * t
                 dy = y - by[j] - bvy[j] * t
                 d2 = dx * dx + dy * dy
                 dmin2[j] = min(dmin2[j], d2)
-                worst = min(worst, d2 - bR2[j])
+                if committed or (bvx[j] == 0.0 and bvy[j] == 0.0):
+                    worst = min(worst, d2 - bR2[j])
             if worst <= 0.0:
                 ok = False
                 break

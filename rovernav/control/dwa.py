@@ -101,6 +101,11 @@ class DWAConfig:
     dynamic_offset_m: float = 1.0
     separation_time_s: float = 1.5   # full mode: speed <= gap to the nearest track / this
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
+    # full mode, when no sample is admissible over the whole horizon: a predicted contact with a
+    # moving track rules a sample out only within its braking time |v| / dec_v + control_dt +
+    # this; later ones are scored by the dynamic critic (constant-velocity predictions of a
+    # crowd cover every arc within 3 s: the rover froze)
+    commit_slack_s: float = 0.5
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
 
@@ -161,8 +166,10 @@ class SampleEval:
 
 
 def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
-                     limits: RobotLimits, cfg: DWAConfig, obstacles=None) -> SampleEval:
-    """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``)."""
+                     limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False) -> SampleEval:
+    """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``). With
+    ``commit``, a predicted contact with a moving track rules a sample out only within its
+    braking time (:func:`_commit`), not over the whole horizon."""
     V = np.ascontiguousarray(V, float)
     W = np.ascontiguousarray(W, float)
     n_t = int(round(cfg.horizon_s / cfg.step_s))
@@ -186,8 +193,16 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
                 float(np.abs(V).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
-                adm, clear, dyn, endx, endy, endyaw, goal_d)
+                adm, clear, dyn, endx, endy, endyaw, goal_d,
+                _commit(V, limits, cfg) if commit else np.full(S, np.inf))
     return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
+
+
+def _commit(V: np.ndarray, limits: RobotLimits, cfg: DWAConfig) -> np.ndarray:
+    """Per sample: how long a predicted contact with a moving track rules it out."""
+    if cfg.mode != "full" or not math.isfinite(cfg.commit_slack_s):
+        return np.full(len(V), np.inf)
+    return np.abs(V) / limits.dec_v + cfg.control_dt + cfg.commit_slack_s
 
 
 def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -281,7 +296,13 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     # and standing still would score best; the progress toward it is scored instead (the
     # trajectories' closest approach to it, as on the final approach to the goal)
     near = not final and d_carrot < limits.v_max * cfg.horizon_s
-    ev = evaluate_samples(state, V, W, carrot if near else goal, grid, limits, cfg, obstacles)
+    target = carrot if near else goal
+    ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles)
+    if cfg.mode == "full" and obstacles is not None and len(obstacles.pos) and not ev.admissible.any():
+        # in a crowd the constant-velocity predictions cover every arc somewhere within the
+        # horizon: the rover froze. Then only contacts within a sample's braking time rule it
+        # out; the later ones are left to the dynamic critic (the rover re-decides every period)
+        ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles, commit=True)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist
     endx, endy, endyaw = ev.end[:, 0], ev.end[:, 1], ev.end[:, 2]

@@ -65,6 +65,11 @@ class RecoveryConfig:
     parked_radius_m: float = 0.4
     parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
     restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
+    restart_cycles: int = 3        # ... or, in a crowd, this many admissible periods in a row
+    narrow_clearance_m: float = 0.2   # skid: a path ahead closer than this to obstacles is a passage
+    align_rad: float = 0.04           # ... where the rover first turns in place to point along it
+    crowd_tracks: int = 4          # a crowd: at least this many tracks within crowd_radius_m
+    crowd_radius_m: float = 3.0
     nudge: bool = True             # full DWA mode: shift the path aside for an obstacle predicted on it
     nudge_margin_m: float = 0.5
     nudge_max_m: float = 2.0
@@ -149,6 +154,7 @@ class LocalController:
         self._approach: tuple[float, float] | None = None   # (since, closest distance) near the goal
         self.path = np.zeros((0, 2))
         self.sharp_corners = 0
+        self._ok_run = 0
 
     @property
     def lookahead_m(self) -> float:
@@ -373,7 +379,13 @@ class LocalController:
         if res.reason == "arrived":
             self._go(t, "arrived", "within goal tolerance", ev)
             return Command(0.0, 0.0, "arrived", self.reason, fs, res, events=ev)
+        if self.state == "driving" and not self.limits.is_car and res.reason == "ok" and abs(res.v) < 0.05 \
+                and abs(st.v) < 0.1:
+            w_align = self._align(st, fs, grid, obstacles, ahead)
+            if w_align is not None:
+                return Command(0.0, w_align, "driving", self.reason, fs, res, events=ev)
         stuck = res.reason != "ok" or t - self._best_t > self.rc.stuck_after_s
+        self._ok_run = self._ok_run + 1 if res.reason == "ok" else 0
         if self.state == "driving":
             if not stuck:
                 return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
@@ -384,10 +396,12 @@ class LocalController:
             self._wait_start = t
             self._go(t, "wait", why, ev)
         if self.state in ("wait", "rotate", "three_point", "backup") and res.reason == "ok" and \
-                self._stuck_kind == "blocked" and res.gap_m >= self.rc.restart_gap_m:
-            # blocked, now free again. Restarting from a stop needs a margin to the tracks, so
-            # that one admissible sample between two inadmissible cycles does not make the
-            # rover twitch into a contact
+                self._stuck_kind == "blocked" and (res.gap_m >= self.rc.restart_gap_m or (
+                    self._ok_run >= self.rc.restart_cycles and self._in_crowd(st, obstacles))):
+            # blocked, now free again. Restarting from a stop needs a margin to the tracks, or
+            # the way free for restart_cycles periods in a row, so that one admissible sample
+            # between two inadmissible cycles does not make the rover twitch into a contact (in a
+            # crowd the predicted gap to some track is always small: the margin alone froze it)
             self._best_t = t
             self._go(t, "driving", "way clear again", ev)
             return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
@@ -703,6 +717,28 @@ class LocalController:
             if d < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
                 return i
         return None
+
+    def _align(self, st: RobotState, fs: FollowState, grid, obstacles, ahead) -> float | None:
+        """Skid-steer in a passage just wider than the rover, where the DWA stalls: every
+        constant arc over its horizon drifts into a side unless the rover already points along
+        the passage. The yaw rate that turns it in place toward the path 1 m ahead, when the
+        path ahead is that narrow, the heading is off by more than ``align_rad`` and turning in
+        place is admissible; None otherwise."""
+        from rovernav.control.dwa import _path_clearance
+        if len(ahead) < 2 or _path_clearance(ahead, grid) - self.limits.radius > self.rc.narrow_clearance_m:
+            return None
+        px, py = self.follower.point_at(fs.progress_m + 1.0)
+        err = wrap_angle(math.atan2(py - st.y, px - st.x) - st.yaw)
+        if abs(err) <= self.rc.align_rad:
+            return None
+        w = math.copysign(min(self.rc.rotate_w, self.limits.w_max, max(2.0 * abs(err), 0.2)), err)
+        return w if self._admissible(st, 0.0, w, grid, obstacles) else None
+
+    def _in_crowd(self, st: RobotState, obstacles) -> bool:
+        if obstacles is None or len(obstacles.pos) < self.rc.crowd_tracks:
+            return False
+        d = np.hypot(obstacles.pos[:, 0] - st.x, obstacles.pos[:, 1] - st.y)
+        return int((d < self.rc.crowd_radius_m).sum()) >= self.rc.crowd_tracks
 
     def _moving_near(self, st: RobotState, obstacles) -> bool:
         """A track that is not parked, near enough to block the horizon: worth yielding to."""
