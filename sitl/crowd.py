@@ -29,6 +29,7 @@ A_WALL = 4.0
 B_WALL = 0.15
 GROUP_K = 0.8          # 1/s^2: pull toward the group centre beyond its comfort radius
 INTERACT_M = 3.0       # pedestrians farther apart than this ignore each other
+K_BODY = 60.0          # 1/s^2: bodies in contact push apart in proportion to the overlap
 
 
 class Pedestrian:
@@ -166,6 +167,8 @@ def _step(pos, vel, goal, v0, radius, group, n_groups, df, grad, ox, oy, res, dt
             nx = dx / d
             ny = dy / d
             mag = A_PED * math.exp((radius[i] + radius[j] - d) / B_PED)
+            if d < radius[i] + radius[j]:
+                mag += K_BODY * (radius[i] + radius[j] - d)
             wi = LAMBDA + (1 - LAMBDA) * (1 - (nx * ex[i] + ny * ey[i])) / 2
             wj = LAMBDA + (1 - LAMBDA) * (1 + (nx * ex[j] + ny * ey[j])) / 2
             f[i, 0] += mag * wi * nx

@@ -1,0 +1,133 @@
+"""The suite's world generators (families), the pedestrian crowd, and the referee's contact
+classification."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rovernav.maps import load_map
+from rovernav.sim import SimConfig, run
+from sitl.random_scenario import FAMILIES, free_space, random_scenario
+from sitl.scenario import parse_scenario
+from sitl.world import World
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_every_family_is_seeded_and_valid(family, tmp_path):
+    a = random_scenario(7, tmp_path / "a", family=family)
+    b = random_scenario(7, tmp_path / "b", family=family)
+    c = random_scenario(8, tmp_path / "c", family=family)
+    assert a.map_file.read_text() == b.map_file.read_text()            # same seed, same world
+    assert [o.waypoints.tolist() for o in a.obstacles] == [o.waypoints.tolist() for o in b.obstacles]
+    assert a.map_file.read_text() != c.map_file.read_text() or a.rover.start != c.rover.start
+    g = load_map(a.map_file)
+    x0, x1, y0, y1 = g.extent
+    for p in (a.rover.start[:2], a.goal):
+        assert x0 < p[0] < x1 and y0 < p[1] < y1
+    assert not g.occupied[g.world_to_cell(*a.rover.start[:2])]
+    assert free_space(a).obstacles == () and free_space(a).crowd is None
+    assert a.extra["family"] == family
+
+
+def test_family_specifics(tmp_path):
+    nr = random_scenario(3, tmp_path, family="noreverse")
+    assert nr.rover.v_min == 0.0 and nr.rover.acc_v == 0.5 and nr.rover.radius_m == 0.35
+    assert nr.goal_tolerance_m == 0.5 and load_map(nr.map_file).occupied.mean() >= 0.12
+    cr = random_scenario(3, tmp_path, family="crowd")
+    assert 30 <= cr.crowd.n <= 150 and cr.crowd.see_rover
+    assert not random_scenario(3, tmp_path, family="crowd_blind").crowd.see_rover
+    assert math.hypot(cr.goal[0] - cr.rover.start[0], cr.goal[1] - cr.rover.start[1]) >= 15.0
+    sg = random_scenario(3, tmp_path, family="stopgo")
+    assert any(o.pauses is not None and o.pauses.max() >= 2.0 for o in sg.obstacles)
+    parkers = [o for o in sg.obstacles if o.id.startswith("parker")]
+    assert parkers and all(not o.loop and 0.8 <= math.dist(o.waypoints[-1], sg.goal) <= 1.7 for o in parkers)
+    for seed in range(5):                    # goals at the map's edge or beside a block
+        e = random_scenario(seed, tmp_path, family="edge")
+        g = load_map(e.map_file)
+        d = float(g.distance_field[g.world_to_cell(*e.goal)])
+        assert d <= 0.3 + 0.4 + 0.15, (seed, d)
+
+
+def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
+    """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
+    (measured on the map: runs of free cells through a wall)."""
+    widths = []
+    for seed in range(6):
+        scn = random_scenario(seed, tmp_path, family="narrow")
+        g = load_map(scn.map_file)
+        occ = g.occupied
+        for grid in (occ, occ.T):
+            full = np.flatnonzero(grid.mean(axis=0) > 0.8)          # wall columns
+            for c in full:
+                col = grid[:, c]
+                runs = np.diff(np.flatnonzero(np.diff(np.r_[1, col.astype(int), 1])))[::2]
+                widths += [w * g.resolution for w in runs if w * g.resolution < 2.0]
+    assert widths and min(widths) >= 0.6 + 0.2 - 1e-9 and max(widths) <= 0.6 + 0.4 + 0.1 + 1e-9, widths
+
+
+def test_a_narrow_world_is_driven_through():
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        r = run(random_scenario(0, tmp, family="narrow"), SimConfig(record=False))
+    assert r.success and r.collisions_static == 0, r.summary()
+
+
+def _plaza(tmp_path, n, see, start=(5.0, 10.0)):
+    rows = ["#" * 80] + ["#" + "." * 78 + "#" for _ in range(78)] + ["#" * 80]
+    (tmp_path / "plaza.txt").write_text("; resolution = 0.25\n" + "\n".join(rows) + "\n")
+    doc = {"map": {"file": str(tmp_path / "plaza.txt")}, "rover": {"start": [start[0], start[1], 0.0]},
+           "goal": {"xy": [15.0, 10.0]}, "duration_s": 60.0,
+           "crowd": {"n": n, "area": [2.0, 2.0, 18.0, 18.0], "seed": 3, "see_rover": see}}
+    return parse_scenario(doc, "plaza", tmp_path)
+
+
+def test_crowd_pedestrians_avoid_each_other_and_a_rover_they_see(tmp_path):
+    """60 pedestrians for 30 s: they keep (almost) clear of each other and of the walls; those
+    that see the standing rover pass it with fewer contacts than blind ones."""
+    contacts = {}
+    for see in (True, False):
+        w = World(_plaza(tmp_path, 60, see, start=(10.0, 10.0)))
+        overlap = []
+        for _ in range(1500):
+            w.step()
+            p, r = w.crowd.pos, w.crowd.radius
+            d = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1)) - r[:, None] - r[None, :]
+            np.fill_diagonal(d, np.inf)
+            overlap.append(-min(d.min(), 0.0))
+        assert np.percentile(overlap, 95) < 0.1              # pushed apart, never through each other
+        assert (w.crowd.pos > 0.25).all() and (w.crowd.pos < 19.75).all()       # inside the walls
+        assert np.hypot(*w.crowd.vel.T).mean() > 0.3         # and walking
+        contacts[see] = w.truth.collisions_stopped
+    assert contacts[True] < contacts[False], contacts
+
+
+def test_contact_kind_is_who_closed_the_gap(tmp_path):
+    """A rover backing away from an obstacle that walks into it faster is "stopped" (it did not
+    drive into it), yet counted in collisions_in_motion; driving into it is "moving"."""
+    doc = {"map": {"file": str(tmp_path / "plaza.txt")}, "rover": {"start": [10.0, 10.0, 0.0]},
+           "goal": {"xy": [15.0, 10.0]}}
+    _plaza(tmp_path, 0, True)
+    w = World(parse_scenario({**doc, "obstacles": [{"start": [12.0, 10.0], "velocity": [-0.6, 0.0]}]}, "t", tmp_path))
+    w.command(-0.2, 0.0)                                      # backing away, slower than it comes
+    for _ in range(300):
+        w.step()
+    assert w.truth.collisions_stopped == 1 and w.truth.collisions_moving == 0
+    assert w.truth.collisions_in_motion == 1
+    w = World(parse_scenario({**doc, "obstacles": [{"start": [12.0, 10.0], "velocity": [0.0, 0.0]}]}, "t", tmp_path))
+    w.command(0.5, 0.0)
+    for _ in range(300):
+        w.step()
+    assert w.truth.collisions_moving == 1
+
+
+def test_suite_reports_families_and_free_space_time():
+    from rovernav.suite import ABLATION, run_suite
+    rows = run_suite([0], [ABLATION[-1]], jobs=1, progress=False, families=("yard", "edge"))
+    assert [r["family"] for r in rows] == ["yard", "edge"]
+    for r in rows:
+        assert r["runs"] == 1 and r["mean_time_ratio"] is None or r["mean_time_ratio"] >= 1.0
+        for k in ("collisions_in_motion", "stopped_per_run", "plan_failures"):
+            assert k in r
