@@ -175,3 +175,18 @@ def test_the_maps_edge_is_an_obstacle_for_the_local_planner_and_the_planner():
         plan(PlanningMap(grid, LIM.radius), (5.0, 5.0), (5.0, 0.1), PlannerConfig())
     path = plan(PlanningMap(grid, LIM.radius), (1.0, 1.0), (9.0, 1.0), PlannerConfig()).waypoints_xy
     assert (np.asarray(path)[:, 1] >= LIM.radius).all()
+
+
+def test_a_carrot_within_reach_is_approached_not_stood_before():
+    """A carrot 0.9 m ahead, just short of a block's corner (the path turns behind it): every
+    fast rollout passes the carrot, and with the end-point heading critic standing still scored
+    best (v = 0.004 before). The progress toward it is scored instead: the rover drives on."""
+    rows = [["."] * 80 for _ in range(80)]
+    for r in range(45, 80):
+        for c in range(36, 44):
+            rows[r][c] = "#"
+    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join("".join(r) for r in rows[::-1]))
+    for st_, carrot in ((RobotState(3.0, 4.0, 0.3, 0.0, 0.0), (3.9, 4.25)),
+                        (RobotState(3.0, 4.2, 0.0, 0.0, 0.0), (3.8, 4.1))):
+        res = dwa_step(st_, carrot, (8.0, 4.0), grid, LIM, DWAConfig(mode="full"))
+        assert res.reason == "ok" and res.v > 0.05, res

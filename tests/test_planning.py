@@ -363,3 +363,32 @@ def test_cli_plan_takes_negative_coordinates(shared_maps, tmp_path):
     doc = json.loads(p.stdout)
     assert doc["path"][0] == pytest.approx([-2.0, -6.0], abs=0.05)       # its cell's centre
     assert doc["path"][-1] == pytest.approx([4.5, -1.0], abs=0.05)
+
+
+def test_a_goal_beside_a_wall_is_reached_through_the_nearest_point_the_rover_can_stand_on():
+    """A goal 0.2 m from a wall (the 0.3 m rover cannot stand on it): the plan ends at the
+    nearest standable point within the tolerance, and the core asks the controller to reach it
+    closer, so that arriving there is within the tolerance of the goal itself. A goal inside the
+    wall, or one whose tolerance disc has no such point, is refused with the reason."""
+    from rovernav.control import DWAConfig, RobotLimits
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.errors import InObstacle
+    from rovernav.navmap import NavMap
+    rows = ["." * 40 for _ in range(20)]
+    rows = [r[:30] + "#" * 10 for r in rows]               # a wall from x = 3.0 m (0.1 m cells)
+    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join(rows))
+    nav = NavMap(grid, 0.3, 0.4)
+    goal = (2.8, 1.0)                                       # 0.2 m from the wall's face
+    path = nav.plan((0.5, 1.0), goal, tolerance_m=0.3)
+    end = path[-1]
+    assert math.dist(end, goal) <= 0.25 and end[0] < goal[0]
+    with pytest.raises(InObstacle, match="no point within its tolerance"):
+        nav.plan((0.5, 1.0), goal, tolerance_m=0.1)
+    with pytest.raises(InObstacle, match="inside an obstacle"):
+        nav.plan((0.5, 1.0), (3.5, 1.0), tolerance_m=0.5)
+    core = NavCore(grid, CoreConfig(limits=RobotLimits(radius=0.3), dwa=DWAConfig(goal_tolerance_m=0.3)))
+    req = core.set_goal(0.0, goal, (0.5, 1.0, 0.0))
+    core.accept(core.plan(req), 0.0)
+    assert core.state == "driving"
+    short = math.dist(core.path[-1], goal)
+    assert core.ctl.dwa.goal_tolerance_m == pytest.approx(0.3 - short)
