@@ -320,6 +320,21 @@ def remove_collinear(pts, flags, eps, blocked, edt, d_safe, d_touch):
 
 
 @njit(cache=True)
+def segment_max_cost(a, b, cost):
+    """The highest inflation cost of the cells the straight segment a -> b crosses."""
+    L = math.hypot(b[0] - a[0], b[1] - a[1])
+    H, W = cost.shape
+    n = max(1, int(math.ceil(L / 0.5)))
+    m = 0.0
+    for k in range(n + 1):
+        t = k / n
+        r = min(max(int(math.floor(a[0] + t * (b[0] - a[0]) + 0.5)), 0), H - 1)
+        c = min(max(int(math.floor(a[1] + t * (b[1] - a[1]) + 0.5)), 0), W - 1)
+        m = max(m, cost[r, c])
+    return m
+
+
+@njit(cache=True)
 def segment_cost(a, b, cost, cost_weight):
     """The cost of driving the straight segment a -> b ((row, col) cell units): its length
     weighted by 1 + cost_weight x the inflation cost of the cells it crosses (midpoint rule on
@@ -348,14 +363,18 @@ def shortcut_pass(pts, flags, blocked, edt, d_safe, patience, cost, cost_weight)
     flagged as a verified shortcut. Returns new (pts, flags, changed).
 
     On a cost grid (``cost_weight`` > 0) a shortcut must also cost no more than the stretch of
-    path it replaces (:func:`segment_cost`): the straight line may not cut through the
-    high-cost band beside an obstacle for free. Without costs this always holds (a chord is
-    never longer than the path), which is the paper's rule."""
+    path it replaces (:func:`segment_cost`), and enter no cell costlier than the costliest that
+    stretch crosses (:func:`segment_max_cost`): the straight line may not cut through the
+    high-cost band beside an obstacle, neither for free nor for a price (the search kept the
+    path out of it; a chord through it trades clearance for length). Without costs both hold
+    (a chord is never longer than the path), which is the paper's rule."""
     n = pts.shape[0]
     cum = np.zeros(n)
+    segmax = np.zeros(max(n - 1, 0))
     if cost_weight > 0.0:
         for k in range(n - 1):
             cum[k + 1] = cum[k] + segment_cost(pts[k], pts[k + 1], cost, cost_weight)
+            segmax[k] = segment_max_cost(pts[k], pts[k + 1], cost)
     out = np.empty_like(pts)
     oflags = np.empty(max(n - 1, 0), np.bool_)
     out[0] = pts[0]
@@ -369,7 +388,8 @@ def shortcut_pass(pts, flags, blocked, edt, d_safe, patience, cost, cost_weight)
         while j < n and fails < patience:
             if _seg_ok(pts[i], pts[j], blocked, edt, d_safe) and (
                     cost_weight <= 0.0
-                    or segment_cost(pts[i], pts[j], cost, cost_weight) <= (cum[j] - cum[i]) * (1.0 + 1e-9)):
+                    or (segment_cost(pts[i], pts[j], cost, cost_weight) <= (cum[j] - cum[i]) * (1.0 + 1e-9)
+                        and segment_max_cost(pts[i], pts[j], cost) <= segmax[i:j].max() + 1e-6)):
                 best = j
                 fails = 0
             else:
