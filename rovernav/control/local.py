@@ -289,6 +289,9 @@ class LocalController:
         v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
         ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
+        if not ev_.admissible.any() and cfg.mode == "full":
+            # as the DWA does in a crowd: contacts only within each sample's braking time
+            ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles, commit=True)
         if not ev_.admissible.any():
             return cmd
         gap = np.where(ev_.admissible, ev_.dynamic, -np.inf)
