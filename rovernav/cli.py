@@ -128,6 +128,10 @@ def cmd_sim(args) -> int:
         from sitl.scenario import with_steering
         scn = with_steering(scn, args.steering)
     res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
+    free = None
+    if args.free_space:
+        from sitl.random_scenario import free_space
+        free = run(free_space(scn), SimConfig(planner=args.planner, dwa_mode=args.dwa, record=False), seed=args.seed)
     if args.trace:
         keys = ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state")
         with open(args.trace, "w") as f:
@@ -138,6 +142,9 @@ def cmd_sim(args) -> int:
         from rovernav.maps import load_map
         files = plot_sim(res, load_map(scn.map_file), Path(args.plot), scn)
     out = res.summary()
+    if free is not None:
+        out["time_free_s"] = round(free.time_s, 4) if free.success else None
+        out["time_ratio"] = round(res.time_s / free.time_s, 4) if free.success and res.success else None
     if args.json:
         print(json.dumps(out, default=_jsonable))
     else:
@@ -146,8 +153,11 @@ def cmd_sim(args) -> int:
         print(f"  planner {out['planner']}, DWA {out['dwa']}: time {f(out['time_s'])} s, path {f(out['path_length_m'])} m "
               f"(global path {f(out['global_path_length_m'])} m, ratio {f(out['path_ratio'])}), replans {out['replans']}")
         print(f"  collisions: moving {out['collisions_moving']}, stopped {out['collisions_stopped']}, "
-              f"static {out['collisions_static']}; min clearance static {f(out['min_clearance_static'])} m, "
-              f"dynamic {f(out['min_clearance_dynamic'])} m")
+              f"static {out['collisions_static']} (in motion {out['collisions_in_motion']}); min clearance static "
+              f"{f(out['min_clearance_static'])} m, dynamic {f(out['min_clearance_dynamic'])} m")
+        if free is not None:
+            print(f"  free space (the same world without movers): {f(out['time_free_s'])} s, "
+                  f"time ratio {f(out['time_ratio'])}")
         for t, state, why in out["recoveries"]:
             print(f"  t={t:6.1f} s {state}: {why}")
         if args.plot:
@@ -218,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
                         "frame), cmd_v, cmd_w (the controller's command), sent_w (after yaw-rate "
                         "compensation), state")
+    m.add_argument("--free-space", action="store_true",
+                   help="also run the world without its movers and crowd, and report the time ratio")
     m.add_argument("--json", action="store_true", help="print one JSON object")
     m.set_defaults(func=cmd_sim)
 

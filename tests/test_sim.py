@@ -226,3 +226,11 @@ def test_rover_next_to_a_parked_obstacle_gets_away(yaw):
                            "speed": 0.001}], duration_s=60.0)
     r = run(scn, SimConfig(record=False))
     assert r.success and r.collisions == 0, r.summary()
+
+
+def test_cli_sim_reports_contacts_of_every_kind_and_the_free_space_time(capsys):
+    assert main(["sim", str(SCN / "head_on.toml"), "--json", "--free-space"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for k in ("collisions_moving", "collisions_stopped", "collisions_static", "collisions_in_motion"):
+        assert out[k] == 0
+    assert out["time_free_s"] > 0 and out["time_ratio"] >= 1.0
