@@ -4,6 +4,7 @@ classification."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,3 +132,15 @@ def test_suite_reports_families_and_free_space_time():
         assert r["runs"] == 1 and r["mean_time_ratio"] is None or r["mean_time_ratio"] >= 1.0
         for k in ("collisions_in_motion", "stopped_per_run", "plan_failures"):
             assert k in r
+
+
+def test_the_crowd_scenario_file_loads_and_its_errors_name_the_key(tmp_path):
+    from sitl.scenario import ScenarioError, load_scenario
+    scn = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "crowd.toml")
+    assert scn.crowd.n == 60 and scn.crowd.see_rover
+    doc = {"map": {"file": str(Path(scn.map_file))}, "goal": {"xy": [5.0, 5.0]}, "crowd": {"n": 5}}
+    with pytest.raises(ScenarioError, match="crowd.area"):
+        parse_scenario(doc, "bad", tmp_path)
+    doc["crowd"] = {"n": 5, "area": [0, 0, 10, 10], "speed_min": 2.0, "speed_max": 1.0}
+    with pytest.raises(ScenarioError, match="speed_min <= speed_max"):
+        parse_scenario(doc, "bad", tmp_path)
