@@ -56,7 +56,6 @@ class CoreConfig:
 @dataclass(frozen=True)
 class PlanRequest:
     seq: int
-    t: float
     pose: tuple[float, float, float]            # x, y, yaw the plan starts from
     goal: tuple[float, float]
     why: str
@@ -135,10 +134,6 @@ class NavCore:
         self._set(t, "planning", "new goal")
         return self.request_plan(t, pose, "new goal", replanned=False) if pose is not None else None
 
-    def cancel(self, t: float, reason: str) -> None:
-        self.goal, self.path, self.pending = None, None, None
-        self._set(t, "idle", reason)
-
     def request_plan(self, t: float, pose, why: str, keep_out=None, replanned: bool | None = None) -> PlanRequest | None:
         """A plan from ``pose`` to the goal. ``replanned`` (default: a path to the goal was
         accepted before) makes a failure end the goal as "failed"; otherwise it is refused."""
@@ -148,7 +143,7 @@ class NavCore:
             replanned = self.path is not None
         self._seq += 1
         x, y, yaw = (float(pose[0]), float(pose[1]), float(pose[2]))
-        self.pending = PlanRequest(self._seq, t, (x, y, yaw), self.goal, why,
+        self.pending = PlanRequest(self._seq, (x, y, yaw), self.goal, why,
                                    None if keep_out is None else np.asarray(keep_out, float), replanned)
         self._last_replan = t
         self._set(t, "planning", why)

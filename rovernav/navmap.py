@@ -23,8 +23,9 @@ class NavMap:
         self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved")
         # the inflation cost falls to zero at twice the margin: at the margin itself a step still
         # costs 1 + cost_weight / 4 times its length, so the plan keeps about the margin where
-        # there is room (measured: the 200-seed suite's success equals the hard margin's, 97 %,
-        # where a band of one margin lost 3 points to paths that hugged corners)
+        # there is room (measured: on the 200-seed yard suite 97.0 %, as the hard margin; a band
+        # of one margin read 90 % on its first 40 seeds, the hard margin 100 %, from paths that
+        # hugged corners)
         self.cost_band_m = 2.0 * self.margin
         self.new_cells_xy = np.zeros((0, 2))      # the cells the last add_static_points marked
         self._rebuild()

@@ -2,8 +2,8 @@
 and recoveries."""
 
 from rovernav.control.dwa import DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples
-from rovernav.control.follow import FollowState, PathFollower, first_blocked
+from rovernav.control.follow import FollowState, PathFollower
 from rovernav.control.local import Command, LocalController, RecoveryConfig
 
 __all__ = ["Command", "DWAConfig", "DWAResult", "FollowState", "LocalController", "PathFollower",
-           "RecoveryConfig", "RobotLimits", "RobotState", "dwa_step", "evaluate_samples", "first_blocked"]
+           "RecoveryConfig", "RobotLimits", "RobotState", "dwa_step", "evaluate_samples"]

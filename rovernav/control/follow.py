@@ -83,18 +83,6 @@ class PathFollower:
         return np.array([self.point_at(v) for v in s]).reshape(-1, 2)
 
 
-def first_blocked(points: np.ndarray, blocked: np.ndarray, origin, resolution: float) -> int:
-    """Index of the first point that lies in a blocked (or off-map) cell, or -1."""
-    col = np.floor((points[:, 0] - origin[0]) / resolution).astype(np.int64)
-    row = np.floor((points[:, 1] - origin[1]) / resolution).astype(np.int64)
-    H, W = blocked.shape
-    inside = (row >= 0) & (row < H) & (col >= 0) & (col < W)
-    bad = ~inside
-    bad[inside] = blocked[row[inside], col[inside]].astype(bool)
-    idx = np.flatnonzero(bad)
-    return int(idx[0]) if len(idx) else -1
-
-
 def _clear(pts: np.ndarray, df: np.ndarray, origin, resolution: float, clearance: float) -> bool:
     col = np.floor((pts[:, 0] - origin[0]) / resolution).astype(np.int64)
     row = np.floor((pts[:, 1] - origin[1]) / resolution).astype(np.int64)

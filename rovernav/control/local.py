@@ -29,8 +29,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, dwa_step, evaluate_samples,
-                                  rollout, window_samples)
+from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, dwa_step,
+                                  evaluate_samples, rollout, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -727,7 +727,6 @@ class LocalController:
         the passage. The yaw rate that turns it in place toward the path 1 m ahead, when the
         path ahead is that narrow, the heading is off by more than ``align_rad`` and turning in
         place is admissible; None otherwise."""
-        from rovernav.control.dwa import _path_clearance
         if len(ahead) < 2 or _path_clearance(ahead, grid) - self.limits.radius > self.rc.narrow_clearance_m:
             return None
         px, py = self.follower.point_at(fs.progress_m + 1.0)
