@@ -1,7 +1,7 @@
 """The SITL stub as a MAVLink vehicle, driven by pymavlink over loopback TCP and UDP."""
 
 import math
-import os
+import random
 import signal
 import socket
 import subprocess
@@ -107,10 +107,11 @@ def test_heartbeat_modes_and_commands(sitl):
     assert recv(m, "AUTOPILOT_VERSION") is not None
     # a command for another system gets no answer; garbage bytes do not break the link
     m.mav.command_long_send(7, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
-    m.write(b"\xfd\x09\x00garbage\xfe\x00\x01\x02" + os.urandom(64))
+    m.write(b"\xfd\x09\x00garbage\xfe\x00\x01\x02" + random.Random(7).randbytes(64))   # seeded: the same bytes every run
     assert ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout=1.0) is None
-    # (a garbage "frame" may swallow the bytes after it until its declared length: retry, like a GCS)
-    for _ in range(5):
+    # (a garbage "frame" may swallow the bytes after it until its declared length, at most
+    # 255 + 25 bytes; a COMMAND_LONG is 45 bytes, so 12 tries always get one through: retry, like a GCS)
+    for _ in range(12):
         m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
         a = ack(m, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout=0.5)
         if a is not None:
