@@ -279,19 +279,23 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     v_top = min(limits.v_max, math.sqrt(limits.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05) \
         if d_goal < cfg.slow_radius_m else limits.v_max
     if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
-        # speed and separation monitoring: never faster than closing the present gap to the
-        # nearest track in separation_time_s (predictions can be wrong: a pedestrian turns back).
-        # Only tracks that forward motion can reach count: ahead of the rover, or closing in (one
-        # behind it walking away does not slow it down: in a crowd that kept it at a crawl)
+        # speed and separation monitoring: the rover never closes the present gap to a track
+        # faster than in separation_time_s (predictions can be wrong: a pedestrian turns back).
+        # What counts is the rover's own speed toward each track, v cos(bearing): a track dead
+        # ahead caps the speed at gap / T, one abeam does not slow it (forward motion does not
+        # close that gap), one behind neither. A cap on the speed alone from every track ahead
+        # kept the rover at half speed in a crowd, where tracks 1 m away abeam are the norm
         pos = np.asarray(obstacles.pos, float)
         rel = pos - (state.x, state.y)
         d = np.hypot(rel[:, 0], rel[:, 1])
         gaps = d - np.asarray(obstacles.radius) - limits.radius
-        ahead = rel[:, 0] * math.cos(state.yaw) + rel[:, 1] * math.sin(state.yaw) > 0.0
-        closing = -(np.asarray(obstacles.vel, float) * rel).sum(axis=1) / np.maximum(d, 1e-9) > 0.1
-        relevant = ahead | closing | (gaps <= 0.0)
-        if relevant.any():
-            v_top = min(v_top, max(float(gaps[relevant].min()), 0.0) / cfg.separation_time_s + 0.05)
+        cos_b = (rel[:, 0] * math.cos(state.yaw) + rel[:, 1] * math.sin(state.yaw)) / np.maximum(d, 1e-9)
+        if (gaps <= 0.0).any():
+            v_top = min(v_top, 0.05)
+        ahead = cos_b > 0.05
+        if ahead.any():
+            caps = np.maximum(gaps[ahead], 0.0) / cfg.separation_time_s / cos_b[ahead]
+            v_top = min(v_top, float(caps.min()) + 0.05)
     v_lo = max(limits.v_min, state.v - limits.dec_v * dt)
     v_hi = min(v_top, state.v + limits.acc_v * dt)
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed

@@ -65,7 +65,7 @@ class RecoveryConfig:
     parked_radius_m: float = 0.4
     parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
     restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
-    restart_cycles: int = 3        # ... or, in a crowd, this many admissible periods in a row
+    restart_cycles: int = 1        # ... or, in a crowd, this many admissible periods in a row (3 froze it longer: 11/12 vs 10/12 crowd seeds)
     narrow_clearance_m: float = 0.2   # skid: a path ahead closer than this to obstacles is a passage
     align_rad: float = 0.04           # ... where the rover first turns in place to point along it
     crowd_tracks: int = 4          # a crowd: at least this many tracks within crowd_radius_m
