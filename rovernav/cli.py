@@ -127,6 +127,9 @@ def cmd_sim(args) -> int:
     if args.steering:
         from sitl.scenario import with_steering
         scn = with_steering(scn, args.steering)
+    if args.sensor:
+        from sitl.scenario import with_sensor
+        scn = with_sensor(scn, args.sensor)
     res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
     free = None
     if args.free_space:
@@ -155,6 +158,9 @@ def cmd_sim(args) -> int:
         print(f"  collisions: moving {out['collisions_moving']}, stopped {out['collisions_stopped']}, "
               f"static {out['collisions_static']} (in motion {out['collisions_in_motion']}); min clearance static "
               f"{f(out['min_clearance_static'])} m, dynamic {f(out['min_clearance_dynamic'])} m")
+        if out["sensor"] == "scan":
+            print(f"  sensor scan: ghost cells (marked > 2 s where nothing stood) {out['ghost_cells']}, "
+                  f"longest ghost {f(out['ghost_max_s'])} s")
         if free is not None:
             print(f"  free space (the same world without movers): {f(out['time_free_s'])} s, "
                   f"time ratio {f(out['time_ratio'])}")
@@ -177,7 +183,7 @@ def cmd_suite(args) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     steering = ("skid", "car") if args.steering == "both" else (args.steering,)
     rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress,
-                     steering=steering, families=families)
+                     steering=steering, families=families, sensors=tuple(args.sensor.split(",")))
     if args.json:
         for r in rows:
             print(json.dumps(r, default=_jsonable))
@@ -223,6 +229,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     m.add_argument("--steering", choices=("skid", "car"), default=None,
                    help="vehicle kinematics, overriding the scenario's [rover] steering")
+    m.add_argument("--sensor", choices=("scan", "detections"), default=None,
+                   help="perception input, overriding the scenario's [sensor] kind: a ray-cast 2D lidar "
+                        "scan, or labelled detections")
     m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
     m.add_argument("--trace", metavar="OUT.jsonl",
                    help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
@@ -244,6 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="world generators (sitl.random_scenario): yard, narrow, edge, noreverse, stopgo, crowd")
     u.add_argument("--steering", choices=("skid", "car", "both"), default="skid",
                    help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
+    u.add_argument("--sensor", default="detections", metavar="scan|detections[,...]",
+                   help="perception input: ray-cast 2D lidar scans or labelled detections (both: a row each)")
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)

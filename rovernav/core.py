@@ -32,8 +32,11 @@ from rovernav.control.kinematics import TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.navmap import NavMap
+from rovernav.perception import PerceptionConfig, Scan, ScanFrame, ScanPerception
 from rovernav.planning.hybrid import DrivePath
 from rovernav.tracking import Detection, Tracker, TrackerConfig, UpdateReport
+
+POSE_HISTORY_S = 2.0        # poses kept to place a scan at its stamp
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,7 @@ class CoreConfig:
     perception_timeout_s: float = 1.0            # no observation for this long: safe_speed
     safe_speed: float = 0.3
     blind: bool = False                          # ignore the tracks (a check that a world is a threat)
+    perception: PerceptionConfig = PerceptionConfig()   # scans and proximity sectors
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,10 @@ class NavCore:
         self._last_obs_t: float | None = None
         self._slow = False
         self._sent = (0.0, 0.0)
+        self.perception: ScanPerception | None = None     # made at the first scan
+        self._poses: list[tuple[float, float, float, float]] = []   # (t, x, y, yaw), oldest first
+        self.scan_rejected: dict[str, int] = {}
+        self.last_scan: ScanFrame | None = None
 
     def _new_tracker(self, grid: OccupancyGrid) -> Tracker:
         tc = self.cfg.tracker
@@ -118,6 +126,7 @@ class NavCore:
         """The vehicle restarted (its clock, and the observations' stamps, start again)."""
         self.tracker = self._new_tracker(self.nav.base)
         self._last_obs_t = None
+        self._poses = []
 
     # -- goals ------------------------------------------------------------------------------
     def set_goal(self, t: float, goal: tuple[float, float], pose) -> PlanRequest | None:
@@ -214,6 +223,62 @@ class NavCore:
             self._map_blocked = True
         return rep
 
+    def note_pose(self, t: float, x: float, y: float, yaw: float) -> None:
+        """A measured pose (vehicle time), kept for ``POSE_HISTORY_S`` to place scans at their
+        stamps. :meth:`step` notes its pose itself; the service notes every pose it accepts."""
+        if self._poses and t <= self._poses[-1][0]:
+            if t < self._poses[-1][0] - 1.0:
+                self._poses = []          # the clock went back: a restarted vehicle
+            else:
+                return
+        self._poses.append((float(t), float(x), float(y), float(yaw)))
+        while len(self._poses) > 2 and self._poses[0][0] < t - POSE_HISTORY_S:
+            self._poses.pop(0)
+
+    def pose_at(self, t: float):
+        """The rover's pose (x, y, yaw) at vehicle time ``t``, interpolated between the noted
+        poses (extrapolated at most 0.2 s past the newest); None when not known."""
+        P = self._poses
+        if not P or t < P[0][0] - 1e-6 or t > P[-1][0] + 0.2:
+            return None
+        if t >= P[-1][0] or len(P) == 1:
+            return P[-1][1:]
+        k = next(i for i in range(1, len(P)) if P[i][0] >= t)
+        (ta, xa, ya, ha), (tb, xb, yb, hb) = P[k - 1], P[k]
+        f = 0.0 if tb <= ta else (t - ta) / (tb - ta)
+        dh = math.atan2(math.sin(hb - ha), math.cos(hb - ha))
+        return xa + f * (xb - xa), ya + f * (yb - ya), ha + f * dh
+
+    def observe_scan(self, scan: Scan, t_now: float | None = None) -> UpdateReport | None:
+        """One range scan (or proximity sectors) through the perception pipeline
+        (:mod:`rovernav.perception`): clusters to the tracker, standing ones and structure to
+        the map, raytrace clearing. None (counted in ``scan_rejected``) when the rover's pose at
+        the scan's stamp is not known."""
+        pose = self.pose_at(scan.stamp)
+        if pose is None:
+            self.scan_rejected["no_pose_at_stamp"] = self.scan_rejected.get("no_pose_at_stamp", 0) + 1
+            return None
+        if self.perception is None:
+            self.perception = ScanPerception(self.nav.base, self.cfg.perception)
+        pc = self.cfg.perception
+        trk = self.tracker.predict(scan.stamp)
+        fast = np.hypot(trk.vel[:, 0], trk.vel[:, 1]) > pc.moving_speed
+        frame = self.perception.process(scan, pose, np.column_stack([trk.pos[fast], trk.radius[fast]]))
+        self.last_scan = frame
+        rep = self.tracker.update(scan.stamp, frame.detections)
+        self._last_obs_t = self.t if t_now is None else t_now
+        # the tracker decides what stands: tracks still for still_s are in the map as their discs
+        standing = self.tracker.standing(scan.stamp)
+        trk = self.tracker.predict(scan.stamp)
+        still = np.array([standing.get(int(i), 0.0) >= pc.still_s for i in trk.ids], bool)
+        discs = np.column_stack([trk.pos[still], trk.radius[still]]) if still.any() else np.zeros((0, 3))
+        if self.perception.update_map(frame, discs):
+            if self.nav.set_sensed(self.perception.sensed) and self.state == "driving" \
+                    and self.ctl.follower is not None \
+                    and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
+                self._map_blocked = True
+        return rep
+
     # -- control ----------------------------------------------------------------------------
     def note_sent(self, v: float, w: float) -> None:
         """What the caller sent outside :meth:`step` (a stop while holding): the turn response
@@ -222,6 +287,7 @@ class NavCore:
 
     def step(self, t: float, st: RobotState, latency_s: float = 0.0) -> Output:
         self.t = t
+        self.note_pose(t, st.x, st.y, st.yaw)
         ev: list = []
         if self.state != "driving":
             return self._out(0.0, 0.0, ev)

@@ -20,6 +20,8 @@ class NavMap:
         self.margin = float(plan_margin_m)
         self.occ = grid.occupied.copy()
         self.base = grid
+        self.points_marked = np.zeros(grid.shape, bool)    # static points reported by a detector (kept)
+        self.sensed = np.zeros(grid.shape, bool)           # the scan perception's evidence (comes and goes)
         self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved")
         # the inflation cost falls to zero at twice the margin: at the margin itself a step still
         # costs 1 + cost_weight / 4 times its length, so the plan keeps about the margin where
@@ -54,9 +56,25 @@ class NavMap:
         new = ~self.occ[row, col]
         if not new.any():
             return False
+        self.points_marked[row[new], col[new]] = True
         self.occ[row[new], col[new]] = True
         cells = np.unique(np.stack([row[new], col[new]], 1), axis=0)
         self.new_cells_xy = g.cells_to_world(cells)
+        self._rebuild()
+        return True
+
+    def set_sensed(self, sensed: np.ndarray) -> bool:
+        """The cells a scan perception marks now (cells may come and go: raytrace clearing);
+        True when the map changed. Only the newly marked cells count for :meth:`blocked_ahead`."""
+        sensed = np.asarray(sensed, bool)
+        occ = self.base.occupied | self.points_marked | sensed
+        changed = occ != self.occ
+        self.sensed = sensed.copy()
+        if not changed.any():
+            return False
+        added = np.argwhere(changed & occ)
+        self.new_cells_xy = self.base.cells_to_world(added) if len(added) else np.zeros((0, 2))
+        self.occ = occ
         self._rebuild()
         return True
 

@@ -17,6 +17,7 @@ import numpy as np
 from rovernav.control import DWAConfig, RecoveryConfig, RobotLimits, RobotState
 from rovernav.control.local import RECOVERY_STATES
 from rovernav.core import CoreConfig, NavCore
+from rovernav.perception import PerceptionConfig, scan_from_message
 from rovernav.tracking import Detection, TrackerConfig
 from sitl.scenario import Scenario
 from sitl.world import World
@@ -68,12 +69,15 @@ class SimResult:
     trace: dict = field(default_factory=dict)      # per control tick arrays (when recording)
     paths: list = field(default_factory=list)      # global paths (initial, then replans)
     inputs: list = field(default_factory=list)     # with record_inputs: what the core got and sent
+    sensor: str = "detections"
+    ghost_cells: int = 0           # sensed map cells that stayed marked > GHOST_S where nothing stood
+    ghost_max_s: float = 0.0       # the longest any cell stayed a ghost
 
     def summary(self) -> dict:
         keys = ("scenario", "planner", "dwa", "success", "final_state", "reason", "time_s", "path_length_m",
                 "global_path_length_m", "collisions", "collisions_moving", "collisions_stopped",
                 "collisions_static", "collisions_in_motion", "min_clearance_static", "min_clearance_dynamic",
-                "replans")
+                "replans", "sensor", "ghost_cells", "ghost_max_s")
         out = {k: getattr(self, k) for k in keys}
         for k in ("time_s", "path_length_m", "global_path_length_m", "min_clearance_static", "min_clearance_dynamic"):
             out[k] = round(float(out[k]), 4) if math.isfinite(out[k]) else None
@@ -101,6 +105,8 @@ def core_config(scn: Scenario, cfg: SimConfig = SimConfig()) -> CoreConfig:
                      goal_tolerance_m=scn.goal_tolerance_m, **dict(cfg.dwa_overrides))
     return CoreConfig(limits=limits_of(scn), dwa=dcfg, recovery=RecoveryConfig(**dict(cfg.recovery_overrides)),
                       tracker=TrackerConfig(meas_std_m=max(scn.sensor.noise_m, 0.02)), planner=cfg.planner,
+                      perception=PerceptionConfig(mount=scn.sensor.mount,
+                                                  point_std_m=max(scn.sensor.noise_m, 0.02)),
                       plan_margin_m=cfg.plan_margin_m, replan_min_interval_s=cfg.replan_min_interval_s,
                       max_map_replans=cfg.max_map_replans, replan_deviation_m=cfg.replan_deviation_m,
                       blind=cfg.blind)
@@ -118,6 +124,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     trace: dict[str, list] = {k: [] for k in ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state",
                                               "tracks", "admissible", "obstacles", "nudge")}
     inputs: list = []
+    ghosts = _Ghosts()
     pose = world.pose()         # the first tick's pose: the plan starts from it
     x, y, yaw, _, _ = pose
     if cfg.record_inputs:
@@ -131,10 +138,17 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     for tick in range(n_ticks):
         t = world.t
         for ob in world.observations():
+            if ob.scan is not None:
+                core.observe_scan(scan_from_message(ob.scan), t)
+                if cfg.record_inputs:
+                    inputs.append(("scan", t, ob.scan))
+                continue
             dets = [Detection(d.x, d.y, d.vx, d.vy, d.radius, None, d.id) for d in ob.detections]
             core.observe(ob.t_meas, dets, ob.static_points)
             if cfg.record_inputs:
                 inputs.append(("obs", t, ob.t_meas, dets, np.asarray(ob.static_points, float)))
+        if core.perception is not None:
+            ghosts.check(t, world, core)
         if tick:
             pose = world.pose()
         x, y, yaw, v, w = pose
@@ -163,7 +177,46 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     tr = world.truth
     success = state == "arrived" and tr.collisions_moving == 0 and tr.collisions_static == 0
     reason = core.reason if state in ("arrived", "failed") else f"time limit {scn.duration_s:.0f} s reached ({state})"
-    return _result(scn, cfg, world, success, state, reason, world.t, global_len, core, trace, inputs)
+    res = _result(scn, cfg, world, success, state, reason, world.t, global_len, core, trace, inputs)
+    res.sensor = scn.sensor.kind
+    res.ghost_cells = len(ghosts.over)
+    res.ghost_max_s = round(ghosts.max_s, 2)
+    return res
+
+
+GHOST_S = 2.0
+
+
+class _Ghosts:
+    """The referee's view of the rover's sensed map cells: a cell marked where no true obstacle
+    (map, hidden shape, mover) comes within half a cell diagonal + 0.1 m of its centre is a
+    ghost; one that stays a ghost for more than GHOST_S counts."""
+
+    def __init__(self) -> None:
+        self.since: dict[tuple[int, int], float] = {}
+        self.over: set[tuple[int, int]] = set()
+        self.max_s = 0.0
+
+    def check(self, t: float, world, core) -> None:
+        cells = np.argwhere(core.nav.sensed)
+        if not len(cells) and not self.since:
+            return
+        g = core.nav.base
+        tol = g.resolution * math.sqrt(0.5) + 0.1
+        xy = g.cells_to_world(cells) if len(cells) else np.zeros((0, 2))
+        movers = np.array([(o[1], o[2], o[5]) for o in world.obstacle_states()], float).reshape(-1, 3)
+        now = {}
+        for (r, c), (x, y) in zip(map(tuple, cells), xy):
+            if len(movers) and (np.hypot(movers[:, 0] - x, movers[:, 1] - y) - movers[:, 2] <= tol).any():
+                continue
+            if world.static_distance(float(x), float(y)) <= tol:
+                continue
+            t0 = self.since.get((r, c), t)
+            now[(r, c)] = t0
+            self.max_s = max(self.max_s, t - t0)
+            if t - t0 > GHOST_S:
+                self.over.add((r, c))
+        self.since = now
 
 
 def _result(scn, cfg, world, success, state, reason, t, global_len, core, trace, inputs) -> SimResult:

@@ -36,28 +36,30 @@ class Job:
     family: str = "yard"
     overrides: tuple = ()
     label: str = ""
+    sensor: str = "detections"
 
 
 def _one(job: Job) -> dict:
     from sitl.random_scenario import free_space, random_scenario
-    from sitl.scenario import with_steering
-    scn = with_steering(random_scenario(job.seed, job.tmp, family=job.family), job.steering)
+    from sitl.scenario import with_sensor, with_steering
+    scn = with_sensor(with_steering(random_scenario(job.seed, job.tmp, family=job.family), job.steering), job.sensor)
     cfg = SimConfig(planner=job.planner, dwa_mode=job.dwa, record=False, recovery_overrides=job.overrides)
     s = run(scn, cfg).summary()
     free = run(free_space(scn), cfg).summary()
-    s.update(seed=job.seed, steering=job.steering, family=job.family, config=job.label,
+    s.update(seed=job.seed, steering=job.steering, family=job.family, config=job.label, sensor=job.sensor,
              time_free_s=free["time_s"] if free["success"] else None)
     return s
 
 
 def aggregate(label: str, planner: str, dwa: str, runs: list[dict], steering: str = "skid",
-              family: str = "yard") -> dict:
+              family: str = "yard", sensor: str = "detections") -> dict:
     n = len(runs)
     ok = [r for r in runs if r["success"]]
     mean = lambda xs: round(sum(xs) / len(xs), 3) if xs else None  # noqa: E731
     ratios = [r["time_s"] / r["time_free_s"] for r in ok if r.get("time_free_s")]
     return {
-        "config": label, "planner": planner, "dwa": dwa, "steering": steering, "family": family, "runs": n,
+        "config": label, "planner": planner, "dwa": dwa, "steering": steering, "family": family, "sensor": sensor,
+        "runs": n,
         "success_rate": round(len(ok) / n, 4) if n else None,
         "collisions_moving": sum(r["collisions_moving"] for r in runs),
         "collisions_stopped": sum(r["collisions_stopped"] for r in runs),
@@ -71,19 +73,21 @@ def aggregate(label: str, planner: str, dwa: str, runs: list[dict], steering: st
         "mean_path_length_m": mean([r["path_length_m"] for r in ok]),
         "min_clearance_dynamic": min((r["min_clearance_dynamic"] for r in runs
                                       if r["min_clearance_dynamic"] is not None), default=None),
+        "ghost_cells": sum(r.get("ghost_cells", 0) for r in runs),
+        "runs_with_ghosts": sum(1 for r in runs if r.get("ghost_cells", 0) > 0),
         "failed_seeds": [r["seed"] for r in runs if not r["success"]][:50],
         "failures": [(r["seed"], r["final_state"], r["reason"][:100]) for r in runs if not r["success"]][:20],
     }
 
 
 def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progress: bool = True,
-              steering=("skid",), families=("yard",)) -> list[dict]:
+              steering=("skid",), families=("yard",), sensors=("detections",)) -> list[dict]:
     """Every configuration on the same seeds, per family and per vehicle kind in ``steering``
     (the same worlds and obstacles for a car and a skid-steer rover)."""
     jobs = jobs or max(1, min(os.cpu_count() or 1, 4))
     with tempfile.TemporaryDirectory(prefix="rovernav-suite-") as tmp:
-        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0]) for f in families for k in steering for c in configs
-                for s in seeds]
+        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0], sn) for f in families for sn in sensors for k in steering
+                for c in configs for s in seeds]
         results: list[dict] = []
         bar = None
         if progress:
@@ -102,17 +106,19 @@ def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progr
             bar.close()
     out = []
     for f in families:
-        for k in steering:
-            for label, p, d, _ in configs:
-                runs = [r for r in results if r["config"] == label and r["steering"] == k and r["family"] == f]
-                out.append(aggregate(label, p, d, runs, k, f))
+        for sn in sensors:
+            for k in steering:
+                for label, p, d, _ in configs:
+                    runs = [r for r in results if r["config"] == label and r["steering"] == k and r["family"] == f
+                            and r["sensor"] == sn]
+                    out.append(aggregate(label, p, d, runs, k, f, sn))
     return out
 
 
 def format_table(rows: list[dict]) -> str:
     hdr = f"{'family':9s} {'configuration':31s} {'vehicle':>7s} {'runs':>5s} {'success':>8s} {'moving':>6s} " \
           f"{'stopped':>7s} {'static':>6s} {'in motion':>9s} {'no plan':>7s} {'mean time s':>11s} {'t/t_free':>8s} " \
-          f"{'mean path m':>11s}"
+          f"{'mean path m':>11s} {'sensor':>10s} {'ghosts':>6s}"
     lines = [hdr, "-" * len(hdr)]
     for r in rows:
         f = lambda v, fmt: (fmt % v) if v is not None else "-"  # noqa: E731
@@ -120,5 +126,6 @@ def format_table(rows: list[dict]) -> str:
                      f"{f(100 * r['success_rate'], '%7.1f%%'):>8s} {r['collisions_moving']:6d} "
                      f"{r['collisions_stopped']:7d} {r['collisions_static']:6d} {r['collisions_in_motion']:9d} "
                      f"{r['plan_failures']:7d} {f(r['mean_time_s'], '%.1f'):>11s} {f(r['mean_time_ratio'], '%.2f'):>8s} "
-                     f"{f(r['mean_path_length_m'], '%.2f'):>11s}")
+                     f"{f(r['mean_path_length_m'], '%.2f'):>11s} {r.get('sensor', 'detections'):>10s} "
+                     f"{r.get('ghost_cells', 0):6d}")
     return "\n".join(lines)

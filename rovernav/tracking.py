@@ -47,6 +47,10 @@ class TrackerConfig:
     bounds_margin_m: float = 5.0
     max_tracks: int = 256
     max_detections: int = 512           # per update; more are dropped and counted
+    # a track whose estimate stays within still_radius_m of one spot is standing (since then):
+    # the displacement over seconds, not the velocity estimate, which for a standing object
+    # jitters by +-0.3 m/s at q = 1 (measured at 10 Hz, 0.05 m position noise)
+    still_radius_m: float = 0.4
 
     def __post_init__(self) -> None:
         if not (0 < self.confirm_m <= self.confirm_n <= 32):
@@ -143,6 +147,8 @@ class Tracker:
         self.confirmed = np.zeros(0, bool)
         self.radius = np.zeros(0)
         self.ids = np.zeros(0, np.int64)
+        self.anchor = np.zeros((0, 2))      # where each track has stood since anchor_t
+        self.anchor_t = np.zeros(0)
         self.sensor_ids: list[str | None] = []
         self._next_id = 1
         self.last_t: float | None = None
@@ -202,6 +208,12 @@ class Tracker:
                 rep.associated += 1
         if pos_only:
             self._kf_update_pos_batch(assigned_trk[pos_only], z[pos_only], R[pos_only])
+        for j in range(n_det):
+            i = assigned_trk[j]
+            if i >= 0:
+                if math.hypot(*(self.x[i, :2] - self.anchor[i])) > cfg.still_radius_m:
+                    self.anchor[i] = self.x[i, :2]
+                    self.anchor_t[i] = t
         # hit history and confirmation
         self.hist = ((self.hist << 1) | hit) & ((1 << cfg.confirm_n) - 1)
         self.n_updates += 1
@@ -227,6 +239,11 @@ class Tracker:
         x, P = _propagate(self.x[idx], self.P[idx], dt, self.cfg.accel_noise)
         return Tracks(self.ids[idx].copy(), x[:, :2], x[:, 2:], P[:, :2, :2].copy(),
                       self.radius[idx].copy(), t)
+
+    def standing(self, t: float) -> dict[int, float]:
+        """Confirmed track id -> how long it has stood within ``still_radius_m`` of one spot (s)."""
+        idx = np.flatnonzero(self.confirmed)
+        return {int(self.ids[i]): float(t - self.anchor_t[i]) for i in idx}
 
     # --- internals -------------------------------------------------------------------------------
     def _validate(self, dets, rep):
@@ -337,6 +354,8 @@ class Tracker:
         self.confirmed = np.append(self.confirmed, self.cfg.confirm_m <= 1)
         self.radius = np.append(self.radius, r)
         self.ids = np.append(self.ids, self._next_id)
+        self.anchor = np.vstack([self.anchor, z[None, :2]])
+        self.anchor_t = np.append(self.anchor_t, t)
         self.sensor_ids.append(sid)
         self._next_id += 1
 
@@ -348,7 +367,8 @@ class Tracker:
         keep = (t - self.t_seen <= cfg.max_coast_s) & (self.confirmed | can_confirm)
         n_del = int((~keep).sum())
         if n_del:
-            for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids"):
+            for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids",
+                         "anchor", "anchor_t"):
                 setattr(self, name, getattr(self, name)[keep])
             self.sensor_ids = [s for s, k in zip(self.sensor_ids, keep) if k]
         return n_del

@@ -6,7 +6,7 @@ import argparse
 import signal
 import sys
 
-from sitl.scenario import ScenarioError, load_scenario, with_steering
+from sitl.scenario import ScenarioError, load_scenario, with_sensor, with_steering
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,6 +30,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="which autopilot to behave like on the wire")
     ap.add_argument("--steering", choices=("skid", "car"), default=None,
                     help="vehicle kinematics, overriding the scenario's [rover] steering")
+    ap.add_argument("--sensor", choices=("scan", "detections"), default=None,
+                    help="what the world publishes on Zenoh, overriding the scenario's [sensor] kind: 2D lidar "
+                         "scans (and proximity over MAVLink) or labelled detections")
     ap.add_argument("--name", default="rover1", help="vehicle name in Zenoh keys sitl/<name>/...")
     ap.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (see rovernav.signing); "
                     "a GCS can also set one with SETUP_SIGNING, e.g. MAVProxy's 'signing setup'")
@@ -48,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
         scn = load_scenario(args.scenario)
         if args.steering:
             scn = with_steering(scn, args.steering)
+        if args.sensor:
+            scn = with_sensor(scn, args.sensor)
         srv = Server(scn, args.mavlink or ["tcp:127.0.0.1:5760"], speedup=args.speedup, seed=args.seed,
                      log=args.log, zenoh=args.zenoh, vehicle=args.name, autopilot=args.autopilot, truth_hz=args.truth_hz,
                      detection_stalls=args.stall_detections, signing_key=key)

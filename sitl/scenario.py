@@ -32,6 +32,8 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     range_m = 8.0, fov_deg = 360.0, rate_hz = 10.0, noise_m = 0.05, miss_prob = 0.05, latency_s = 0.05,
     false_positives_per_scan = 0.0, report_velocity = false, report_ids = false,
     static_spacing_m = 0.2
+    kind = "detections"                  # or "scan": a ray-cast 2D lidar (and proximity sectors)
+    beams = 720, dropout = 0.01, mount = [0.0, 0.0, 0.0]   # scan only: mount x, y (m), yaw (rad)
 
     [[obstacles]]                        # waypoint path ...
     id = "ped1"
@@ -111,6 +113,17 @@ class SensorSpec:
     report_velocity: bool = False
     report_ids: bool = False          # true: detections carry the obstacle's id (a tracking sensor)
     static_spacing_m: float = 0.2
+    # kind "scan": a ray-cast 2D lidar instead of labelled detections (sitl.lidar): beams over
+    # fov_deg, range_m, rate_hz, noise_m (range), dropout (a beam without an answer), the mount
+    # (x, y forward/left of the rover's centre, yaw) it sits at; latency_s as for detections.
+    # The world also gives the autopilot's proximity sectors from the same ray caster
+    kind: str = "detections"
+    beams: int = 720
+    dropout: float = 0.01
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+SENSOR_KINDS = ("detections", "scan")
 
 
 @dataclass(frozen=True)
@@ -207,8 +220,16 @@ def _spec(src, prefix, cls, d: dict):
         if f.name not in d:
             continue
         key, v = prefix + f.name, d[f.name]
-        if f.name == "start":
+        if f.name in ("start", "mount"):
             kw[f.name] = _vec(src, key, v, 3)
+        elif f.name == "kind":
+            if v not in SENSOR_KINDS:
+                raise ScenarioError(src, key, f"must be one of {', '.join(SENSOR_KINDS)}, got {v!r}")
+            kw[f.name] = v
+        elif f.name == "beams":
+            if isinstance(v, bool) or not isinstance(v, int) or not 8 <= v <= 8192:
+                raise ScenarioError(src, key, f"must be an integer in [8, 8192], got {v!r}")
+            kw[f.name] = v
         elif f.name == "steering":
             if v not in STEERING:
                 raise ScenarioError(src, key, f"must be one of {', '.join(STEERING)}, got {v!r}")
@@ -217,7 +238,7 @@ def _spec(src, prefix, cls, d: dict):
             if not isinstance(v, bool):
                 raise ScenarioError(src, key, f"must be true or false, got {v!r}")
             kw[f.name] = v
-        elif f.name == "miss_prob":
+        elif f.name in ("miss_prob", "dropout"):
             kw[f.name] = _num(src, key, v, lo=0.0, hi=1.0)
         elif f.name == "v_min":
             kw[f.name] = _num(src, key, v, hi=0.0)
@@ -364,6 +385,14 @@ def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None 
 
 def _missing(src, key):
     raise ScenarioError(src, key, "required section is missing")
+
+
+def with_sensor(scn: Scenario, kind: str) -> Scenario:
+    """The scenario with another sensor kind ("detections" or "scan")."""
+    if kind not in SENSOR_KINDS:
+        raise ScenarioError(scn.path or "<scenario>", "sensor.kind", f"must be one of {', '.join(SENSOR_KINDS)}")
+    from dataclasses import replace
+    return replace(scn, sensor=replace(scn.sensor, kind=kind))
 
 
 def with_steering(scn: Scenario, steering: str) -> Scenario:

@@ -187,6 +187,8 @@ class Observation:
     t_meas: float
     detections: list[ObjectDetection]
     static_points: np.ndarray          # (N, 2) points on hidden static obstacles within range
+    scan: dict | None = None           # sensor kind "scan": the LaserScan message (docs/messages.md)
+    sectors: np.ndarray | None = None  # ... and 72 proximity sectors of 5 degrees (m, +inf: none)
 
 
 @dataclass
@@ -353,9 +355,44 @@ class World:
         self._in_contact = now
 
     # -- perception -------------------------------------------------------------------------
+    def _lidar(self, t: float) -> Observation:
+        """A ray-cast scan from the sensor's mount: the map's cells, the hidden shapes and the
+        movers' discs; range noise and dropouts; plus the 72 proximity sectors."""
+        from sitl.lidar import cast, sectors
+        s: SensorSpec = self.scn.sensor
+        r = self.rover
+        c, sn = math.cos(r.yaw), math.sin(r.yaw)
+        mx, my, myaw = s.mount
+        sx, sy = r.x + c * mx - sn * my, r.y + sn * mx + c * my
+        fov = math.radians(min(s.fov_deg, 360.0))
+        if fov >= 2 * math.pi - 1e-9:
+            a0, inc = -math.pi, 2 * math.pi / s.beams
+        else:
+            a0, inc = -fov / 2, fov / (s.beams - 1)
+        body = a0 + inc * np.arange(s.beams)
+        discs = np.array([(*o.state(t)[:2], o.radius) for o in self.obstacles]
+                         + [h.shape for h in self.hidden if h.kind == "disc"], float).reshape(-1, 3)
+        boxes = np.array([h.shape for h in self.hidden if h.kind == "box"], float).reshape(-1, 4)
+        g = self.grid
+        ranges = cast(g.occupied, g.origin[0], g.origin[1], g.resolution, sx, sy, body + r.yaw + myaw,
+                      s.range_m, discs, boxes)
+        hit = np.isfinite(ranges)
+        if s.noise_m > 0:
+            ranges[hit] = np.maximum(ranges[hit] + self.rng.normal(0.0, s.noise_m, int(hit.sum())), 0.06)
+        # proximity sectors from the noisy returns, before dropouts (the autopilot filters those)
+        sec = sectors(body + myaw, ranges, 72)
+        if s.dropout > 0:
+            ranges[self.rng.random(s.beams) < s.dropout] = 0.0     # no answer: below range_min
+        msg = {"stamp": round(t, 4), "frame": "base_link", "angle_min": a0, "angle_increment": inc,
+               "range_min": 0.05, "range_max": s.range_m,
+               "ranges": [None if not math.isfinite(v) else round(float(v), 3) for v in ranges]}
+        return Observation(t, [], np.zeros((0, 2)), msg, sec)
+
     def _scan(self, t: float) -> Observation:
         s: SensorSpec = self.scn.sensor
         r = self.rover
+        if s.kind == "scan":
+            return self._lidar(t)
         dets = []
         half_fov = math.radians(min(s.fov_deg, 360.0)) / 2
         for o in self.obstacles:
