@@ -268,11 +268,7 @@ class NavCore:
         rep = self.tracker.update(scan.stamp, frame.detections)
         self._last_obs_t = self.t if t_now is None else t_now
         # the tracker decides what stands: tracks still for still_s are in the map as their discs
-        standing = self.tracker.standing(scan.stamp)
-        trk = self.tracker.predict(scan.stamp)
-        still = np.array([standing.get(int(i), 0.0) >= pc.still_s for i in trk.ids], bool)
-        discs = np.column_stack([trk.pos[still], trk.radius[still]]) if still.any() else np.zeros((0, 3))
-        if self.perception.update_map(frame, discs):
+        if self.perception.update_map(frame, self.tracker.standing_discs(scan.stamp, pc.still_s)):
             if self.nav.set_sensed(self.perception.sensed) and self.state == "driving" \
                     and self.ctl.follower is not None \
                     and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):

@@ -89,7 +89,12 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
 
 def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path | None = None,
              plot_dir: str | Path | None = None, progress=print, workdir: str | Path | None = None,
-             goal: tuple[float, float] | None = None, timeout_s: float | None = None) -> dict:
+             goal: tuple[float, float] | None = None, timeout_s: float | None = None,
+             sensor: str | None = None, proximity: str = "off") -> dict:
+    """The stub and the service as separate processes through ``scenario``, judged by the
+    stub's ground truth. ``sensor``: what the stub publishes (scan or detections; default: the
+    scenario's). ``proximity``: the MAVLink proximity stream the service reads instead of the
+    scan topic ("off": the scan topic)."""
     from sitl.scenario import load_scenario
     import zenoh
 
@@ -104,7 +109,10 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     write_service_config(work / "service.toml", f"tcp:127.0.0.1:{mport}", zport, scn.map_file, config,
                          vehicle={"steering": scn.rover.steering, "min_turn_radius_m": scn.rover.min_turn_radius_m},
                          limits={"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max},
-                         map={"robot_radius_m": scn.rover.radius_m})
+                         map={"robot_radius_m": scn.rover.radius_m},
+                         perception={"proximity": proximity, "scan": proximity == "off",
+                                     "scan_mount_x_m": scn.sensor.mount[0], "scan_mount_y_m": scn.sensor.mount[1],
+                                     "scan_mount_yaw_rad": scn.sensor.mount[2]})
     truth_log = work / "truth.jsonl"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     sitl = svc = None
@@ -119,7 +127,8 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
         _wait_port(zport, 30.0, svc)          # the service's Zenoh listener is the meeting point
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn.path), "--mavlink",
                                  f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup",
-                                 str(speedup), "--log", str(truth_log), "--truth-hz", "10"],
+                                 str(speedup), "--log", str(truth_log), "--truth-hz", "10"]
+                                + (["--sensor", sensor] if sensor else []),
                                 stdout=open(work / "sitl.log", "w"), stderr=subprocess.STDOUT, env=env)
         _wait_port(zport, 20.0, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))

@@ -240,10 +240,12 @@ class Tracker:
         return Tracks(self.ids[idx].copy(), x[:, :2], x[:, 2:], P[:, :2, :2].copy(),
                       self.radius[idx].copy(), t)
 
-    def standing(self, t: float) -> dict[int, float]:
-        """Confirmed track id -> how long it has stood within ``still_radius_m`` of one spot (s)."""
-        idx = np.flatnonzero(self.confirmed)
-        return {int(self.ids[i]): float(t - self.anchor_t[i]) for i in idx}
+    def standing_discs(self, t: float, min_s: float) -> np.ndarray:
+        """(x, y, radius) of the confirmed tracks that have stood within ``still_radius_m`` of
+        one spot for ``min_s`` by time ``t``, at their last estimate (not predicted on: a
+        standing thing does not walk off on its velocity noise)."""
+        sel = self.confirmed & (t - self.anchor_t >= min_s)
+        return np.column_stack([self.x[sel, :2], self.radius[sel]]) if sel.any() else np.zeros((0, 3))
 
     # --- internals -------------------------------------------------------------------------------
     def _validate(self, dets, rep):

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.scenario import Scenario
@@ -257,6 +258,7 @@ class Server:
         conf.insert_json5("listen/endpoints", json.dumps([]))
         self._zs = zenoh.open(conf)
         self._pubs["detections"] = self._zs.declare_publisher(f"rovernav/{self.name}/obstacles/detections")
+        self._pubs["scan"] = self._zs.declare_publisher(f"rovernav/{self.name}/scan")
         self._pubs["truth"] = self._zs.declare_publisher(f"sitl/{self.name}/truth")
 
     def _publish(self, key: str, obj: dict) -> None:
@@ -308,6 +310,12 @@ class Server:
             if any(a <= ob.t_meas < a + d for a, d in self.detection_stalls):
                 self.stalled_scans += 1          # an injected stall of the detection feed
                 continue
+            if ob.scan is not None:
+                # schema: docs/messages.md ("scan"); and the autopilot's proximity sectors
+                self._publish("scan", ob.scan)
+                for m in self._proximity(ob):
+                    self._send(m)
+                continue
             # schema: docs/messages.md ("obstacle detections")
             self._publish("detections", {
                 "stamp": round(ob.t_meas, 4), "frame": "map",
@@ -316,6 +324,24 @@ class Server:
                                                   ("cov", [[var, 0.0], [0.0, var]])) if v is not None}
                                for d in ob.detections],
                 "static_points": [[round(float(a), 3), round(float(b), 3)] for a, b in ob.static_points]})
+
+    def _proximity(self, ob) -> list:
+        """OBSTACLE_DISTANCE (72 sectors of 5 degrees, body FRD, clockwise from the front) and
+        one DISTANCE_SENSOR per 45-degree sector (orientation 0-7), as ArduPilot's proximity
+        library reports a 360-degree lidar; max_distance + 1 (resp. max_distance) where a
+        sector sees nothing."""
+        s = self.scn.sensor
+        lo, hi = 5, int(round(s.range_m * 100))
+        d = np.where(np.isfinite(ob.sectors), np.clip(np.round(ob.sectors * 100), lo, hi), hi + 1).astype(int)
+        out = [mav.MAVLink_obstacle_distance_message(int(ob.t_meas * 1e6), mav.MAV_DISTANCE_SENSOR_LASER,
+                                                     [int(v) for v in d], 5, lo, hi, 5.0, 0.0,
+                                                     mav.MAV_FRAME_BODY_FRD)]
+        for k in range(8):
+            near = d[[(9 * k + j) % 72 for j in range(-4, 5)]].min()
+            out.append(mav.MAVLink_distance_sensor_message(
+                int(ob.t_meas * 1000), lo, hi, int(min(near, hi)), mav.MAV_DISTANCE_SENSOR_LASER, 1 + k, k, 0,
+                math.radians(45.0), 0.0, [0.0, 0.0, 0.0, 0.0], 0))
+        return out
 
     def run(self, duration_s: float | None = None) -> None:
         """Run until ``stop_requested`` (or ``duration_s`` of simulation time)."""

@@ -119,6 +119,20 @@ class TrackingSection:
 
 
 @dataclass(frozen=True)
+class PerceptionSection:
+    # range sensors (rovernav.perception): a 2D scan on Zenoh (rovernav/<vehicle>/scan) and the
+    # autopilot's proximity over MAVLink. Proximity "off" by default: a lidar that feeds both the
+    # autopilot and the scan topic would be seen twice
+    scan: bool = _f(True)
+    proximity: str = _f("off", choices=("off", "obstacle_distance", "distance_sensor"))
+    scan_mount_x_m: float = _f(0.0, min=-10.0, max=10.0)          # the sensor on the rover: forward
+    scan_mount_y_m: float = _f(0.0, min=-10.0, max=10.0)          # left
+    scan_mount_yaw_rad: float = _f(0.0, min=-math.pi, max=math.pi)
+    still_s: float = _f(2.0, min=0.2, max=60.0)        # a tracked object standing this long is in the map
+    memory_s: float = _f(1.5, min=0.2, max=600.0)      # sensed cells not seen again for this long are forgotten
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     # no obstacle observation for this long (vehicle seconds): speed limited to safe_speed
     detections_timeout_s: float = _f(1.0, min=0.1, max=30.0)
@@ -142,6 +156,7 @@ class ServiceConfig:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     dwa: DwaSection = field(default_factory=DwaSection)
     tracking: TrackingSection = field(default_factory=TrackingSection)
+    perception: PerceptionSection = field(default_factory=PerceptionSection)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     state: StateConfig = field(default_factory=StateConfig)
     source: str = ""

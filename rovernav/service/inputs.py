@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rovernav.perception import Scan, scan_from_message
 from rovernav.tracking import Detection
 
 MAX_DETECTIONS = 512
@@ -97,6 +98,18 @@ def parse_detections(payload: bytes, rejected: Counter) -> Observation | None:
         rejected["static_points_malformed"] += 1
         pts = np.zeros((0, 2))
     return Observation(stamp, dets, pts)
+
+
+def parse_scan(payload: bytes, rejected: Counter) -> Scan | None:
+    """A ``scan`` message (docs/messages.md); None, counted in ``rejected``, when unusable."""
+    if len(payload) > MAX_PAYLOAD:
+        rejected["scan_too_large"] += 1
+        return None
+    try:
+        return scan_from_message(json.loads(payload))
+    except (ValueError, TypeError):
+        rejected["scan_malformed"] += 1
+        return None
 
 
 class PoseGate:

@@ -65,13 +65,14 @@ class MavlinkLink:
     def __init__(self, url: str, *, source_system: int = 1, source_component: int = 191,
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
                  pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
-                 signing_key: bytes | None = None, attitude_max_age_s: float = 0.5):
+                 signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
         self.map_yaw = map_yaw
         self.on_pose = on_pose
         self.on_text = on_text
+        self.on_proximity = on_proximity          # (msg type, message): OBSTACLE_DISTANCE, DISTANCE_SENSOR
         self.clock = clock
         self.state = VehicleState()
         self.target_system = target_system
@@ -276,6 +277,8 @@ class MavlinkLink:
                 self.rtt_samples = self.rtt_samples[-14:] + [now - sent]
         elif t == "GPS_GLOBAL_ORIGIN":
             st.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif t in ("OBSTACLE_DISTANCE", "DISTANCE_SENSOR") and self.on_proximity:
+            self.on_proximity(t, msg)
         elif t == "STATUSTEXT" and self.on_text:
             self.on_text(msg.text)
 

@@ -26,7 +26,9 @@ from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import load_map
 from rovernav.service.config import ServiceConfig
-from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal
+from rovernav.perception import (PerceptionConfig, ScanPerception, scan_from_distance_sensor,
+                                 scan_from_obstacle_distance)
+from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal, parse_scan
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
 from rovernav.tracking import TrackerConfig
 
@@ -45,7 +47,11 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
                       replan_min_interval_s=cfg.planner.replan_min_interval_s,
                       replan_deviation_m=cfg.planner.replan_deviation_m,
                       yaw_rate_compensation=cfg.vehicle.yaw_rate_compensation,
-                      perception_timeout_s=cfg.safety.detections_timeout_s, safe_speed=cfg.safety.safe_speed)
+                      perception_timeout_s=cfg.safety.detections_timeout_s, safe_speed=cfg.safety.safe_speed,
+                      perception=PerceptionConfig(
+                          mount=(cfg.perception.scan_mount_x_m, cfg.perception.scan_mount_y_m,
+                                 cfg.perception.scan_mount_yaw_rad),
+                          still_s=cfg.perception.still_s, memory_s=cfg.perception.memory_s))
 
 
 class Navigator:
@@ -108,7 +114,9 @@ class Navigator:
             self.link = MavlinkLink(cfg.vehicle.mavlink, source_system=cfg.vehicle.source_system,
                                     source_component=cfg.vehicle.source_component, on_pose=self._post_pose,
                                     pose_hz=cfg.vehicle.control_rate_hz, target_system=cfg.vehicle.target_system,
-                                    signing_key=key, attitude_max_age_s=cfg.vehicle.pose_timeout_s, **common)
+                                    signing_key=key, attitude_max_age_s=cfg.vehicle.pose_timeout_s,
+                                    on_proximity=self._post_proximity if cfg.perception.proximity != "off" else None,
+                                    **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
@@ -153,6 +161,11 @@ class Navigator:
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
         warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid, pose=(a[0], a[1], 0.0))
         warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
+        # the perception kernels, on a scratch pipeline (the core's stays untouched)
+        sp = ScanPerception(self.grid, self.core.cfg.perception)
+        for k in range(3):
+            scan = scan_from_obstacle_distance(0.4 * k, [300] * 72, 5.0, 0.0, 5, 800)
+            sp.update_map(sp.process(scan, (a[0], a[1], 0.0)), np.array([[a[0] + 1.0, a[1], 0.3]]))
 
     # -- thread -> loop ---------------------------------------------------------------------
     def _post_pose(self, pose: Pose) -> None:
@@ -183,6 +196,33 @@ class Navigator:
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._on_detections, payload, self.clock())
 
+    def _post_scan(self, payload: bytes) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_scan, payload)
+
+    def _post_proximity(self, kind: str, msg) -> None:
+        """From the MAVLink reader thread: the autopilot's proximity sectors, as a scan."""
+        if self._loop is None:
+            return
+        try:
+            if kind == "OBSTACLE_DISTANCE" and self.cfg.perception.proximity == "obstacle_distance":
+                if msg.frame not in (0, 12):            # MAV_FRAME_GLOBAL (legacy: body) or BODY_FRD
+                    raise ValueError(f"frame {msg.frame}")
+                inc = msg.increment_f if msg.increment_f > 0 else float(msg.increment)
+                scan = scan_from_obstacle_distance(msg.time_usec / 1e6, msg.distances, inc, msg.angle_offset,
+                                                   msg.min_distance, msg.max_distance)
+            elif kind == "DISTANCE_SENSOR" and self.cfg.perception.proximity == "distance_sensor":
+                scan = scan_from_distance_sensor(msg.time_boot_ms / 1000.0, msg.current_distance, msg.min_distance,
+                                                 msg.max_distance, msg.orientation, msg.horizontal_fov)
+                if scan is None:
+                    return                              # up or down: not a 2D obstacle
+            else:
+                return
+        except (ValueError, AttributeError):
+            self._loop.call_soon_threadsafe(self.rejected.update, [f"{kind.lower()}_malformed"])
+            return
+        self._loop.call_soon_threadsafe(self._observe_scan, scan)
+
     def _post_goal(self, payload: bytes) -> None:
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._on_goal, payload)
@@ -208,6 +248,7 @@ class Navigator:
                 "warnings": self.warnings(),
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
+                "perception": dict(self.core.perception.counters) if self.core.perception else None,
                 "dropped": dict(self.rejected),
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
@@ -289,6 +330,20 @@ class Navigator:
             self._go("waiting_vehicle", "new goal: waiting for a pose to plan from")
         else:
             self._run_plan(req)
+
+    def _on_scan(self, payload: bytes) -> None:
+        scan = parse_scan(payload, self.rejected)
+        if scan is not None:
+            self._observe_scan(scan)
+
+    def _observe_scan(self, scan) -> None:
+        rep = self.core.observe_scan(scan, t_now=self.pose.t_vehicle if self.pose else None)
+        if rep is None:
+            self.rejected[f"{scan.source}_no_pose_at_stamp"] += 1
+            return
+        self.counters[f"{scan.source}s"] += 1
+        for k, n in rep.rejected.items():
+            self.rejected[f"{scan.source}_detection_{k}"] += n
 
     def _on_detections(self, payload: bytes, t_local: float) -> None:
         ob = parse_detections(payload, self.rejected)
@@ -452,6 +507,7 @@ class Navigator:
             self.rejected[verdict] += 1
             return
         self.pose = pose
+        self.core.note_pose(pose.t_vehicle, pose.x, pose.y, pose.yaw)
         self._pose_times = self._pose_times[-40:] + [pose.t_vehicle]
         self._pose_locals = self._pose_locals[-40:] + [pose.t_local]
         vs = self.link.state
@@ -565,7 +621,8 @@ class Navigator:
         from rovernav.service.zenoh_link import ZenohLink
         self._loop = asyncio.get_running_loop()
         self.zenoh = ZenohLink(self.cfg.zenoh, self.cfg.vehicle.name, on_detections=self._post_detections,
-                               on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict)
+                               on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict,
+                               on_scan=self._post_scan if self.cfg.perception.scan else None)
         self.link.start()
         self._loop.call_soon(self._resume_goal)     # after a goal given on the command line
         wd = asyncio.ensure_future(self._watchdog())
