@@ -174,29 +174,56 @@ def cluster_returns(origin, px, py, rng, valid, inc: float, cfg: PerceptionConfi
             lab[lab == lab[-1]] = lab[0]
     order = np.argsort(lab, kind="stable")
     order = order[lab[order] >= 0]
-    cuts = np.flatnonzero(np.diff(lab[order])) + 1
+    cuts = np.concatenate([[0], np.flatnonzero(np.diff(lab[order])) + 1, [len(order)]])
+    mx, my, ext = _cluster_stats(px, py, order, cuts)
     out = []
     ox, oy = origin
-    for idx in np.split(order, cuts):
-        if len(idx) < cfg.min_points:
+    for k in range(len(cuts) - 1):
+        n = cuts[k + 1] - cuts[k]
+        if n < cfg.min_points:
             continue
-        P = np.stack([px[idx], py[idx]], 1)
-        m = P.mean(axis=0)
-        # extent: the largest distance of a return from the mean, both ways (a ring-closing
-        # cluster has no "first" and "last" beam)
-        ext = 2.0 * float(np.sqrt(((P - m) ** 2).sum(axis=1)).max())
-        r = max(0.5 * ext, cfg.min_radius_m)
-        structure = ext > cfg.object_max_m
+        idx = order[cuts[k]:cuts[k + 1]]
+        # extent: twice the largest distance of a return from the mean (a ring-closing cluster
+        # has no "first" and "last" beam)
+        r = max(0.5 * ext[k], cfg.min_radius_m)
+        structure = ext[k] > cfg.object_max_m
+        cx, cy = mx[k], my[k]
         if not structure:
             # the near side only: the centre is behind the returns' mean, about 2r/pi (the mean
             # of a half circle) farther from the sensor
-            u = m - (ox, oy)
-            L = float(np.hypot(*u))
+            ux, uy = cx - ox, cy - oy
+            L = math.hypot(ux, uy)
             if L > 1e-9:
-                m = m + (2.0 / math.pi) * r * u / L
-        var = cfg.point_std_m ** 2 + (0.25 * r) ** 2 / max(len(idx), 1)
-        out.append(Cluster((float(m[0]), float(m[1])), float(r), np.eye(2) * var, P, structure))
+                cx, cy = cx + (2.0 / math.pi) * r * ux / L, cy + (2.0 / math.pi) * r * uy / L
+        var = cfg.point_std_m ** 2 + (0.25 * r) ** 2 / n
+        out.append(Cluster((float(cx), float(cy)), float(r), np.eye(2) * var,
+                           np.column_stack([px[idx], py[idx]]), bool(structure)))
     return out
+
+
+@njit(cache=True, nogil=True)
+def _cluster_stats(px, py, order, cuts):
+    """Per cluster (the returns order[cuts[k]:cuts[k + 1]]): mean x, mean y, and twice the
+    largest distance of a return from the mean."""
+    K = cuts.shape[0] - 1
+    mx = np.zeros(K)
+    my = np.zeros(K)
+    ext = np.zeros(K)
+    for k in range(K):
+        a, b = cuts[k], cuts[k + 1]
+        sx = 0.0
+        sy = 0.0
+        for j in range(a, b):
+            sx += px[order[j]]
+            sy += py[order[j]]
+        n = max(b - a, 1)
+        mx[k] = sx / n
+        my[k] = sy / n
+        d = 0.0
+        for j in range(a, b):
+            d = max(d, (px[order[j]] - mx[k]) ** 2 + (py[order[j]] - my[k]) ** 2)
+        ext[k] = 2.0 * math.sqrt(d)
+    return mx, my, ext
 
 
 # -- raytrace clearing and marking ---------------------------------------------------------------

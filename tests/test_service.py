@@ -92,6 +92,23 @@ def test_paper_scenarios_end_to_end(name, tmp_path):
     assert rep["exit_codes"] == {"service": 0, "sitl": 0}
 
 
+@pytest.mark.parametrize("proximity", ["off", "obstacle_distance"])
+def test_service_fed_only_range_sensors_end_to_end(proximity, tmp_path):
+    """``python -m sitl --sensor scan`` with ``rovernav run``: the stub publishes no detections,
+    only lidar scans on Zenoh (proximity off) or only its proximity sectors over MAVLink
+    (OBSTACLE_DISTANCE; the scan topic unread). The service's own perception must find the
+    crossing mover; the stub's ground truth judges."""
+    rep = run_demo(SCN / "cross.toml", speedup=4.0, progress=None, workdir=tmp_path, sensor="scan",
+                   proximity=proximity)
+    assert rep["service_state"] == "arrived" and rep["success"], rep
+    assert rep["collisions_moving"] == 0 and rep["collisions_stopped"] == 0 and rep["collisions_static"] == 0
+    last = json.loads((tmp_path / "status.jsonl").read_text().splitlines()[-1])
+    source = "scans" if proximity == "off" else "obstacle_distances"
+    assert last["counters"].get(source, 0) > 100, last["counters"]
+    assert last["perception"]["clusters"] > 10                    # it saw the mover by itself
+    assert not any(k.startswith("detection") for k in last["dropped"]), last["dropped"]
+
+
 @pytest.fixture
 def stack(tmp_path):
     """SITL + service + an independent Zenoh peer of the test; yields (session, recorder, procs)."""

@@ -29,6 +29,18 @@ def test_scenarios_pass_closed_loop(name):
         assert r.replans >= 1                                       # the hidden wall forced a replan
 
 
+@pytest.mark.parametrize("name", PAPER + ("unmapped", "parked"))
+def test_scenarios_pass_on_lidar_scans_alone(name):
+    """``--sensor scan``: the world publishes only ray-cast scans (no labels, no static points);
+    the core's perception finds the movers, the hidden wall and the parked obstacle, and leaves
+    no ghost cell behind."""
+    from sitl.scenario import with_sensor
+    r = run(with_sensor(load_scenario(SCN / f"{name}.toml"), "scan"), SimConfig(record=False))
+    assert r.success, r.summary()
+    assert r.collisions == 0 and r.min_clearance_static > 0
+    assert r.sensor == "scan" and r.ghost_cells == 0 and r.ghost_max_s <= 2.0
+
+
 @pytest.mark.parametrize("name", PAPER)
 def test_paper_scenarios_are_real_threats(name):
     """The same rover with its obstacle input cut off hits the moving obstacle: the scenarios
@@ -174,7 +186,7 @@ def test_sitl_never_imports_the_navigation_stack():
     import sys
     code = ("import sys, sitl.world, sitl.scenario, sitl.random_scenario; "
             "bad = [m for m in sys.modules if m.startswith(('rovernav.planning', 'rovernav.control', "
-            "'rovernav.tracking', 'rovernav.sim'))]; print(bad); sys.exit(1 if bad else 0)")
+            "'rovernav.tracking', 'rovernav.sim', 'rovernav.perception'))]; print(bad); sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60).returncode == 0
 
 
