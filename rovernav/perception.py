@@ -74,7 +74,7 @@ class Scan:
 @dataclass(frozen=True)
 class PerceptionConfig:
     mount: tuple[float, float, float] = (0.0, 0.0, 0.0)   # sensor x, y (m, forward/left), yaw (rad) on the rover
-    explained_m: float = 0.15        # a return this close to a loaded-map obstacle is the map's
+    explained_m: float = 0.15        # a return this close to a loaded-map obstacle is the map's (at least 3 sigma of noise)
     cluster_gap_m: float = 0.2
     gap_per_rad: float = 3.0         # breakpoint growth with range x beam increment
     min_points: int = 2              # smaller clusters are noise (a single return of a wall edge)
@@ -280,6 +280,9 @@ class ScanPerception:
         fine = grid.refined(0.05)
         self._fine_df = fine.obstacle_distance             # to the loaded map's obstacles
         self._fine_res = fine.resolution
+        # a return of a wall lies up to 3 sigma of range noise off its face, half a fine cell
+        # from the nearest obstacle cell's centre
+        self._explained_m = max(cfg.explained_m, 3.0 * cfg.point_std_m + 0.5 * fine.resolution)
         self.evidence = np.zeros(grid.shape, np.int8)
         self._seen = np.full(grid.shape, -1, np.int64)
         self._scan_no = 0
@@ -314,7 +317,7 @@ class ScanPerception:
         inside = (row >= 0) & (row < fr[0]) & (col >= 0) & (col < fr[1])
         d = np.full(len(px), -1.0)
         d[inside & ok] = self._fine_df[row[inside & ok], col[inside & ok]]
-        by_map = ok & (~inside | (d <= cfg.explained_m))
+        by_map = ok & (~inside | (d <= self._explained_m))
         # ... and a sensed cell explains the returns in it (they refresh its evidence). Not the
         # cells next to it: a first version let them explain returns too, and a mover walking
         # past a sensed cell vanished from the tracker

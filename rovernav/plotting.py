@@ -110,6 +110,9 @@ def plot_sim(res, grid: OccupancyGrid, out_dir: Path, scn=None) -> list[Path]:
     fig.savefig(files[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
+    if getattr(res, "snapshots", None):
+        files.append(_plot_perception(res, grid, out_dir, scn))
+
     fig, ax = plt.subplots(figsize=(8, 3.5))
     ax.plot(t, np.unwrap(tr["yaw"]), color="tab:green")
     ax.set_xlabel("time (s)")
@@ -120,3 +123,48 @@ def plot_sim(res, grid: OccupancyGrid, out_dir: Path, scn=None) -> list[Path]:
     fig.savefig(files[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
     return files
+
+
+def _plot_perception(res, grid: OccupancyGrid, out_dir: Path, scn=None) -> Path:
+    """One scan as the perception saw it (the snapshot with the most tracks): the returns the
+    map explains and the rest, the clusters (structure, standing, handed to the tracker), the
+    confirmed tracks with their velocities, the sensed map cells, and the true obstacles."""
+    snap = max(res.snapshots, key=lambda s: (len(s["tracks"]) + min(len(s["sensed"]), 20) / 10, -s["t"]))
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_grid(ax, grid)
+    if scn is not None:
+        for h in scn.hidden:
+            if h.kind == "box":
+                x0, y0, x1, y1 = h.shape
+                ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec="tab:purple", lw=1))
+            else:
+                ax.add_patch(plt.Circle(h.shape[:2], h.shape[2], fill=False, ec="tab:purple", lw=1))
+    sensed = snap["sensed"]
+    if len(sensed):
+        ax.scatter(sensed[:, 0], sensed[:, 1], marker="s", s=14, color="tab:brown", alpha=0.6, label="sensed map cells")
+    for i, (x, y, r) in enumerate(snap["truth"]):
+        ax.add_patch(plt.Circle((x, y), r, fill=False, ec="k", ls=":", lw=1, label="true obstacles" if i == 0 else None))
+    P, ex = snap["points"], snap["explained"]
+    ax.scatter(P[ex, 0], P[ex, 1], s=2, color="0.6", label="returns the map explains")
+    ax.scatter(P[~ex, 0], P[~ex, 1], s=4, color="tab:blue", label="other returns")
+    labels = set()
+    for x, y, r, structure, standing in snap["clusters"]:
+        kind = "structure" if structure else ("standing" if standing else "to the tracker")
+        col = {"structure": "tab:brown", "standing": "tab:olive", "to the tracker": "tab:green"}[kind]
+        ax.add_patch(plt.Circle((x, y), r, fill=False, ec=col, lw=1.5,
+                                label=f"cluster: {kind}" if kind not in labels else None))
+        labels.add(kind)
+    for i, (x, y, vx, vy, r) in enumerate(snap["tracks"]):
+        ax.add_patch(plt.Circle((x, y), r, color="tab:red", alpha=0.3, label="tracks" if i == 0 else None))
+        ax.arrow(x, y, vx, vy, color="tab:red", width=0.03, length_includes_head=True)
+    ox, oy = snap["origin"]
+    ax.plot(ox, oy, "b^", ms=9, label="sensor")
+    ax.set_xlabel("x (m, east)")
+    ax.set_ylabel("y (m, north)")
+    ax.set_title(f"{res.scenario}: perception at t = {snap['t']:.1f} s ({len(snap['tracks'])} tracks, "
+                 f"arrows: velocity over 1 s)")
+    ax.legend(loc="upper left", fontsize=7)
+    path = out_dir / f"{res.scenario}_perception.png"
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path

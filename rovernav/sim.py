@@ -72,6 +72,7 @@ class SimResult:
     sensor: str = "detections"
     ghost_cells: int = 0           # sensed map cells that stayed marked > GHOST_S where nothing stood
     ghost_max_s: float = 0.0       # the longest any cell stayed a ghost
+    snapshots: list = field(default_factory=list)  # sensor scan, when recording: the perception once a second
 
     def summary(self) -> dict:
         keys = ("scenario", "planner", "dwa", "success", "final_state", "reason", "time_s", "path_length_m",
@@ -125,6 +126,8 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                                               "tracks", "admissible", "obstacles", "nudge")}
     inputs: list = []
     ghosts = _Ghosts()
+    snapshots: list = []
+    next_snap = 0.0
     pose = world.pose()         # the first tick's pose: the plan starts from it
     x, y, yaw, _, _ = pose
     if cfg.record_inputs:
@@ -142,6 +145,9 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                 core.observe_scan(scan_from_message(ob.scan), t)
                 if cfg.record_inputs:
                     inputs.append(("scan", t, ob.scan))
+                if cfg.record and core.last_scan is not None and t >= next_snap:
+                    next_snap = t + 1.0
+                    snapshots.append(_snapshot(core, world, t))
                 continue
             dets = [Detection(d.x, d.y, d.vx, d.vy, d.radius, None, d.id) for d in ob.detections]
             core.observe(ob.t_meas, dets, ob.static_points)
@@ -181,7 +187,19 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
     res.sensor = scn.sensor.kind
     res.ghost_cells = len(ghosts.over)
     res.ghost_max_s = round(ghosts.max_s, 2)
+    res.snapshots = snapshots
     return res
+
+
+def _snapshot(core, world, t: float) -> dict:
+    """What the perception made of the last scan, beside the truth (for the plots)."""
+    f = core.last_scan
+    trk = core.tracker.predict(t)
+    return {"t": t, "origin": f.origin, "points": f.points, "explained": f.explained,
+            "clusters": [(c.centre[0], c.centre[1], c.radius, c.structure, c.standing) for c in f.clusters],
+            "tracks": np.column_stack([trk.pos, trk.vel, trk.radius]) if len(trk) else np.zeros((0, 5)),
+            "sensed": core.nav.base.cells_to_world(np.argwhere(core.nav.sensed)),
+            "truth": [(o[1], o[2], o[5]) for o in world.obstacle_states(f.stamp)]}
 
 
 GHOST_S = 2.0
