@@ -55,6 +55,28 @@ def test_detections_never_crash_and_bad_ones_are_counted(nav, data):
         assert len(nav.tracker) == before_tracks
 
 
+scan_payload = st.one_of(
+    st.binary(max_size=200),
+    st.builds(lambda d: json.dumps(d, allow_nan=True).encode(),
+              st.dictionaries(st.sampled_from(["stamp", "frame", "angle_min", "angle_increment", "range_min",
+                                               "range_max", "ranges", "intensities"]),
+                              st.one_of(scalars, st.sampled_from(["base_link", "map", "laser"]),
+                                        st.lists(scalars, max_size=40)),
+                              max_size=8)))
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(scan_payload)
+def test_scans_never_crash_and_bad_ones_are_counted(nav, data):
+    """A scan is taken whole or counted and dropped whole; none reaches the map without a pose
+    at its stamp (this navigator has none yet: every well-formed one is counted as such)."""
+    before, tracks = sum(nav.rejected.values()), len(nav.tracker)
+    nav._on_scan(data)
+    assert sum(nav.rejected.values()) == before + 1
+    assert nav.core.perception is None or not nav.core.nav.sensed.any()
+    assert len(nav.tracker) == tracks
+
+
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(payload)
 def test_goals_never_crash_and_only_valid_ones_are_taken(nav, data):
