@@ -195,7 +195,7 @@ def cmd_suite(args) -> int:
 
 def cmd_run(args) -> int:
     from rovernav.service.run import main as run_main
-    return run_main(args.config, args.goal)
+    return run_main(args.config, args.goal, args.log_level, args.log_format)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -262,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run the navigation service (MAVLink + Zenoh)")
     r.add_argument("--config", required=True, help="service config (TOML, configs/rover.toml or configs/sitl.toml)")
     r.add_argument("--goal", type=_xy, default=None, metavar="X,Y", help="an initial goal in the map frame")
+    r.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), default="INFO", type=str.upper)
+    r.add_argument("--log-format", choices=("text", "json"), default="text",
+                   help="text (with journald priority prefixes under systemd) or one JSON object per line")
     r.set_defaults(func=cmd_run)
 
     f = sub.add_parser("faults", help="the paper's scenarios under injected link and feed faults", add_help=False)

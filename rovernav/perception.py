@@ -8,32 +8,35 @@ it the rover's pose at the scan's stamp. One scan, in the order the code names t
 
 1. **to_map**: every beam into the map frame, from the sensor's pose (the rover's pose
    interpolated at the scan's stamp, plus the mounting offset).
-2. **explained**: returns within ``explained_m`` of an obstacle of the loaded (static) map, or
-   outside the map, are the map's own: dropped.
+2. **explained**: returns within ``explained_m`` (at least 3 sigma of range noise) of an
+   obstacle of the loaded (static) map, or outside the map, are the map's own: dropped. So are
+   returns in a cell the sensors already mark (they refresh its evidence).
 3. **cluster**: the rest, in beam order, split where two neighbouring returns lie farther apart
-   than ``cluster_gap_m + range x increment x gap_per_rad`` or a beam between them had no
-   unexplained return. A cluster gives a centre (pushed from the returns' mean away from the
-   sensor: a lidar sees only the near side of a body), a radius and a covariance.
-4. **detections** to the tracker (by the core), one per cluster no wider than
-   ``object_max_m``. The tracker decides what moves, from its velocity estimate and its
-   confidence (:meth:`rovernav.tracking.Tracker.standing`), not from a label.
+   than ``cluster_gap_m + range x increment x gap_per_rad`` or a beam between them had no such
+   return. A cluster gives a centre (pushed from the returns' mean away from the sensor: a
+   lidar sees only the near side of a body), a radius and a covariance. **Motion test**: a
+   cluster whose returns (``standing_fraction`` of them) the scans ``static_dt_s`` and
+   2 x ``static_dt_s`` older also saw (a return within ``static_tol_m``), and that no moving
+   track covers, stands: a wall is seen at the same place again, a group walking on is not.
+4. **detections** to the tracker (by the core): every cluster that does not stand and is no
+   wider than ``object_max_m``. The tracker's velocity estimate says what moves (a track
+   faster than ``moving_speed`` vetoes the motion test for the clusters on it: a pedestrian
+   walking where another walked 0.4 s before), and its displacement over seconds what stands
+   (:meth:`rovernav.tracking.Tracker.standing_discs`).
 
 After the tracker (:meth:`ScanPerception.update_map`):
 
-- a track that has stood still (within ``still_radius_m``) for ``still_s`` is in the map as its
-  disc for as long as it stands and is tracked: it leaves the map the moment the tracker sees
-  it move, or drops it. A mark that belongs to a track cannot outlive it (a first version
-  marked the cells of standing tracks as evidence: in a crowd, identity switches left trails
-  of marks that stood for 30 s where nobody was);
-- a cluster whose returns (``standing_fraction`` of them) the scans ``static_dt_s`` and
-  2 x ``static_dt_s`` older also saw (a return within ``static_tol_m``), and that no moving
-  track covers, stands: its still returns add hit evidence to their cells, and it is not
-  handed to the tracker. A wall is seen at the same place again, a group walking on is not.
-  Wider clusters (walls, parked vehicles, a shoulder-to-shoulder group) are never tracked;
 - **raytrace clearing**: every beam takes evidence off the cells it passed through before its
   return (up to ``range_max`` for a beam without one), once per cell and scan, before this
-  scan's hits are added. A cell is an obstacle of the map while its evidence is at least
-  ``occupied_at``. The loaded map's own cells are never touched;
+  scan's hits are added. The loaded map's own cells are never touched;
+- **marking**: the still returns of standing clusters (walls, parked carts, a person who
+  stopped) add hit evidence to their cells. A cell is an obstacle of the map while its
+  evidence is at least ``occupied_at``;
+- a track that has stood within ``still_radius_m`` for ``still_s`` is in the map as its disc
+  for as long as it stands and is tracked: it leaves the map when the tracker sees it move,
+  or drops it. A mark that belongs to a track cannot outlive it (a first version marked the
+  cells of standing tracks as evidence: in a crowd, identity switches left trails of marks
+  that stood for 30 s where nobody was);
 - **memory**: evidence not hit again within ``memory_s`` is forgotten. Nothing can clear a
   cell it cannot see: a group that stood at the edge of the range and walked off after the
   rover turned away left marks for 30 s in a first version.

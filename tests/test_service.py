@@ -90,6 +90,14 @@ def test_paper_scenarios_end_to_end(name, tmp_path):
     assert rep["collisions_moving"] == 0 and rep["collisions_stopped"] == 0 and rep["collisions_static"] == 0
     assert rep["min_clearance_dynamic"] > 0 and rep["min_clearance_static"] > 0
     assert rep["exit_codes"] == {"service": 0, "sitl": 0}
+    # the service said what it did, one line per event, in order
+    text = (tmp_path / "service.log").read_text()
+    events = ["rovernav.service: rovernav", "starting", "vehicle link up", "goal accepted: (26.00, 23.00)",
+              "vehicle mode GUIDED, armed", "plan: ", "-> driving", "driving -> arrived: within goal tolerance",
+              "stopped (state arrived"]
+    where = [text.find(e) for e in events]
+    assert all(i >= 0 for i in where), [e for e, i in zip(events, where) if i < 0]
+    assert len(text.splitlines()) < 60                          # no per-cycle lines
 
 
 @pytest.mark.parametrize("proximity", ["off", "obstacle_distance"])

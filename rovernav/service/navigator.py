@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import threading
 import time
@@ -25,12 +26,17 @@ from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLi
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import load_map
-from rovernav.service.config import ServiceConfig
 from rovernav.perception import (PerceptionConfig, ScanPerception, scan_from_distance_sensor,
                                  scan_from_obstacle_distance)
+from rovernav.service.config import ServiceConfig
 from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal, parse_scan
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
 from rovernav.tracking import TrackerConfig
+
+log = logging.getLogger("rovernav.service")
+# ArduPilot Rover's mode numbers (HEARTBEAT custom_mode), for the log
+ARDUROVER_MODES = {0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
+                   8: "DOCK", 9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED", 16: "INITIALISING"}
 
 
 def core_config(cfg: ServiceConfig) -> CoreConfig:
@@ -95,6 +101,10 @@ class Navigator:
         self._last_pose_rx = 0.0          # local time a pose reached the adapter (any thread)
         self._last_control_done = 0.0     # local time the loop last finished handling a pose
         self._planning: asyncio.Task | None = None
+        self._plan_t0 = clock()
+        self._vehicle_seen: tuple | None = None
+        self._rejected_logged: dict = {}
+        self._warned: set = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         common = dict(ned_origin=(cfg.vehicle.ned_origin_north_m, cfg.vehicle.ned_origin_east_m),
                       map_yaw=cfg.vehicle.map_yaw_rad, clock=clock,
@@ -231,7 +241,17 @@ class Navigator:
     def _go(self, state: str, reason: str) -> None:
         if state == self.state and reason == self.reason:
             return
+        old = self.state
         self.state, self.reason = state, reason
+        level = logging.ERROR if state == "fault" else logging.WARNING if (
+            state == "holding" or reason.startswith("goal refused")) else logging.INFO
+        if state != old:
+            # every transition; a pair flapping faster than the rate limit is summarized
+            log.log(level, "%s -> %s: %s", old, state, reason, extra={
+                "key": ("state", old, state), "fields": {"event": "state", "from": old, "to": state, "reason": reason}})
+        else:
+            log.log(level, "%s: %s", state, reason, extra={
+                "key": ("reason", state, reason[:24]), "fields": {"event": "reason", "state": state, "reason": reason}})
         self.publish_status()
 
     def status(self) -> dict:
@@ -325,6 +345,8 @@ class Navigator:
             return
         self._last_goal_local = now
         self.counters["goals"] += 1
+        log.info("goal accepted: (%.2f, %.2f) in the map frame", x, y,
+                 extra={"key": ("goal", x, y), "fields": {"event": "goal", "x": x, "y": y}})
         self._save_goal()
         if req is None:
             self._go("waiting_vehicle", "new goal: waiting for a pose to plan from")
@@ -411,6 +433,7 @@ class Navigator:
         ``plan_inline``; the rover is held still meanwhile."""
         if self._planning is not None and not self._planning.done():
             self._planning.cancel()
+        self._plan_t0 = self.clock()
         self._go("planning", req.why)
         if self.plan_inline or self._loop is None:
             p = self.pose
@@ -442,6 +465,13 @@ class Navigator:
             elif kind == "plan":
                 self.counters["plans"] += 1
                 drive = self.ctl.drive
+                path = self.ctl.path
+                length = float(np.hypot(*np.diff(path, axis=0).T).sum()) if len(path) > 1 else 0.0
+                ms = (self.clock() - self._plan_t0) * 1e3
+                log.info("plan: %.1f m, %d points, %.0f ms, %s A*%s (%s)", length, len(path), ms,
+                         self.cfg.planner.planner, f", drivable with {drive.cusps} cusps" if drive is not None else "",
+                         text, extra={"key": ("plan", text[:24]), "fields": {
+                             "event": "plan", "length_m": round(length, 2), "ms": round(ms, 1), "why": text}})
                 if self.zenoh:
                     self.zenoh.publish("path", {"stamp": t, "frame": "map", "points": self.ctl.path.tolist(),
                                                 "reason": text, "cusps": drive.cusps if drive is not None else 0})
@@ -478,6 +508,7 @@ class Navigator:
             self._handle_pose(pose)
         except Exception as e:          # noqa: BLE001 - the vehicle must stop whatever broke
             self.counters["control_errors"] += 1
+            log.exception("internal error in the control path: the rover is stopped", extra={"key": ("control_error",)})
             try:
                 self._stop_rover("fault", f"internal error in the control path: {e!r}")
             finally:
@@ -553,7 +584,11 @@ class Navigator:
         for _, kind, text in out.events:
             if kind == "speed":
                 self.counters["speed_limit_changes"] += 1
+                log.warning("safety: %s", text, extra={"key": ("speed", text[:10]), "fields": {"event": "speed"}})
                 self._go("driving", text)
+            elif kind == "controller":
+                log.info("controller %s", text, extra={"key": ("controller", text.split(":")[0]),
+                                                      "fields": {"event": "controller", "what": text}})
         if self.core.speed_limited:
             self.counters["slow_no_detections"] += 1
         if out.plan is not None:
@@ -612,9 +647,43 @@ class Navigator:
                     self._stop_rover("holding", f"pose older than {self.cfg.vehicle.pose_timeout_s} s")
             if self.notify and self.healthy(now):
                 self.notify.watchdog()
+            self._log_vehicle(vs)
             if now - self._last_status >= 1.0:
                 self._last_status = now
+                self._log_inputs()
                 self.publish_status()
+
+    def _log_vehicle(self, vs) -> None:
+        """Link up and lost, and the mode and armed changes the heartbeats show."""
+        snap = (vs.connected, vs.mode, vs.armed)
+        prev = self._vehicle_seen
+        self._vehicle_seen = snap
+        if prev is None or snap == prev:
+            return
+        if snap[0] != prev[0]:
+            if snap[0]:
+                tgt = getattr(self.link, "target", None)
+                log.info("vehicle link up%s", f" (system {tgt[0]}, component {tgt[1]})" if tgt else "",
+                         extra={"key": ("link", True), "fields": {"event": "link", "up": True}})
+            else:
+                log.warning("vehicle link lost: nothing from the vehicle for %.1f s", self.cfg.vehicle.heartbeat_timeout_s,
+                            extra={"key": ("link", False), "fields": {"event": "link", "up": False}})
+        if snap[0] and (snap[1] != prev[1] or snap[2] != prev[2]):
+            name = ARDUROVER_MODES.get(snap[1], str(snap[1])) if self.cfg.vehicle.autopilot == "ardupilot" else str(snap[1])
+            log.info("vehicle mode %s, %s", name, "armed" if snap[2] else "disarmed",
+                     extra={"key": ("mode", snap[1], snap[2]), "fields": {"event": "mode", "mode": snap[1], "armed": snap[2]}})
+
+    def _log_inputs(self) -> None:
+        """Once a second: the inputs dropped since the last report (by reason), and new warnings."""
+        diff = {k: n - self._rejected_logged.get(k, 0) for k, n in self.rejected.items() if n > self._rejected_logged.get(k, 0)}
+        if diff:
+            self._rejected_logged = dict(self.rejected)
+            log.warning("dropped inputs: %s", ", ".join(f"{k} {n}" for k, n in sorted(diff.items())),
+                        extra={"key": ("dropped",), "fields": {"event": "dropped", **diff}})
+        for w in self.warnings():
+            if w not in self._warned:
+                log.warning("%s", w, extra={"key": ("warning", w[:32]), "fields": {"event": "warning"}})
+        self._warned = set(self.warnings())
 
     # -- lifecycle --------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:

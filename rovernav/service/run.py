@@ -3,17 +3,29 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import signal
 
+from rovernav.service import logs
 from rovernav.service.config import load_config
 from rovernav.service.navigator import Navigator
 from rovernav.service.notify import Notifier
 
 
+log = logging.getLogger("rovernav.service")
+
+
 async def _main(cfg_path: str, goal: tuple[float, float] | None = None) -> int:
     cfg = load_config(cfg_path)
+    from rovernav import __version__
+    v, p = cfg.vehicle, cfg.perception
+    log.info("rovernav %s starting: vehicle %s (%s, %s steering), MAVLink %s, map %s, planner %s, DWA %s, "
+             "perception: detections, %s%s", __version__, v.name, v.autopilot, v.steering, v.mavlink, cfg.map.file,
+             cfg.planner.planner, cfg.dwa.mode, "scan" if p.scan else "no scan",
+             f", proximity {p.proximity}" if p.proximity != "off" else "")
     notifier = Notifier()
     nav = Navigator(cfg, notify=notifier)
+    log.info("ready: kernels loaded, waiting for the vehicle")
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -25,8 +37,10 @@ async def _main(cfg_path: str, goal: tuple[float, float] | None = None) -> int:
         await nav.run(stop)
     finally:
         notifier.stopping()
+        log.info("stopped (state %s: %s)", nav.state, nav.reason)
     return 0
 
 
-def main(cfg_path: str, goal=None) -> int:
+def main(cfg_path: str, goal=None, log_level: str = "INFO", log_format: str = "text") -> int:
+    logs.setup(log_level, log_format)
     return asyncio.run(_main(cfg_path, goal))
