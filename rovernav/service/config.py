@@ -226,6 +226,10 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
     lim = cfg.limits
     if lim.dec_v * 3.0 < lim.v_max / 2:      # the DWA horizon (3 s) must cover the braking time
         raise ConfigError("limits.dec_v", f"too small to brake from v_max={lim.v_max} within the 3 s horizon", path)
+    if cfg.vehicle.autopilot == "px4":
+        import importlib.util
+        if importlib.util.find_spec("mavsdk") is None:
+            raise ConfigError("vehicle.autopilot", "px4 needs the mavsdk package (pip install 'rovernav[px4]')", path)
     if cfg.safety.safe_speed > lim.v_max:
         raise ConfigError("safety.safe_speed", f"must be <= limits.v_max ({lim.v_max})", path)
     _resolve_file(cfg.map, "file", "map.file", base, path, "no such map file")
