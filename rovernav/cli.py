@@ -271,6 +271,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("rest", nargs=argparse.REMAINDER)
     f.set_defaults(func=lambda a: __import__("rovernav.faults", fromlist=["main"]).main(a.rest))
 
+    st = sub.add_parser("status", help="a running service's state over Zenoh (--watch follows it)", add_help=False)
+    st.add_argument("rest", nargs=argparse.REMAINDER)
+    st.set_defaults(func=lambda a: __import__("rovernav.status", fromlist=["main"]).main(a.rest))
+
     fw = sub.add_parser("firmware", help="the service driving the real ArduPilot Rover SITL firmware (car, skid)",
                         add_help=False)
     fw.add_argument("rest", nargs=argparse.REMAINDER)
@@ -304,7 +308,7 @@ def _glue_coordinates(argv: list[str]) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    if argv and argv[0] in ("demo", "faults", "firmware"):
+    if argv and argv[0] in ("demo", "faults", "firmware", "status"):
         # their own parsers take every option (argparse's REMAINDER drops leading ones)
         mod = __import__(f"rovernav.{argv[0]}", fromlist=["main"])
         try:

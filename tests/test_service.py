@@ -160,7 +160,7 @@ def stack(tmp_path):
 
     th = threading.Thread(target=read_notify, daemon=True)
     th.start()
-    yield session, got, lock, notes, svc, sitl
+    yield session, got, lock, notes, svc, sitl, zport
     sub.undeclare()
     for p in (svc, sitl):
         if p.poll() is None:
@@ -184,7 +184,7 @@ def _wait(cond, timeout):
 
 
 def test_zenoh_topics_goals_and_notify(stack):
-    session, got, lock, notes, svc, sitl = stack
+    session, got, lock, notes, svc, sitl, zport = stack
     status = lambda: got.get("status", [{}])[-1]  # noqa: E731
     assert _wait(lambda: "status" in got and status().get("state") in ("waiting_guided", "idle"), 30)
     # a goal inside an obstacle is refused with a reason (block box(13, 11, 16, 15) of field30)
@@ -205,6 +205,14 @@ def test_zenoh_topics_goals_and_notify(stack):
         assert {"x", "y", "yaw", "v", "w"} <= set(p) and abs(p["x"] - 10.0) < 0.5 and abs(p["y"] - 7.0) < 0.5
         assert got["path"][-1]["points"][-1] == [10.0, 7.0]
         assert {"v", "w"} <= set(got["cmd"][-1]) and got["cmd"][-1]["v"] == 0.0    # stopped explicitly
+    # rovernav status: the queryable, as an operator reads it
+    out = subprocess.run([sys.executable, "-m", "rovernav", "status", "--connect", f"tcp/127.0.0.1:{zport}", "--json"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["state"] == "arrived"
+    out = subprocess.run([sys.executable, "-m", "rovernav", "status", "--connect", f"tcp/127.0.0.1:{zport}"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.stdout.startswith("state     arrived: within goal tolerance") and "vehicle   connected" in out.stdout
     # the queryables answer
     replies = list(session.get("rovernav/rover1/config"))
     cfg = json.loads(replies[0].ok.payload.to_string())
@@ -220,7 +228,7 @@ def test_sitl_killed_and_restarted_mid_run(stack, tmp_path):
     """Kill the SITL while driving: the service holds and says why, sends nothing computed from
     stale data; the SITL comes back on the same port (a fresh vehicle at the start, disarmed):
     the service reconnects, sets it up again as its config allows, replans and reaches the goal."""
-    session, got, lock, notes, svc, sitl = stack
+    session, got, lock, notes, svc, sitl, zport = stack
     status = lambda: got.get("status", [{}])[-1]  # noqa: E731
     assert _wait(lambda: status().get("state") in ("waiting_guided", "idle"), 30)
     session.put("rovernav/rover1/goal", json.dumps({"x": 12.0, "y": 7.0}))
