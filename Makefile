@@ -12,14 +12,14 @@ OUT ?= out
 $(STAMP): pyproject.toml constraints.txt
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip==26.3"
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,foxglove]"
 	# MAVProxy, an independent client for the SITL tests: without its GUI dependencies (vtk,
 	# opencv: ~650 MB), which its console-less daemon mode does not use
 	$(BIN)/python -m pip install --quiet --no-deps -c constraints.txt MAVProxy pyserial fastcrc
 	touch $(STAMP)
 
 $(BENCH_STAMP): $(STAMP)
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,bench]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,foxglove,bench]"
 	touch $(BENCH_STAMP)
 
 venv: $(STAMP)

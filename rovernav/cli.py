@@ -130,7 +130,18 @@ def cmd_sim(args) -> int:
     if args.sensor:
         from sitl.scenario import with_sensor
         scn = with_sensor(scn, args.sensor)
-    res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed)
+    view = None
+    if args.foxglove is not None or args.record:
+        from rovernav.service.foxglove_view import FoxgloveView
+        view = FoxgloveView(args.foxglove, args.record)
+        if view.port is not None:
+            print(f"Foxglove live view on ws://127.0.0.1:{view.port} (real time)", file=sys.stderr, flush=True)
+    try:
+        res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed, view=view,
+                  pace=1.0 if args.foxglove is not None else 0.0)
+    finally:
+        if view is not None:
+            view.close()
     free = None
     if args.free_space:
         from sitl.random_scenario import free_space
@@ -195,7 +206,13 @@ def cmd_suite(args) -> int:
 
 def cmd_run(args) -> int:
     from rovernav.service.run import main as run_main
-    return run_main(args.config, args.goal, args.log_level, args.log_format)
+    return run_main(args.config, args.goal, args.log_level, args.log_format, args.foxglove, args.record)
+
+
+def _view_args(p) -> None:
+    p.add_argument("--foxglove", metavar="[HOST:]PORT", nargs="?", const="8765", default=None,
+                   help="serve a Foxglove live view (WebSocket, loopback unless HOST is given; docs/foxglove.md)")
+    p.add_argument("--record", metavar="FILE.mcap", help="record the same channels, the setpoints and the inputs to MCAP")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -240,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--free-space", action="store_true",
                    help="also run the world without its movers and crowd, and report the time ratio")
     m.add_argument("--json", action="store_true", help="print one JSON object")
+    _view_args(m)
     m.set_defaults(func=cmd_sim)
 
     u = sub.add_parser("suite", help="seeded random suite with the ablation side by side")
@@ -265,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), default="INFO", type=str.upper)
     r.add_argument("--log-format", choices=("text", "json"), default="text",
                    help="text (with journald priority prefixes under systemd) or one JSON object per line")
+    _view_args(r)
     r.set_defaults(func=cmd_run)
 
     f = sub.add_parser("faults", help="the paper's scenarios under injected link and feed faults", add_help=False)

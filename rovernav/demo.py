@@ -90,7 +90,8 @@ def _stop(proc: subprocess.Popen | None, timeout: float = 10.0) -> int | None:
 def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path | None = None,
              plot_dir: str | Path | None = None, progress=print, workdir: str | Path | None = None,
              goal: tuple[float, float] | None = None, timeout_s: float | None = None,
-             sensor: str | None = None, proximity: str = "off") -> dict:
+             sensor: str | None = None, proximity: str = "off", foxglove: str | None = None,
+             record: str | None = None) -> dict:
     """The stub and the service as separate processes through ``scenario``, judged by the
     stub's ground truth. ``sensor``: what the stub publishes (scan or detections; default: the
     scenario's). ``proximity``: the MAVLink proximity stream the service reads instead of the
@@ -122,7 +123,8 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     lock = threading.Lock()
     t_wall0 = time.monotonic()
     try:
-        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
+        view = (["--foxglove", foxglove] if foxglove else []) + (["--record", record] if record else [])
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")] + view,
                                stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
         _wait_port(zport, 30.0, svc)          # the service's Zenoh listener is the meeting point
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn.path), "--mavlink",
@@ -269,10 +271,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speedup", type=float, default=4.0)
     ap.add_argument("--plot-dir", default="out/demo")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--sensor", choices=("scan", "detections"), default=None,
+                    help="what the stub publishes (default: the scenario's [sensor] kind)")
+    ap.add_argument("--foxglove", metavar="[HOST:]PORT", nargs="?", const="8765", default=None,
+                    help="the service serves a Foxglove live view (docs/foxglove.md)")
+    ap.add_argument("--record", metavar="FILE.mcap", help="the service records its channels and inputs to MCAP")
     args = ap.parse_args(argv)
     print(f"rovernav demo: {args.scenario} at {args.speedup:g}x real time (SITL stub + service on loopback)")
     rep = run_demo(args.scenario, speedup=args.speedup, plot_dir=args.plot_dir,
-                   progress=None if args.json else print)
+                   progress=None if args.json else print, sensor=args.sensor, foxglove=args.foxglove,
+                   record=str(Path(args.record).resolve()) if args.record else None)
     if args.json:
         print(json.dumps(rep))
         return 0 if rep["success"] else 1

@@ -45,3 +45,11 @@ def local_ned_to_map(north: float, east: float, yaw_ned: float, north0: float = 
     de, dn = east - east0, north - north0
     c, s = math.cos(map_yaw), math.sin(map_yaw)
     return c * de - s * dn, s * de + c * dn, wrap_angle(math.pi / 2 - yaw_ned + map_yaw)
+
+
+def map_to_local_ned(x: float, y: float, north0: float = 0.0, east0: float = 0.0,
+                     map_yaw: float = 0.0) -> tuple[float, float]:
+    """The inverse of :func:`local_ned_to_map` for a position: map (x, y) -> (north, east)."""
+    c, s = math.cos(map_yaw), math.sin(map_yaw)
+    de, dn = c * x + s * y, -s * x + c * y
+    return dn + north0, de + east0

@@ -113,12 +113,15 @@ def core_config(scn: Scenario, cfg: SimConfig = SimConfig()) -> CoreConfig:
                       blind=cfg.blind)
 
 
-def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, probe=None) -> SimResult:
+def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, probe=None, view=None,
+        pace: float = 0.0) -> SimResult:
     """Run one scenario: the world and the navigation core in lockstep. Each control period the
     scans due by now go to the core, then the measured pose; the core's command goes to the
     rover, its plan requests are run in place. ``probe(t, core, out)`` (optional) is called every
     control tick. With ``cfg.record_inputs`` the result keeps what the core was given and what it
-    commanded (``SimResult.inputs``), to replay it through the service."""
+    commanded (``SimResult.inputs``), to replay it through the service. ``view``: a
+    :class:`rovernav.service.foxglove_view.FoxgloveView` fed every tick (``pace``: wall seconds
+    per simulated second, 1.0 for a live view at real time; 0: as fast as it runs)."""
     world = World(scn, seed)
     # the rover's map: the scenario map, without the hidden obstacles
     core = NavCore(world.grid, core_config(scn, cfg))
@@ -126,6 +129,8 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                                               "tracks", "admissible", "obstacles", "nudge")}
     inputs: list = []
     ghosts = _Ghosts()
+    last_state = (None, None)
+    wall0 = None
     snapshots: list = []
     next_snap = 0.0
     pose = world.pose()         # the first tick's pose: the plan starts from it
@@ -142,7 +147,11 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         t = world.t
         for ob in world.observations():
             if ob.scan is not None:
-                core.observe_scan(scan_from_message(ob.scan), t)
+                scan = scan_from_message(ob.scan)
+                core.observe_scan(scan, t)
+                if view is not None:
+                    view.scan(scan.stamp, scan, scn.sensor.mount)
+                    view.raw_in("/inputs/scan", t, ob.scan)
                 if cfg.record_inputs:
                     inputs.append(("scan", t, ob.scan))
                 if cfg.record and core.last_scan is not None and t >= next_snap:
@@ -151,6 +160,9 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
                 continue
             dets = [Detection(d.x, d.y, d.vx, d.vy, d.radius, None, d.id) for d in ob.detections]
             core.observe(ob.t_meas, dets, ob.static_points)
+            if view is not None:
+                view.raw_in("/inputs/detections", t, {"stamp": ob.t_meas, "frame": "map", "detections": [
+                    {"x": d.x, "y": d.y, "radius": d.radius} for d in dets]})
             if cfg.record_inputs:
                 inputs.append(("obs", t, ob.t_meas, dets, np.asarray(ob.static_points, float)))
         if core.perception is not None:
@@ -166,6 +178,17 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
             inputs.append(("pose", t, (x, y, yaw, v, w), (out.v, out.sent_w)))
         if probe is not None:
             probe(t, core, out)
+        if view is not None:
+            if core.state != last_state[0] or core.reason != last_state[1]:
+                last_state = (core.state, core.reason)
+                view.status(t, *last_state)
+            view.update(t, core, (x, y, yaw), out.control)
+            view.raw_in("/inputs/pose", t, {"x": x, "y": y, "yaw": yaw, "v": v, "w": w})
+            view.raw_in("/mavlink/setpoint", t, {"v": out.v, "w": out.w, "sent_w": out.sent_w, "state": out.state})
+            if pace > 0:
+                import time as _time
+                wall0 = wall0 if wall0 is not None else _time.monotonic() - t * pace
+                _time.sleep(max(0.0, wall0 + (t + cfg.control_dt) * pace - _time.monotonic()))
         if cfg.record:
             cmd = out.control
             tracks = out.tracks

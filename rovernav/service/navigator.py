@@ -60,13 +60,24 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
                           still_s=cfg.perception.still_s, memory_s=cfg.perception.memory_s))
 
 
+def _map_to_latlon(link, origin, x: float, y: float) -> tuple[float, float]:
+    """A map position to WGS84 through the EKF origin (lat, lon, alt) and the link's NED frame."""
+    from rovernav.geometry import map_to_local_ned
+    from rovernav.service.inputs import EARTH_RADIUS_M
+    n, e = map_to_local_ned(x, y, getattr(link, "n0", 0.0), getattr(link, "e0", 0.0), getattr(link, "map_yaw", 0.0))
+    lat = origin[0] + math.degrees(n / EARTH_RADIUS_M)
+    return lat, origin[1] + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(origin[0]))))
+
+
 class Navigator:
     """``link``: a vehicle link to use instead of the one the config names (a test double);
     ``plan_inline``: run plans in the caller's thread (a replay that must be deterministic)."""
 
     def __init__(self, cfg: ServiceConfig, *, notify=None, clock=time.monotonic, link=None,
-                 plan_inline: bool = False) -> None:
+                 plan_inline: bool = False, view=None) -> None:
         self.cfg = cfg
+        self.view = view                  # a FoxgloveView (live view and/or MCAP recording), or None
+        self._last_view = -math.inf
         self.clock = clock
         self.notify = notify
         self.grid = load_map(cfg.map.file)
@@ -252,6 +263,8 @@ class Navigator:
         else:
             log.log(level, "%s: %s", state, reason, extra={
                 "key": ("reason", state, reason[:24]), "fields": {"event": "reason", "state": state, "reason": reason}})
+        if self.view is not None:
+            self.view.status(self.pose.t_vehicle if self.pose else 0.0, state, reason)
         self.publish_status()
 
     def status(self) -> dict:
@@ -355,6 +368,9 @@ class Navigator:
 
     def _on_scan(self, payload: bytes) -> None:
         scan = parse_scan(payload, self.rejected)
+        if self.view is not None and scan is not None:
+            self.view.raw_in("/inputs/scan", self.pose.t_vehicle if self.pose else scan.stamp, json.loads(payload))
+            self.view.scan(scan.stamp, scan, self.core.cfg.perception.mount)
         if scan is not None:
             self._observe_scan(scan)
 
@@ -371,6 +387,8 @@ class Navigator:
         ob = parse_detections(payload, self.rejected)
         if ob is None:
             return
+        if self.view is not None:
+            self.view.raw_in("/inputs/detections", self.pose.t_vehicle if self.pose else ob.stamp, json.loads(payload))
         # (a newly seen obstacle on the path makes the core's next step ask for a plan)
         rep = self.core.observe(ob.stamp, ob.detections, ob.static_points,
                                 t_now=self.pose.t_vehicle if self.pose else None)
@@ -487,6 +505,9 @@ class Navigator:
             self.core.note_sent(v, sent_w)
         self.link.send_velocity(v, sent_w)
         self.last_cmd = (v, w)
+        if self.view is not None:
+            self.view.raw_in("/mavlink/setpoint", self.pose.t_vehicle if self.pose else 0.0,
+                             {"v": v, "w": w, "sent_w": sent_w, "state": self.state})
         if self.first_setpoint_s is None and (v != 0.0 or w != 0.0):
             self.first_setpoint_s = self.clock() - self._t_start
         t = self.pose.t_vehicle if self.pose else 0.0
@@ -605,6 +626,15 @@ class Navigator:
         else:
             self._send(out.v, out.w, out.sent_w)
         tracks = out.tracks
+        if self.view is not None and pose.t_vehicle - self._last_view >= 0.1:
+            self._last_view = pose.t_vehicle
+            self.view.update(pose.t_vehicle, self.core, (pose.x, pose.y, pose.yaw), out.control)
+            self.view.raw_in("/inputs/pose", pose.t_vehicle, {"x": pose.x, "y": pose.y, "yaw": pose.yaw,
+                                                               "v": pose.v, "w": pose.w})
+            org = self.link.state.ekf_origin
+            if org is not None:
+                lat, lon = _map_to_latlon(self.link, org, pose.x, pose.y)
+                self.view.gps(pose.t_vehicle, lat, lon, org[2], pose.yaw)
         if self.zenoh and tracks is not None and (pose.t_vehicle - self._last_tracks_pub >= 0.1):
             self._last_tracks_pub = pose.t_vehicle
             self.zenoh.publish("tracks", {"stamp": pose.t_vehicle, "frame": "map", "tracks": [

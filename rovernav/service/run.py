@@ -15,7 +15,8 @@ from rovernav.service.notify import Notifier
 log = logging.getLogger("rovernav.service")
 
 
-async def _main(cfg_path: str, goal: tuple[float, float] | None = None) -> int:
+async def _main(cfg_path: str, goal: tuple[float, float] | None = None, foxglove: str | None = None,
+                record: str | None = None) -> int:
     cfg = load_config(cfg_path)
     from rovernav import __version__
     v, p = cfg.vehicle, cfg.perception
@@ -24,7 +25,16 @@ async def _main(cfg_path: str, goal: tuple[float, float] | None = None) -> int:
              cfg.planner.planner, cfg.dwa.mode, "scan" if p.scan else "no scan",
              f", proximity {p.proximity}" if p.proximity != "off" else "")
     notifier = Notifier()
-    nav = Navigator(cfg, notify=notifier)
+    view = None
+    if foxglove is not None or record is not None:
+        from rovernav.service.foxglove_view import FoxgloveView
+        view = FoxgloveView(foxglove, record)
+        if view.port is not None:
+            log.info("Foxglove live view on ws://%s:%d (docs/foxglove.md)", foxglove.rpartition(":")[0] or "127.0.0.1",
+                     view.port)
+        if record:
+            log.info("recording to %s", record)
+    nav = Navigator(cfg, notify=notifier, view=view)
     log.info("ready: kernels loaded, waiting for the vehicle")
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -37,10 +47,13 @@ async def _main(cfg_path: str, goal: tuple[float, float] | None = None) -> int:
         await nav.run(stop)
     finally:
         notifier.stopping()
+        if view is not None:
+            view.close()
         log.info("stopped (state %s: %s)", nav.state, nav.reason)
     return 0
 
 
-def main(cfg_path: str, goal=None, log_level: str = "INFO", log_format: str = "text") -> int:
+def main(cfg_path: str, goal=None, log_level: str = "INFO", log_format: str = "text", foxglove: str | None = None,
+         record: str | None = None) -> int:
     logs.setup(log_level, log_format)
-    return asyncio.run(_main(cfg_path, goal))
+    return asyncio.run(_main(cfg_path, goal, foxglove, record))
