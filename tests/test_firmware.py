@@ -35,3 +35,11 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
         assert d.arrived, d
         assert d.final_error_m <= 0.6, d
         assert d.min_wall_clearance_m > 0.0, d            # the rover's disc never entered a wall cell
+    # what the service said on stderr, in order (the journal's view under systemd)
+    text = (tmp_path / "service.log").read_text()
+    at = 0
+    for line in ("starting: vehicle", "vehicle link up", "goal accepted", "plan: ", "-> driving",
+                 "driving -> arrived: within goal tolerance"):
+        i = text.find(line, at)
+        assert i >= 0, (line, text[at:at + 2000])
+        at = i

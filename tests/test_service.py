@@ -259,6 +259,14 @@ def test_sitl_killed_and_restarted_mid_run(stack, tmp_path):
     finally:
         sitl2.terminate()
         sitl2.wait(10)
+    # the fault and the recovery are in the log, with their reasons, in order
+    text = (tmp_path / "svc.log").read_text()
+    at = 0
+    for line in ("-> driving", "WARNING rovernav.service: driving -> holding: ", "vehicle link lost",
+                 "vehicle link up", "-> arrived: within goal tolerance"):
+        i = text.find(line, at)
+        assert i >= 0, (line, text[at:at + 3000])
+        at = i
 
 
 def _svc_cfg(tmp_path):

@@ -114,6 +114,7 @@ class Navigator:
         self._planning: asyncio.Task | None = None
         self._plan_t0 = clock()
         self._vehicle_seen: tuple | None = None
+        self._link_changes = 0
         self._rejected_logged: dict = {}
         self._warned: set = set()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -691,13 +692,14 @@ class Navigator:
         if prev is None or snap == prev:
             return
         if snap[0] != prev[0]:
+            self._link_changes += 1          # every change is logged: the heartbeat timeout paces them
             if snap[0]:
                 tgt = getattr(self.link, "target", None)
                 log.info("vehicle link up%s", f" (system {tgt[0]}, component {tgt[1]})" if tgt else "",
-                         extra={"key": ("link", True), "fields": {"event": "link", "up": True}})
+                         extra={"key": ("link", self._link_changes), "fields": {"event": "link", "up": True}})
             else:
                 log.warning("vehicle link lost: nothing from the vehicle for %.1f s", self.cfg.vehicle.heartbeat_timeout_s,
-                            extra={"key": ("link", False), "fields": {"event": "link", "up": False}})
+                            extra={"key": ("link", self._link_changes), "fields": {"event": "link", "up": False}})
         if snap[0] and (snap[1] != prev[1] or snap[2] != prev[2]):
             name = ARDUROVER_MODES.get(snap[1], str(snap[1])) if self.cfg.vehicle.autopilot == "ardupilot" else str(snap[1])
             log.info("vehicle mode %s, %s", name, "armed" if snap[2] else "disarmed",
