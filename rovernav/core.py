@@ -275,6 +275,14 @@ class NavCore:
                 self._map_blocked = True
         return rep
 
+    def set_fence(self, forbidden: np.ndarray) -> bool:
+        """The autopilot's geofence as forbidden cells of the map; a path it now blocks is replanned."""
+        changed = self.nav.set_fence(forbidden)
+        if changed and self.state == "driving" and self.ctl.follower is not None \
+                and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
+            self._map_blocked = True
+        return changed
+
     # -- control ----------------------------------------------------------------------------
     def note_sent(self, v: float, w: float) -> None:
         """What the caller sent outside :meth:`step` (a stop while holding): the turn response

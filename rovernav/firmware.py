@@ -58,6 +58,7 @@ class Drive:
     min_wall_clearance_m: float        # rover disc to wall squares (< 0: inside a wall)
     final_error_m: float
     plans: int = 0
+    fence_violations: int = 0          # positions driven outside an inclusion or inside an exclusion fence
     recoveries: list = field(default_factory=list)
 
     @property
@@ -145,8 +146,11 @@ class _Station(threading.Thread):
 
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
-              vehicle: dict | None = None) -> list[Drive]:
-    """All drives of one frame in one firmware run; returns one :class:`Drive` per goal."""
+              vehicle: dict | None = None, fence=()) -> list[Drive]:
+    """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
+    ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
+    frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
+    the service must read it from the autopilot and drive around it."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -170,6 +174,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         gcs = GroundStation(fw.url(0))
         gcs.stream(32, 20.0)
         gcs.arm_guided()
+        if fence:
+            gcs.upload_fence(_fence_items(fence, gcs.ekf_origin()))
         station = _Station(gcs)
         station.start()
         car = frame == "car"
@@ -260,13 +266,14 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             clear = min((judge.distance(x, y) for x, y in xy[::2]), default=math.inf) - ROBOT_RADIUS
             length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
             err = math.dist(xy[-1], goal) if len(xy) else math.inf
+            bad = _fence_violations(fence, xy[:, 0], xy[:, 1]) if len(xy) and fence else 0
             state = final["state"] if final else "timeout"
             t_arr = final["stamp"] - t_goal if final and t_goal is not None and state == "arrived" else None
             with lock:
                 n = len(plans) - n_plans
             results.append(Drive(frame, name, tuple(goal), state == "arrived", state,
                                  final["reason"] if final else "time limit", t_arr, round(length, 2),
-                                 round(clear, 3), round(err, 3), n))
+                                 round(clear, 3), round(err, 3), n, bad))
             if progress:
                 progress(f"{frame}: {name}: {state} ({results[-1].reason}) time {t_arr} s, "
                          f"path {length:.1f} m, wall clearance {clear:.2f} m")
@@ -291,6 +298,36 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             session.close()
         fw.close()
     return results
+
+
+def _fence_items(fence, origin) -> list:
+    """Map-frame fence regions as MISSION_ITEM_INT fields (command, param1, lat, lon)."""
+    from rovernav.fence import CIRCLE_EX, CIRCLE_IN, EARTH_RADIUS_M, POLY_EX, POLY_IN
+    lat0, lon0 = origin[0], origin[1]
+
+    def ll(x, y):
+        return (lat0 + math.degrees(y / EARTH_RADIUS_M),
+                lon0 + math.degrees(x / (EARTH_RADIUS_M * math.cos(math.radians(lat0)))))
+    items = []
+    for kind, shape in fence:
+        inc = kind == "inclusion"
+        if len(shape) == 3 and not hasattr(shape[0], "__len__"):
+            items.append((CIRCLE_IN if inc else CIRCLE_EX, float(shape[2]), *ll(shape[0], shape[1])))
+        else:
+            items += [(POLY_IN if inc else POLY_EX, float(len(shape)), *ll(x, y)) for x, y in shape]
+    return items
+
+
+def _fence_violations(fence, x, y) -> int:
+    from rovernav.fence import inside_polygon
+    bad = np.zeros(len(x), bool)
+    for kind, shape in fence:
+        if len(shape) == 3 and not hasattr(shape[0], "__len__"):
+            inside = np.hypot(x - shape[0], y - shape[1]) <= shape[2]
+        else:
+            inside = inside_polygon(x, y, np.asarray(shape, float))
+        bad |= ~inside if kind == "inclusion" else inside
+    return int(bad.sum())
 
 
 def _plot(grid, track, drives, frame, out: Path, paths) -> None:

@@ -22,6 +22,7 @@ class NavMap:
         self.base = grid
         self.points_marked = np.zeros(grid.shape, bool)    # static points reported by a detector (kept)
         self.sensed = np.zeros(grid.shape, bool)           # the scan perception's evidence (comes and goes)
+        self.fence = np.zeros(grid.shape, bool)            # the autopilot's geofence: forbidden cells
         self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved")
         # the inflation cost falls to zero at twice the margin: at the margin itself a step still
         # costs 1 + cost_weight / 4 times its length, so the plan keeps about the margin where
@@ -66,10 +67,19 @@ class NavMap:
     def set_sensed(self, sensed: np.ndarray) -> bool:
         """The cells a scan perception marks now (cells may come and go: raytrace clearing);
         True when the map changed. Only the newly marked cells count for :meth:`blocked_ahead`."""
-        sensed = np.asarray(sensed, bool)
-        occ = self.base.occupied | self.points_marked | sensed
+        self.sensed = np.asarray(sensed, bool).copy()
+        return self._compose()
+
+    def set_fence(self, forbidden: np.ndarray) -> bool:
+        """The geofence's forbidden cells (outside an inclusion fence, inside an exclusion one),
+        laid over the map for the planner, the local planner and the recoveries alike; True when
+        the map changed."""
+        self.fence = np.asarray(forbidden, bool).copy()
+        return self._compose()
+
+    def _compose(self) -> bool:
+        occ = self.base.occupied | self.points_marked | self.sensed | self.fence
         changed = occ != self.occ
-        self.sensed = sensed.copy()
         if not changed.any():
             return False
         added = np.argwhere(changed & occ)

@@ -218,6 +218,41 @@ class GroundStation:
                 raise FirmwareError(f"GUIDED refused: {self.texts[-5:]}")
             self.recv(["STATUSTEXT"], timeout=1.0)
 
+    def ekf_origin(self, timeout_s: float = 10.0):
+        """(lat, lon, alt) of the autopilot's EKF origin (GPS_GLOBAL_ORIGIN, asked for)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.m.mav.command_long_send(self.sys, self.comp, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                         49, 0, 0, 0, 0, 0, 0)
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                msg = self.recv(["GPS_GLOBAL_ORIGIN"], timeout=0.5)
+                if msg is not None and msg.get_type() == "GPS_GLOBAL_ORIGIN":
+                    return msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0
+        raise FirmwareError("no GPS_GLOBAL_ORIGIN from the autopilot")
+
+    def upload_fence(self, items, timeout_s: float = 20.0) -> None:
+        """Upload a fence with the mission protocol (MAV_MISSION_TYPE_FENCE), as a ground
+        station does: MISSION_COUNT, then each item the autopilot asks for, until its ACK.
+        ``items``: (command, param1, lat, lon) per MISSION_ITEM_INT."""
+        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
+        self.m.mav.mission_count_send(self.sys, self.comp, len(items), FENCE)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout=1.0)
+            if msg is None:
+                continue
+            if msg.get_type() == "MISSION_ACK" and getattr(msg, "mission_type", 0) == FENCE:
+                if msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
+                    raise FirmwareError(f"fence upload refused: MISSION_ACK {msg.type}")
+                return
+            if msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and getattr(msg, "mission_type", 0) == FENCE:
+                cmd, p1, lat, lon = items[msg.seq]
+                self.m.mav.mission_item_int_send(self.sys, self.comp, msg.seq, mavutil.mavlink.MAV_FRAME_GLOBAL,
+                                                 cmd, 0, 0, p1, 0, 0, 0, int(round(lat * 1e7)),
+                                                 int(round(lon * 1e7)), 0.0, FENCE)
+        raise FirmwareError("fence upload: no MISSION_ACK")
+
     def set_mode(self, mode: int) -> int | None:
         return self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, mode)
 

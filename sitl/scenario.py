@@ -171,6 +171,9 @@ class Scenario:
     sensor: SensorSpec = SensorSpec()
     obstacles: tuple[ObstacleSpec, ...] = ()
     hidden: tuple[HiddenSpec, ...] = ()
+    # the autopilot's geofence (served with the mission protocol): ("inclusion" | "exclusion",
+    # polygon ((x, y), ...) or circle (x, y, r)) in the map frame
+    fence: tuple = ()
     crowd: CrowdSpec | None = None
     duration_s: float = 120.0
     seed: int = 0
@@ -333,9 +336,27 @@ def _hidden(src, i, d) -> HiddenSpec:
     return HiddenSpec("disc", c)
 
 
+def _fence(src, i, d) -> tuple:
+    pre = f"fence[{i}]."
+    keys = {"inclusion", "exclusion", "inclusion_circle", "exclusion_circle"}
+    _unknown(src, pre, d, keys)
+    if len(d) != 1:
+        raise ScenarioError(src, f"fence[{i}]", f"needs exactly one of {', '.join(sorted(keys))}")
+    (k, v), = d.items()
+    kind = k.split("_")[0]
+    if k.endswith("circle"):
+        c = _vec(src, pre + k, v, 3)
+        if c[2] <= 0:
+            raise ScenarioError(src, pre + k, "radius must be > 0")
+        return (kind, c)
+    if not isinstance(v, list) or len(v) < 3:
+        raise ScenarioError(src, pre + k, "a polygon needs at least 3 [x, y] vertices")
+    return (kind, tuple(_vec(src, f"{pre}{k}[{j}]", p, 2) for j, p in enumerate(v)))
+
+
 def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None = None) -> Scenario:
     top = {"name", "description", "duration_s", "seed", "physics_dt_s", "map", "rover", "goal", "sensor",
-           "obstacles", "hidden", "crowd", "extra"}
+           "obstacles", "hidden", "crowd", "extra", "fence"}
     _unknown(src, "", doc, top)
     base = base or Path.cwd()
     m = _table(src, "map", doc.get("map", None) if "map" in doc else _missing(src, "map"))
@@ -376,6 +397,7 @@ def parse_scenario(doc: dict, src: str | Path = "<scenario>", base: Path | None 
         name=name, path=Path(src) if isinstance(src, (str, Path)) and str(src) != "<scenario>" else None,
         map_file=map_file, rover=rover, goal=goal, goal_tolerance_m=tol, sensor=sensor,
         obstacles=obstacles, hidden=hidden,
+        fence=tuple(_fence(src, i, _table(src, f"fence[{i}]", d)) for i, d in enumerate(doc.get("fence", []))),
         crowd=_crowd(src, _table(src, "crowd", doc["crowd"])) if "crowd" in doc else None,
         duration_s=_num(src, "duration_s", doc.get("duration_s", 120.0), lo=0.0, lo_open=True),
         seed=seed,

@@ -88,6 +88,8 @@ class Server:
         noisy = r.pose_noise_m > 0 or r.yaw_noise_rad > 0
         self.vehicle = cls(self.world.rover, home=home, v_max=r.v_max, w_max=r.w_max,
                            pose_fn=self.world.pose if noisy else None)
+        if scn.fence and hasattr(self.vehicle, "set_fence_map"):
+            self.vehicle.set_fence_map(scn.fence)
         self.speedup = speedup
         if not (math.isfinite(truth_hz) and truth_hz > 0):
             raise ValueError(f"truth rate must be > 0 Hz, got {truth_hz}")

@@ -116,7 +116,26 @@ class ArduRover:
         self._timeout_reported = False
         self.counters = Counters()
         self.gcs_heartbeat_t: float | None = None
+        # the fence, as ArduPilot stores it: MISSION_ITEM_INT fields (command, param1, lat e7,
+        # lon e7) served and replaced with the mission protocol (MAV_MISSION_TYPE_FENCE)
+        self.fence: list[tuple[int, float, int, int]] = []
+        self._upload: dict | None = None
 
+    def set_fence_map(self, regions) -> None:
+        """Load a fence given in the map frame: ("inclusion" | "exclusion", [(x, y), ...]) for a
+        polygon, or (kind, (x, y, r)) for a circle (map ENU at the EKF origin, the map origin)."""
+        items = []
+        for kind, shape in regions:
+            inc = kind == "inclusion"
+            if len(shape) == 3 and not hasattr(shape[0], "__len__"):
+                x, y, r = shape
+                lat, lon = self.latlon(y, x)
+                items.append((5003 if inc else 5004, float(r), int(round(lat * 1e7)), int(round(lon * 1e7))))
+            else:
+                for x, y in shape:
+                    lat, lon = self.latlon(y, x)
+                    items.append((5001 if inc else 5002, float(len(shape)), int(round(lat * 1e7)), int(round(lon * 1e7))))
+        self.fence = items
     # -- helpers ----------------------------------------------------------------------------
     @staticmethod
     def _ms(t: float) -> int:
@@ -344,8 +363,52 @@ class ArduRover:
         return [self._param_msg(name)]
 
     def _on_mission_request_list(self, msg, t):
-        return [mav.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), 0,
-                                                  getattr(msg, "mission_type", 0))]
+        kind = getattr(msg, "mission_type", 0)
+        n = len(self.fence) if kind == mav.MAV_MISSION_TYPE_FENCE else 0
+        return [mav.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, kind)]
+
+    def _fence_item(self, msg):
+        seq = msg.seq
+        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE or not 0 <= seq < len(self.fence):
+            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    mav.MAV_MISSION_INVALID_SEQUENCE, getattr(msg, "mission_type", 0))]
+        cmd, p1, lat, lon = self.fence[seq]
+        return [mav.MAVLink_mission_item_int_message(msg.get_srcSystem(), msg.get_srcComponent(), seq,
+                                                     mav.MAV_FRAME_GLOBAL, cmd, 0, 0, p1, 0, 0, 0, lat, lon, 0.0,
+                                                     mav.MAV_MISSION_TYPE_FENCE)]
+
+    def _on_mission_request_int(self, msg, t):
+        return self._fence_item(msg)
+
+    def _on_mission_request(self, msg, t):
+        return self._fence_item(msg)
+
+    def _on_mission_count(self, msg, t):
+        """A ground station uploads a fence: ask for each item in turn (as ArduPilot does)."""
+        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE:
+            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    mav.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0))]
+        if msg.count == 0:
+            self.fence = []
+            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                    mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE)]
+        self._upload = {"count": msg.count, "items": {}, "peer": (msg.get_srcSystem(), msg.get_srcComponent())}
+        return [mav.MAVLink_mission_request_int_message(*self._upload["peer"], 0, mav.MAV_MISSION_TYPE_FENCE)]
+
+    def _on_mission_item_int(self, msg, t):
+        up = self._upload
+        if up is None or getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE:
+            return []
+        up["items"][msg.seq] = (msg.command, float(msg.param1), int(msg.x), int(msg.y))
+        missing = [k for k in range(up["count"]) if k not in up["items"]]
+        if missing:
+            return [mav.MAVLink_mission_request_int_message(*up["peer"], missing[0], mav.MAV_MISSION_TYPE_FENCE)]
+        self.fence = [up["items"][k] for k in range(up["count"])]
+        self._upload = None
+        return [mav.MAVLink_mission_ack_message(*up["peer"], mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE)]
+
+    def _on_mission_ack(self, msg, t):
+        return []
 
     def _on_set_position_target_local_ned(self, msg, t):
         if self.mode != MODES["GUIDED"]:

@@ -43,3 +43,17 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
         i = text.find(line, at)
         assert i >= 0, (line, text[at:at + 2000])
         at = i
+
+
+def test_a_fence_uploaded_to_the_firmware_is_respected(tmp_path):
+    """A ground station uploads a fence to the real firmware (mission protocol): an exclusion
+    zone over the straight way to the first goal. The service reads it from the autopilot,
+    lays it over its map and drives around it; the firmware's own positions judge."""
+    from rovernav.firmware import DRIVES, run_frame
+    name, goal = DRIVES[0]
+    fence = (("exclusion", (goal[0] * 0.55, goal[1] * 0.45, 0.9)),)
+    drives = run_frame("skid", drives=((name, goal),), speedup=4.0, workdir=tmp_path, fence=fence)
+    assert len(drives) == 1 and drives[0].arrived, drives
+    assert drives[0].fence_violations == 0 and drives[0].min_wall_clearance_m > 0.0, drives
+    text = (tmp_path / "service.log").read_text()
+    assert "fence: 1 regions (0 inclusion, 1 exclusion)" in text, text[-3000:]

@@ -78,6 +78,10 @@ class MapConfig:
     file: str = _f("", required=True)
     robot_radius_m: float = _f(0.3, min=0.01, max=5.0)
     plan_margin_m: float = _f(0.4, min=0.0, max=5.0)
+    # the autopilot's geofence (downloaded at link up and every fence_poll_s): outside an
+    # inclusion fence and inside an exclusion one are obstacles
+    fence: bool = _f(True)
+    fence_poll_s: float = _f(10.0, min=1.0, max=3600.0)
 
 
 @dataclass(frozen=True)

@@ -65,7 +65,8 @@ class MavlinkLink:
     def __init__(self, url: str, *, source_system: int = 1, source_component: int = 191,
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
                  pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
-                 signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None):
+                 signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None,
+                 on_fence=None, fence_poll_s: float = 10.0):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -73,6 +74,11 @@ class MavlinkLink:
         self.on_pose = on_pose
         self.on_text = on_text
         self.on_proximity = on_proximity          # (msg type, message): OBSTACLE_DISTANCE, DISTANCE_SENSOR
+        self.on_fence = on_fence                  # (items | None, error | None): the fence, downloaded
+        self._dl: dict | None = None              # the fence download in progress
+        self._fence_id: int | None = None         # MISSION_CURRENT.fence_id last seen
+        self.fence_poll_s = fence_poll_s          # re-read the fence this often (pymavlink's MISSION_CURRENT
+        self._fence_asked = -math.inf             # may lack fence_id, the change notification)
         self.clock = clock
         self.state = VehicleState()
         self.target_system = target_system
@@ -168,6 +174,7 @@ class MavlinkLink:
                 continue
             if msg is not None:
                 self._handle(msg)
+            self._fence_timeouts()
             if self.clock() - max(self.state.last_rx, opened_at) > self.heartbeat_timeout:
                 # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
@@ -250,6 +257,7 @@ class MavlinkLink:
             st.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             if first:
                 self.request_streams()
+                self.request_fence()
         elif t == "ATTITUDE":
             if all(map(math.isfinite, (msg.yaw, msg.yawspeed))) and abs(msg.yawspeed) < 100.0:
                 self._att = (msg.yaw, msg.yawspeed, msg.time_boot_ms / 1000.0)
@@ -277,10 +285,78 @@ class MavlinkLink:
                 self.rtt_samples = self.rtt_samples[-14:] + [now - sent]
         elif t == "GPS_GLOBAL_ORIGIN":
             st.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
+        elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ACK"):
+            self._mission(t, msg)
         elif t in ("OBSTACLE_DISTANCE", "DISTANCE_SENSOR") and self.on_proximity:
             self.on_proximity(t, msg)
         elif t == "STATUSTEXT" and self.on_text:
             self.on_text(msg.text)
+
+    # -- the fence (mission protocol, MAV_MISSION_TYPE_FENCE) -----------------------------
+    def request_fence(self) -> None:
+        """Download the autopilot's fence; ``on_fence`` gets the items (or the error)."""
+        if self.on_fence is None:
+            return
+        self._fence_asked = self.clock()
+        self._dl = {"count": None, "items": {}, "t": self.clock(), "tries": 0}
+        self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1],
+                                                         mavutil.mavlink.MAV_MISSION_TYPE_FENCE))
+
+    def _mission(self, t: str, msg) -> None:
+        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
+        if t == "MISSION_CURRENT":
+            fid = getattr(msg, "fence_id", 0) or 0
+            if self._fence_id is not None and fid != self._fence_id and self._dl is None:
+                self.request_fence()             # the autopilot's fence changed
+            self._fence_id = fid
+            return
+        dl = self._dl
+        if dl is None or getattr(msg, "mission_type", 0) != FENCE:
+            return
+        if t == "MISSION_COUNT":
+            dl.update(count=int(msg.count), t=self.clock(), tries=0)
+            self._next_fence_item()
+        elif t == "MISSION_ITEM_INT" and dl["count"] is not None and msg.seq not in dl["items"]:
+            dl["items"][msg.seq] = msg
+            dl.update(t=self.clock(), tries=0)
+            self._next_fence_item()
+        elif t == "MISSION_ACK" and msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
+            self._dl = None
+            self.on_fence(None, f"the autopilot refused the fence download (MISSION_ACK {msg.type})")
+
+    def _next_fence_item(self) -> None:
+        dl = self._dl
+        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
+        missing = [k for k in range(dl["count"]) if k not in dl["items"]]
+        if missing:
+            self._send(lambda m: m.mission_request_int_send(self.target[0], self.target[1], missing[0], FENCE))
+            return
+        self._send(lambda m: m.mission_ack_send(self.target[0], self.target[1],
+                                                mavutil.mavlink.MAV_MISSION_ACCEPTED, FENCE))
+        items = [dl["items"][k] for k in range(dl["count"])]
+        self._dl = None
+        self.on_fence(items, None)
+
+    def _fence_timeouts(self) -> None:
+        """A download that stalls is asked again (1 s), and given up after 5 tries."""
+        dl = self._dl
+        if dl is None:
+            if self.on_fence is not None and self.target is not None and self.state.connected \
+                    and self.clock() - self._fence_asked >= self.fence_poll_s:
+                self.request_fence()
+            return
+        if self.clock() - dl["t"] < 1.0:
+            return
+        if dl["tries"] >= 5:
+            self._dl = None
+            self.on_fence(None, "fence download timed out (no answer to 5 requests)")
+            return
+        dl.update(t=self.clock(), tries=dl["tries"] + 1)
+        if dl["count"] is None:
+            self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1],
+                                                             mavutil.mavlink.MAV_MISSION_TYPE_FENCE))
+        else:
+            self._next_fence_item()
 
     @property
     def signing_counts(self) -> dict:

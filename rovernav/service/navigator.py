@@ -115,6 +115,9 @@ class Navigator:
         self._plan_t0 = clock()
         self._vehicle_seen: tuple | None = None
         self._link_changes = 0
+        self._fence_pending = None
+        self._fence_key = None
+        self.fence_regions = 0
         self._rejected_logged: dict = {}
         self._warned: set = set()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -138,6 +141,8 @@ class Navigator:
                                     pose_hz=cfg.vehicle.control_rate_hz, target_system=cfg.vehicle.target_system,
                                     signing_key=key, attitude_max_age_s=cfg.vehicle.pose_timeout_s,
                                     on_proximity=self._post_proximity if cfg.perception.proximity != "off" else None,
+                                    on_fence=self._post_fence if cfg.map.fence else None,
+                                    fence_poll_s=cfg.map.fence_poll_s,
                                     **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
@@ -244,6 +249,48 @@ class Navigator:
             self._loop.call_soon_threadsafe(self.rejected.update, [f"{kind.lower()}_malformed"])
             return
         self._loop.call_soon_threadsafe(self._observe_scan, scan)
+
+    def _post_fence(self, items, error) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_fence, items, error)
+
+    def _on_fence(self, items, error) -> None:
+        """The autopilot's fence, downloaded: laid over the map as obstacles (through the EKF
+        origin; kept until it is known)."""
+        from rovernav.fence import FenceItem, fence_mask, latlon_to_ned, regions
+        if error is not None:
+            self.counters["fence_errors"] += 1
+            log.warning("fence: %s", error, extra={"key": ("fence_error",)})
+            return
+        origin = self.link.state.ekf_origin
+        if origin is None:
+            self._fence_pending = items
+            return
+        self._fence_pending = None
+        fi = [FenceItem(int(m.command), float(m.param1), m.x / 1e7, m.y / 1e7) for m in items]
+        key = tuple((f.command, f.param1, f.lat, f.lon) for f in fi)
+        if key == self._fence_key:
+            return
+        self._fence_key = key
+
+        def to_map(lat, lon):
+            n, e = latlon_to_ned(lat, lon, origin)
+            x, y, _ = self.link.ned_to_map(n, e, 0.0)
+            return x, y
+        try:
+            regs, _ret = regions(fi, to_map)
+        except ValueError as e:
+            self.rejected["fence_malformed"] += 1
+            log.warning("fence refused: %s", e, extra={"key": ("fence_bad",)})
+            return
+        mask = fence_mask(self.grid, regs) & ~self.grid.occupied
+        self.core.set_fence(mask)
+        self.counters["fence_updates"] += 1
+        self.fence_regions = len(regs)
+        log.info("fence: %d regions (%d inclusion, %d exclusion), %d map cells forbidden", len(regs),
+                 sum(r.inclusion for r in regs), sum(not r.inclusion for r in regs), int(mask.sum()),
+                 extra={"key": ("fence", key), "fields": {"event": "fence", "regions": len(regs),
+                                                          "cells": int(mask.sum())}})
 
     def _post_goal(self, payload: bytes) -> None:
         if self._loop is not None:
@@ -679,6 +726,8 @@ class Navigator:
             if self.notify and self.healthy(now):
                 self.notify.watchdog()
             self._log_vehicle(vs)
+            if self._fence_pending is not None and vs.ekf_origin is not None:
+                self._on_fence(self._fence_pending, None)
             if now - self._last_status >= 1.0:
                 self._last_status = now
                 self._log_inputs()
