@@ -110,6 +110,7 @@ class _Station(threading.Thread):
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.track: list[tuple[float, float, float]] = []
+        self.reached: list[int] = []          # MISSION_ITEM_REACHED seen (forwarded by the autopilot)
         self.new = threading.Condition(self.lock)
 
     def run(self) -> None:
@@ -118,10 +119,13 @@ class _Station(threading.Thread):
             if time.monotonic() >= next_hb:
                 self.gcs.heartbeat()
                 next_hb = time.monotonic() + 1.0
-            lp = self.gcs.local_position(timeout=0.5)
-            if lp is not None:
+            msg = self.gcs.recv(["LOCAL_POSITION_NED", "MISSION_ITEM_REACHED"], timeout=0.5)
+            if msg is not None and msg.get_type() == "MISSION_ITEM_REACHED":
+                with self.lock:
+                    self.reached.append(int(msg.seq))
+            elif msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
                 with self.new:
-                    self.track.append((lp[0], lp[2], lp[1]))
+                    self.track.append((msg.time_boot_ms / 1000.0, msg.y, msg.x))
                     self.new.notify_all()
 
     def last(self):
@@ -146,11 +150,13 @@ class _Station(threading.Thread):
 
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
-              vehicle: dict | None = None, fence=()) -> list[Drive]:
+              vehicle: dict | None = None, fence=(), mission: bool = False) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
     ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
     frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
-    the service must read it from the autopilot and drive around it."""
+    the service must read it from the autopilot and drive around it. ``mission``: the drives'
+    goals are uploaded as a mission of NAV_WAYPOINTs instead, and the service is asked (Zenoh
+    command) to follow it: each drive is then judged as the service drives to that waypoint."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -174,8 +180,12 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         gcs = GroundStation(fw.url(0))
         gcs.stream(32, 20.0)
         gcs.arm_guided()
+        if fence or mission:
+            origin = gcs.ekf_origin()
         if fence:
-            gcs.upload_fence(_fence_items(fence, gcs.ekf_origin()))
+            gcs.upload_fence(_fence_items(fence, origin))
+        if mission:
+            gcs.upload_mission([_latlon(x, y, origin) for _, (x, y) in drives])
         station = _Station(gcs)
         station.start()
         car = frame == "car"
@@ -235,7 +245,9 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             if st and st["state"] in ("idle",) and st["vehicle"]["connected"]:
                 break
             station.wait_vehicle_time((station.last() or (0.0,))[0] + 0.1, 1.0)
-        for name, goal in drives:
+        if mission:
+            session.put("rovernav/rover1/command", json.dumps({"cmd": "follow_mission"}))
+        for k, (name, goal) in enumerate(drives):
             i0 = len(station.since(0))
             with lock:
                 n_plans = len(plans)
@@ -246,13 +258,14 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             while time.monotonic() - t0_wall < drive_limit_s / max(speedup, 1.0) * 3 + 60:
                 st = status()
                 now = time.monotonic()
-                if t_goal is None and now - sent > 2.0:
+                if t_goal is None and now - sent > 2.0 and not mission:
                     session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1], "frame": "map"}))
                     sent = now
-                if t_goal is None and st and st.get("goal") and math.dist(st["goal"], goal) < 1e-6:
+                if t_goal is None and st and st.get("goal") and math.dist(st["goal"], goal) < 0.05:
                     t_goal = st["stamp"]
-                if t_goal is not None and st and st["state"] in ("arrived", "fault", "idle") and st.get("goal") is None:
-                    final = st
+                moved_on = st and (st.get("goal") is None or math.dist(st["goal"], goal) >= 0.05)
+                if t_goal is not None and moved_on and (mission or st["state"] in ("arrived", "fault", "idle")):
+                    final = st                          # (a mission goes on to its next waypoint at once)
                     break
                 last = station.last()
                 if t_goal is not None and last is not None and last[0] - t_goal > drive_limit_s:
@@ -260,14 +273,20 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                     break
                 station.wait_vehicle_time((last or (0.0,))[0] + 0.1, 0.5)
             # let the rover come to rest, then judge everything driven since the goal
-            station.wait_vehicle_time((station.last() or (0.0,))[0] + 2.0, 10.0)
+            if not mission:
+                station.wait_vehicle_time((station.last() or (0.0,))[0] + 2.0, 10.0)
             track = station.since(i0)
             xy = np.array([(p[1], p[2]) for p in track]) if track else np.zeros((0, 2))
             clear = min((judge.distance(x, y) for x, y in xy[::2]), default=math.inf) - ROBOT_RADIUS
             length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
             err = math.dist(xy[-1], goal) if len(xy) else math.inf
+            if mission:
+                err = min((math.dist(p, goal) for p in xy), default=math.inf)
             bad = _fence_violations(fence, xy[:, 0], xy[:, 1]) if len(xy) and fence else 0
             state = final["state"] if final else "timeout"
+            if mission and final is not None:
+                with station.lock:
+                    state = "arrived" if k + 1 in station.reached else state     # item 0 is home
             t_arr = final["stamp"] - t_goal if final and t_goal is not None and state == "arrived" else None
             with lock:
                 n = len(plans) - n_plans
@@ -300,14 +319,19 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
     return results
 
 
+def _latlon(x: float, y: float, origin) -> tuple[float, float]:
+    """Map (east, north from the EKF origin) to WGS84, as the autopilot's flat-earth offsets."""
+    from rovernav.fence import EARTH_RADIUS_M
+    return (origin[0] + math.degrees(y / EARTH_RADIUS_M),
+            origin[1] + math.degrees(x / (EARTH_RADIUS_M * math.cos(math.radians(origin[0])))))
+
+
 def _fence_items(fence, origin) -> list:
     """Map-frame fence regions as MISSION_ITEM_INT fields (command, param1, lat, lon)."""
-    from rovernav.fence import CIRCLE_EX, CIRCLE_IN, EARTH_RADIUS_M, POLY_EX, POLY_IN
-    lat0, lon0 = origin[0], origin[1]
+    from rovernav.fence import CIRCLE_EX, CIRCLE_IN, POLY_EX, POLY_IN
 
     def ll(x, y):
-        return (lat0 + math.degrees(y / EARTH_RADIUS_M),
-                lon0 + math.degrees(x / (EARTH_RADIUS_M * math.cos(math.radians(lat0)))))
+        return _latlon(x, y, origin)
     items = []
     for kind, shape in fence:
         inc = kind == "inclusion"

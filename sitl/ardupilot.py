@@ -232,10 +232,22 @@ class GroundStation:
         raise FirmwareError("no GPS_GLOBAL_ORIGIN from the autopilot")
 
     def upload_fence(self, items, timeout_s: float = 20.0) -> None:
-        """Upload a fence with the mission protocol (MAV_MISSION_TYPE_FENCE), as a ground
-        station does: MISSION_COUNT, then each item the autopilot asks for, until its ACK.
-        ``items``: (command, param1, lat, lon) per MISSION_ITEM_INT."""
-        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
+        """Upload a fence (MAV_MISSION_TYPE_FENCE); see :meth:`upload`."""
+        self.upload(items, mavutil.mavlink.MAV_MISSION_TYPE_FENCE, timeout_s)
+
+    def upload_mission(self, waypoints, timeout_s: float = 20.0) -> None:
+        """Upload a mission of NAV_WAYPOINTs at (lat, lon), with item 0 the home placeholder (as
+        Mission Planner and QGroundControl send it)."""
+        items = [(16, 0.0, lat, lon) for lat, lon in [waypoints[0]] + list(waypoints)]
+        self.upload(items, mavutil.mavlink.MAV_MISSION_TYPE_MISSION, timeout_s)
+
+    def upload(self, items, kind: int, timeout_s: float = 20.0) -> None:
+        """Upload with the mission protocol, as a ground station does: MISSION_COUNT, then each
+        item the autopilot asks for, until its ACK. ``items``: (command, param1, lat, lon) per
+        MISSION_ITEM_INT."""
+        FENCE = kind
+        frame = mavutil.mavlink.MAV_FRAME_GLOBAL if kind == mavutil.mavlink.MAV_MISSION_TYPE_FENCE \
+            else mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
         self.m.mav.mission_count_send(self.sys, self.comp, len(items), FENCE)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -244,14 +256,14 @@ class GroundStation:
                 continue
             if msg.get_type() == "MISSION_ACK" and getattr(msg, "mission_type", 0) == FENCE:
                 if msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
-                    raise FirmwareError(f"fence upload refused: MISSION_ACK {msg.type}")
+                    raise FirmwareError(f"upload refused: MISSION_ACK {msg.type}")
                 return
             if msg.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and getattr(msg, "mission_type", 0) == FENCE:
                 cmd, p1, lat, lon = items[msg.seq]
-                self.m.mav.mission_item_int_send(self.sys, self.comp, msg.seq, mavutil.mavlink.MAV_FRAME_GLOBAL,
-                                                 cmd, 0, 0, p1, 0, 0, 0, int(round(lat * 1e7)),
+                self.m.mav.mission_item_int_send(self.sys, self.comp, msg.seq, frame,
+                                                 cmd, 0, 1, p1, 0, 0, 0, int(round(lat * 1e7)),
                                                  int(round(lon * 1e7)), 0.0, FENCE)
-        raise FirmwareError("fence upload: no MISSION_ACK")
+        raise FirmwareError("upload: no MISSION_ACK")
 
     def set_mode(self, mode: int) -> int | None:
         return self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, 1, mode)

@@ -26,6 +26,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from sitl.scenario import Scenario
+
+ROUTED = ("MISSION_ITEM_REACHED", "MISSION_CURRENT")     # forwarded from one link to the others
 from sitl.vehicle import ArduRover
 from sitl.world import World
 
@@ -226,8 +228,24 @@ class Server:
                 self._set_signing(bytes(m.secret_key))
                 self.enc.signing.timestamp = max(self.enc.signing.timestamp, m.initial_timestamp)
                 continue
+            if m.get_type() in ROUTED:
+                self._forward(m.get_msgbuf(), peer)
             for reply in self.vehicle.handle(m, self.world.t):
                 self._send(reply)
+
+    def _forward(self, buf: bytes, src: _Peer) -> None:
+        """Broadcast messages of a companion (its mission progress) to the other links, as
+        ArduPilot's MAVLink router forwards them to the ground station."""
+        for p in list(self.peers):
+            if p is src:
+                continue
+            try:
+                if p.sock.type == socket.SOCK_STREAM:
+                    p.sock.send(buf)
+                elif p.addr is not None:
+                    p.sock.sendto(buf, p.addr)
+            except OSError:
+                self.stats.dropped_tx += 1
 
     def _send(self, msg) -> None:
         try:

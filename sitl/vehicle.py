@@ -118,8 +118,14 @@ class ArduRover:
         self.gcs_heartbeat_t: float | None = None
         # the fence, as ArduPilot stores it: MISSION_ITEM_INT fields (command, param1, lat e7,
         # lon e7) served and replaced with the mission protocol (MAV_MISSION_TYPE_FENCE)
-        self.fence: list[tuple[int, float, int, int]] = []
+        # ... and the mission (MAV_MISSION_TYPE_MISSION; item 0 is home, as in ArduPilot)
+        self.plans: dict[int, list[tuple[int, float, int, int]]] = {mav.MAV_MISSION_TYPE_MISSION: [],
+                                                                     mav.MAV_MISSION_TYPE_FENCE: []}
         self._upload: dict | None = None
+
+    @property
+    def fence(self) -> list:
+        return self.plans[mav.MAV_MISSION_TYPE_FENCE]
 
     def set_fence_map(self, regions) -> None:
         """Load a fence given in the map frame: ("inclusion" | "exclusion", [(x, y), ...]) for a
@@ -135,7 +141,7 @@ class ArduRover:
                 for x, y in shape:
                     lat, lon = self.latlon(y, x)
                     items.append((5001 if inc else 5002, float(len(shape)), int(round(lat * 1e7)), int(round(lon * 1e7))))
-        self.fence = items
+        self.plans[mav.MAV_MISSION_TYPE_FENCE] = items
     # -- helpers ----------------------------------------------------------------------------
     @staticmethod
     def _ms(t: float) -> int:
@@ -364,18 +370,19 @@ class ArduRover:
 
     def _on_mission_request_list(self, msg, t):
         kind = getattr(msg, "mission_type", 0)
-        n = len(self.fence) if kind == mav.MAV_MISSION_TYPE_FENCE else 0
+        n = len(self.plans.get(kind, []))
         return [mav.MAVLink_mission_count_message(msg.get_srcSystem(), msg.get_srcComponent(), n, kind)]
 
     def _fence_item(self, msg):
-        seq = msg.seq
-        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE or not 0 <= seq < len(self.fence):
+        seq, kind = msg.seq, getattr(msg, "mission_type", 0)
+        items = self.plans.get(kind)
+        if items is None or not 0 <= seq < len(items):
             return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    mav.MAV_MISSION_INVALID_SEQUENCE, getattr(msg, "mission_type", 0))]
-        cmd, p1, lat, lon = self.fence[seq]
-        return [mav.MAVLink_mission_item_int_message(msg.get_srcSystem(), msg.get_srcComponent(), seq,
-                                                     mav.MAV_FRAME_GLOBAL, cmd, 0, 0, p1, 0, 0, 0, lat, lon, 0.0,
-                                                     mav.MAV_MISSION_TYPE_FENCE)]
+                                                    mav.MAV_MISSION_INVALID_SEQUENCE, kind)]
+        cmd, p1, lat, lon = items[seq]
+        frame = mav.MAV_FRAME_GLOBAL if kind == mav.MAV_MISSION_TYPE_FENCE else mav.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        return [mav.MAVLink_mission_item_int_message(msg.get_srcSystem(), msg.get_srcComponent(), seq, frame, cmd,
+                                                     0, 1, p1, 0, 0, 0, lat, lon, 0.0, kind)]
 
     def _on_mission_request_int(self, msg, t):
         return self._fence_item(msg)
@@ -384,28 +391,29 @@ class ArduRover:
         return self._fence_item(msg)
 
     def _on_mission_count(self, msg, t):
-        """A ground station uploads a fence: ask for each item in turn (as ArduPilot does)."""
-        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE:
-            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    mav.MAV_MISSION_UNSUPPORTED, getattr(msg, "mission_type", 0))]
+        """A ground station uploads a fence or a mission: ask for each item in turn (as
+        ArduPilot does), ACK when all are in."""
+        kind = getattr(msg, "mission_type", 0)
+        peer = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind not in self.plans:
+            return [mav.MAVLink_mission_ack_message(*peer, mav.MAV_MISSION_UNSUPPORTED, kind)]
         if msg.count == 0:
-            self.fence = []
-            return [mav.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                    mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE)]
-        self._upload = {"count": msg.count, "items": {}, "peer": (msg.get_srcSystem(), msg.get_srcComponent())}
-        return [mav.MAVLink_mission_request_int_message(*self._upload["peer"], 0, mav.MAV_MISSION_TYPE_FENCE)]
+            self.plans[kind] = []
+            return [mav.MAVLink_mission_ack_message(*peer, mav.MAV_MISSION_ACCEPTED, kind)]
+        self._upload = {"type": kind, "count": msg.count, "items": {}, "peer": peer}
+        return [mav.MAVLink_mission_request_int_message(*peer, 0, kind)]
 
     def _on_mission_item_int(self, msg, t):
         up = self._upload
-        if up is None or getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_FENCE:
+        if up is None or getattr(msg, "mission_type", 0) != up["type"]:
             return []
         up["items"][msg.seq] = (msg.command, float(msg.param1), int(msg.x), int(msg.y))
         missing = [k for k in range(up["count"]) if k not in up["items"]]
         if missing:
-            return [mav.MAVLink_mission_request_int_message(*up["peer"], missing[0], mav.MAV_MISSION_TYPE_FENCE)]
-        self.fence = [up["items"][k] for k in range(up["count"])]
+            return [mav.MAVLink_mission_request_int_message(*up["peer"], missing[0], up["type"])]
+        self.plans[up["type"]] = [up["items"][k] for k in range(up["count"])]
         self._upload = None
-        return [mav.MAVLink_mission_ack_message(*up["peer"], mav.MAV_MISSION_ACCEPTED, mav.MAV_MISSION_TYPE_FENCE)]
+        return [mav.MAVLink_mission_ack_message(*up["peer"], mav.MAV_MISSION_ACCEPTED, up["type"])]
 
     def _on_mission_ack(self, msg, t):
         return []

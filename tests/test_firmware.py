@@ -57,3 +57,21 @@ def test_a_fence_uploaded_to_the_firmware_is_respected(tmp_path):
     assert drives[0].fence_violations == 0 and drives[0].min_wall_clearance_m > 0.0, drives
     text = (tmp_path / "service.log").read_text()
     assert "fence: 1 regions (0 inclusion, 1 exclusion)" in text, text[-3000:]
+
+
+def test_a_mission_uploaded_to_the_firmware_is_driven_in_order(tmp_path):
+    """A ground station uploads a three-waypoint mission to the real firmware; the service,
+    asked over Zenoh to follow it, downloads it from the autopilot and drives it in order; the
+    ground station sees MISSION_ITEM_REACHED for each waypoint (forwarded by the autopilot)."""
+    from rovernav.firmware import DRIVES, run_frame
+    drives = run_frame("skid", speedup=4.0, workdir=tmp_path, mission=True)
+    assert [d.arrived for d in drives] == [True, True, True], drives
+    assert all(d.final_error_m <= 0.6 and d.min_wall_clearance_m > 0.0 for d in drives), drives
+    assert [d.goal for d in drives] == [g for _, g in DRIVES]
+    text = (tmp_path / "service.log").read_text()
+    at = 0
+    for line in ("mission: 3 waypoints (of 4 items)", "waypoint 1 reached", "waypoint 2 reached",
+                 "waypoint 3 reached", "mission complete"):
+        i = text.find(line, at)
+        assert i >= 0, (line, text[-3000:])
+        at = i

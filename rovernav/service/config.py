@@ -137,6 +137,13 @@ class PerceptionSection:
 
 
 @dataclass(frozen=True)
+class MissionSection:
+    # drive the autopilot's mission (its NAV_WAYPOINT items, in order) once the link is up; a
+    # Zenoh command {"cmd": "follow_mission"} on rovernav/<vehicle>/command does it on request
+    follow: bool = _f(False)
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     # no obstacle observation for this long (vehicle seconds): speed limited to safe_speed
     detections_timeout_s: float = _f(1.0, min=0.1, max=30.0)
@@ -161,6 +168,7 @@ class ServiceConfig:
     dwa: DwaSection = field(default_factory=DwaSection)
     tracking: TrackingSection = field(default_factory=TrackingSection)
     perception: PerceptionSection = field(default_factory=PerceptionSection)
+    mission: MissionSection = field(default_factory=MissionSection)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     state: StateConfig = field(default_factory=StateConfig)
     source: str = ""

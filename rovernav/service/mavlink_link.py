@@ -66,7 +66,7 @@ class MavlinkLink:
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
                  pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
                  signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None,
-                 on_fence=None, fence_poll_s: float = 10.0):
+                 on_fence=None, fence_poll_s: float = 10.0, on_mission=None):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -75,7 +75,9 @@ class MavlinkLink:
         self.on_text = on_text
         self.on_proximity = on_proximity          # (msg type, message): OBSTACLE_DISTANCE, DISTANCE_SENSOR
         self.on_fence = on_fence                  # (items | None, error | None): the fence, downloaded
-        self._dl: dict | None = None              # the fence download in progress
+        self.on_mission = on_mission              # (items | None, error | None): the mission, downloaded
+        self._dl: dict | None = None              # the download in progress
+        self._dl_queue: set = set()               # mission types asked for meanwhile
         self._fence_id: int | None = None         # MISSION_CURRENT.fence_id last seen
         self.fence_poll_s = fence_poll_s          # re-read the fence this often (pymavlink's MISSION_CURRENT
         self._fence_asked = -math.inf             # may lack fence_id, the change notification)
@@ -292,53 +294,68 @@ class MavlinkLink:
         elif t == "STATUSTEXT" and self.on_text:
             self.on_text(msg.text)
 
-    # -- the fence (mission protocol, MAV_MISSION_TYPE_FENCE) -----------------------------
+    # -- the fence and the mission (mission protocol) -----------------------------------------
     def request_fence(self) -> None:
         """Download the autopilot's fence; ``on_fence`` gets the items (or the error)."""
-        if self.on_fence is None:
+        if self.on_fence is not None:
+            self._fence_asked = self.clock()
+            self._download(mavutil.mavlink.MAV_MISSION_TYPE_FENCE)
+
+    def request_mission(self) -> None:
+        """Download the autopilot's mission; ``on_mission`` gets the items (or the error)."""
+        if self.on_mission is not None:
+            self._download(mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
+
+    def _download(self, kind: int) -> None:
+        """One download at a time; a second request waits for the first (queued by type)."""
+        if self._dl is not None:
+            self._dl_queue.add(kind)
             return
-        self._fence_asked = self.clock()
-        self._dl = {"count": None, "items": {}, "t": self.clock(), "tries": 0}
-        self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1],
-                                                         mavutil.mavlink.MAV_MISSION_TYPE_FENCE))
+        self._dl = {"type": kind, "count": None, "items": {}, "t": self.clock(), "tries": 0}
+        self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1], kind))
+
+    def _done(self, items, error) -> None:
+        kind = self._dl["type"]
+        self._dl = None
+        cb = self.on_fence if kind == mavutil.mavlink.MAV_MISSION_TYPE_FENCE else self.on_mission
+        cb(items, error)
+        if self._dl_queue:
+            self._download(self._dl_queue.pop())
 
     def _mission(self, t: str, msg) -> None:
-        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
         if t == "MISSION_CURRENT":
             fid = getattr(msg, "fence_id", 0) or 0
-            if self._fence_id is not None and fid != self._fence_id and self._dl is None:
+            if self._fence_id is not None and fid != self._fence_id:
                 self.request_fence()             # the autopilot's fence changed
             self._fence_id = fid
             return
         dl = self._dl
-        if dl is None or getattr(msg, "mission_type", 0) != FENCE:
+        if dl is None or getattr(msg, "mission_type", 0) != dl["type"]:
             return
         if t == "MISSION_COUNT":
             dl.update(count=int(msg.count), t=self.clock(), tries=0)
-            self._next_fence_item()
+            self._next_item()
         elif t == "MISSION_ITEM_INT" and dl["count"] is not None and msg.seq not in dl["items"]:
             dl["items"][msg.seq] = msg
             dl.update(t=self.clock(), tries=0)
-            self._next_fence_item()
+            self._next_item()
         elif t == "MISSION_ACK" and msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
-            self._dl = None
-            self.on_fence(None, f"the autopilot refused the fence download (MISSION_ACK {msg.type})")
+            self._done(None, f"the autopilot refused the download (MISSION_ACK {msg.type})")
 
-    def _next_fence_item(self) -> None:
+    def _next_item(self) -> None:
         dl = self._dl
-        FENCE = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
+        kind = dl["type"]
         missing = [k for k in range(dl["count"]) if k not in dl["items"]]
         if missing:
-            self._send(lambda m: m.mission_request_int_send(self.target[0], self.target[1], missing[0], FENCE))
+            self._send(lambda m: m.mission_request_int_send(self.target[0], self.target[1], missing[0], kind))
             return
         self._send(lambda m: m.mission_ack_send(self.target[0], self.target[1],
-                                                mavutil.mavlink.MAV_MISSION_ACCEPTED, FENCE))
-        items = [dl["items"][k] for k in range(dl["count"])]
-        self._dl = None
-        self.on_fence(items, None)
+                                                mavutil.mavlink.MAV_MISSION_ACCEPTED, kind))
+        self._done([dl["items"][k] for k in range(dl["count"])], None)
 
     def _fence_timeouts(self) -> None:
-        """A download that stalls is asked again (1 s), and given up after 5 tries."""
+        """A download that stalls is asked again (1 s), and given up after 5 tries; the fence is
+        re-read every fence_poll_s."""
         dl = self._dl
         if dl is None:
             if self.on_fence is not None and self.target is not None and self.state.connected \
@@ -348,15 +365,20 @@ class MavlinkLink:
         if self.clock() - dl["t"] < 1.0:
             return
         if dl["tries"] >= 5:
-            self._dl = None
-            self.on_fence(None, "fence download timed out (no answer to 5 requests)")
+            self._done(None, "download timed out (no answer to 5 requests)")
             return
         dl.update(t=self.clock(), tries=dl["tries"] + 1)
         if dl["count"] is None:
-            self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1],
-                                                             mavutil.mavlink.MAV_MISSION_TYPE_FENCE))
+            self._send(lambda m: m.mission_request_list_send(self.target[0], self.target[1], dl["type"]))
         else:
-            self._next_fence_item()
+            self._next_item()
+
+    def send_mission_progress(self, current: int, total: int, reached: int | None = None) -> None:
+        """What ArduPilot tells a ground station while it flies a mission: MISSION_ITEM_REACHED
+        for a waypoint reached, MISSION_CURRENT for the one being driven to."""
+        if reached is not None:
+            self._send(lambda m: m.mission_item_reached_send(reached))
+        self._send(lambda m: m.mission_current_send(current, total))
 
     @property
     def signing_counts(self) -> dict:

@@ -118,6 +118,10 @@ class Navigator:
         self._fence_pending = None
         self._fence_key = None
         self.fence_regions = 0
+        self.mission: list[tuple[int, float, float]] = []   # waypoints still to drive: (seq, x, y)
+        self.mission_total = 0
+        self.mission_reached: list[int] = []
+        self._mission_asked = False
         self._rejected_logged: dict = {}
         self._warned: set = set()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -142,7 +146,7 @@ class Navigator:
                                     signing_key=key, attitude_max_age_s=cfg.vehicle.pose_timeout_s,
                                     on_proximity=self._post_proximity if cfg.perception.proximity != "off" else None,
                                     on_fence=self._post_fence if cfg.map.fence else None,
-                                    fence_poll_s=cfg.map.fence_poll_s,
+                                    fence_poll_s=cfg.map.fence_poll_s, on_mission=self._post_mission,
                                     **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
@@ -292,6 +296,22 @@ class Navigator:
                  extra={"key": ("fence", key), "fields": {"event": "fence", "regions": len(regs),
                                                           "cells": int(mask.sum())}})
 
+    def _post_command(self, payload: bytes) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_command, payload)
+
+    def _on_command(self, payload: bytes) -> None:
+        """``{"cmd": "follow_mission"}``: download the autopilot's mission and drive it."""
+        try:
+            msg = json.loads(payload) if len(payload) <= 4096 else None
+            cmd = msg.get("cmd") if isinstance(msg, dict) else None
+        except ValueError:
+            cmd = None
+        if cmd == "follow_mission":
+            self.follow_mission()
+        else:
+            self.rejected["command_malformed"] += 1
+
     def _post_goal(self, payload: bytes) -> None:
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._on_goal, payload)
@@ -330,6 +350,8 @@ class Navigator:
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
                 "perception": dict(self.core.perception.counters) if self.core.perception else None,
+                "mission": {"current": self.mission[0][0] if self.mission else None, "total": self.mission_total,
+                            "reached": list(self.mission_reached)} if self.mission_total else None,
                 "dropped": dict(self.rejected),
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
@@ -397,22 +419,84 @@ class Navigator:
             self._go(self.state, f"goal refused: less than planner.goal_min_interval_s = "
                                  f"{self.cfg.planner.goal_min_interval_s} s after the previous goal")
             return
+        if self.mission:
+            log.info("mission stopped: an operator's goal replaces it", extra={"key": ("mission_stop",)})
+            self.mission = []
+        self._set_goal(x, y)
+
+    def _set_goal(self, x: float, y: float, what: str = "goal") -> bool:
         p = self.pose
         try:
             req = self.core.set_goal(p.t_vehicle if p else 0.0, (x, y), (p.x, p.y, p.yaw) if p else None)
         except PlanningError as e:
             self.rejected["goal_invalid"] += 1
-            self._go(self.state, f"goal refused: {e}")
-            return
-        self._last_goal_local = now
+            self._go(self.state, f"{what} refused: {e}")
+            return False
+        self._last_goal_local = self.clock()
         self.counters["goals"] += 1
-        log.info("goal accepted: (%.2f, %.2f) in the map frame", x, y,
+        log.info("%s accepted: (%.2f, %.2f) in the map frame", what, x, y,
                  extra={"key": ("goal", x, y), "fields": {"event": "goal", "x": x, "y": y}})
         self._save_goal()
         if req is None:
             self._go("waiting_vehicle", "new goal: waiting for a pose to plan from")
         else:
             self._run_plan(req)
+        return True
+
+    # -- mission following ------------------------------------------------------------------
+    def follow_mission(self) -> None:
+        """Download the autopilot's mission and drive its waypoints in order."""
+        if not hasattr(self.link, "request_mission"):
+            log.warning("mission following needs the ArduPilot link", extra={"key": ("mission_px4",)})
+            return
+        log.info("mission: downloading from the autopilot", extra={"key": ("mission_dl",)})
+        self.link.request_mission()
+
+    def _post_mission(self, items, error) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_mission, items, error)
+
+    def _on_mission(self, items, error) -> None:
+        from rovernav.fence import latlon_to_ned
+        if error is not None:
+            log.warning("mission: %s", error, extra={"key": ("mission_error",)})
+            return
+        origin = self.link.state.ekf_origin
+        if origin is None:
+            log.warning("mission: the EKF origin is not known yet: asked again in 2 s", extra={"key": ("mission_origin",)})
+            if self._loop is not None:
+                self._loop.call_later(2.0, self.follow_mission)
+            return
+        wps = []
+        for m in items[1:]:                       # item 0 is home, as ArduPilot stores it
+            if int(m.command) != 16:              # MAV_CMD_NAV_WAYPOINT only
+                self.counters["mission_items_skipped"] += 1
+                continue
+            n, e = latlon_to_ned(m.x / 1e7, m.y / 1e7, origin)
+            x, y, _ = self.link.ned_to_map(n, e, 0.0)
+            wps.append((int(m.seq), x, y))
+        self.mission = wps
+        self.mission_total = len(items)
+        log.info("mission: %d waypoints (of %d items)", len(wps), len(items),
+                 extra={"key": ("mission", len(items)), "fields": {"event": "mission", "waypoints": len(wps)}})
+        self._mission_next(None)
+
+    def _mission_next(self, reached: int | None) -> None:
+        """Report the waypoint reached, and drive to the next one (or end the mission)."""
+        if reached is not None:
+            self.mission = self.mission[1:]
+            self.mission_reached.append(reached)
+        current = self.mission[0][0] if self.mission else self.mission_total
+        self.link.send_mission_progress(current, self.mission_total, reached)
+        if reached is not None:
+            log.info("mission: waypoint %d reached", reached, extra={"key": ("wp", reached)})
+        if not self.mission:
+            if reached is not None:
+                log.info("mission complete", extra={"key": ("mission_done",)})
+            return
+        seq, x, y = self.mission[0]
+        if not self._set_goal(x, y, f"mission waypoint {seq}"):
+            self.mission = []
 
     def _on_scan(self, payload: bytes) -> None:
         scan = parse_scan(payload, self.rejected)
@@ -669,6 +753,8 @@ class Navigator:
             self._save_goal()
             if out.state == "arrived":
                 self._stop_rover("arrived", "within goal tolerance")
+                if self.mission:
+                    self._mission_next(self.mission[0][0])
             else:
                 self._stop_rover("fault", out.reason)
         else:
@@ -726,6 +812,9 @@ class Navigator:
             if self.notify and self.healthy(now):
                 self.notify.watchdog()
             self._log_vehicle(vs)
+            if self.cfg.mission.follow and not self._mission_asked and vs.connected and vs.ekf_origin is not None:
+                self._mission_asked = True
+                self.follow_mission()
             if self._fence_pending is not None and vs.ekf_origin is not None:
                 self._on_fence(self._fence_pending, None)
             if now - self._last_status >= 1.0:
@@ -772,7 +861,8 @@ class Navigator:
         self._loop = asyncio.get_running_loop()
         self.zenoh = ZenohLink(self.cfg.zenoh, self.cfg.vehicle.name, on_detections=self._post_detections,
                                on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict,
-                               on_scan=self._post_scan if self.cfg.perception.scan else None)
+                               on_scan=self._post_scan if self.cfg.perception.scan else None,
+                               on_command=self._post_command)
         self.link.start()
         self._loop.call_soon(self._resume_goal)     # after a goal given on the command line
         wd = asyncio.ensure_future(self._watchdog())

@@ -1,7 +1,7 @@
 """Zenoh adapter: one session from config, JSON publishers, subscribers and queryables.
 
 Keys (``rovernav/<vehicle>/...``, schemas in docs/messages.md): publishes ``pose``, ``path``,
-``tracks``, ``cmd``, ``status``; subscribes ``obstacles/detections``, ``scan`` and ``goal``; declares the
+``tracks``, ``cmd``, ``status``; subscribes ``obstacles/detections``, ``scan``, ``goal`` and ``command``; declares the
 liveliness token ``alive``; answers queryables ``status`` and ``config``. Callbacks run on Zenoh's
 threads: the service passes functions that post into its event loop.
 """
@@ -41,7 +41,7 @@ def make_config(zc: ZenohConfig) -> zenoh.Config:
 
 class ZenohLink:
     def __init__(self, zc: ZenohConfig, vehicle: str, *, on_detections, on_goal, status_fn, config_fn,
-                 on_scan=None) -> None:
+                 on_scan=None, on_command=None) -> None:
         self.prefix = f"rovernav/{vehicle}"
         self.session = zenoh.open(make_config(zc))
         self.pubs = {t: self.session.declare_publisher(f"{self.prefix}/{t}") for t in TOPICS_OUT}
@@ -50,6 +50,9 @@ class ZenohLink:
                                             lambda s: on_detections(bytes(s.payload.to_bytes()))),
             self.session.declare_subscriber(f"{self.prefix}/goal", lambda s: on_goal(bytes(s.payload.to_bytes()))),
         ]
+        if on_command is not None:
+            self.subs.append(self.session.declare_subscriber(f"{self.prefix}/command",
+                                                             lambda s: on_command(bytes(s.payload.to_bytes()))))
         if on_scan is not None:
             self.subs.append(self.session.declare_subscriber(f"{self.prefix}/scan",
                                                              lambda s: on_scan(bytes(s.payload.to_bytes()))))
