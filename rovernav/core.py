@@ -55,6 +55,7 @@ class CoreConfig:
     safe_speed: float = 0.3
     blind: bool = False                          # ignore the tracks (a check that a world is a threat)
     perception: PerceptionConfig = PerceptionConfig()   # scans and proximity sectors
+    near_tentative_m: float = 3.0                # tentative tracks this close count for the controller
 
 
 @dataclass(frozen=True)
@@ -301,7 +302,9 @@ class NavCore:
             mid = yaw + 0.5 * st.w * lat
             x, y, yaw = x + st.v * lat * math.cos(mid), y + st.v * lat * math.sin(mid), yaw + st.w * lat
         t_ctl = t + lat
-        tracks = self.tracker.predict(t_ctl)
+        # tentative tracks too within near_tentative_m: a mover that steps out from behind an
+        # obstacle close by must not wait three scans for its confirmation
+        tracks = self.tracker.predict(t_ctl, near=(x, y, self.cfg.near_tentative_m) if self.cfg.near_tentative_m > 0 else None)
         self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
         self._speed_rule(t, ev)
         ctl = self.ctl

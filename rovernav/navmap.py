@@ -120,23 +120,30 @@ class NavMap:
                                      self.reachable_goal(goal, tolerance_m))
             except PlanningError:
                 pass
-        return self._plan_on(self.pmap, self.grid, start, self.reachable_goal(goal, tolerance_m))
+        try:
+            return self._plan_on(self.pmap, self.grid, start, self.reachable_goal(goal, tolerance_m))
+        except InObstacle as e:
+            if "goal" not in str(e) or not self.sensed.any():
+                raise
+            # the goal is blocked by what the sensors see (a mover that stood at the goal and was
+            # mapped, a cart parked beside it), not by the loaded map: plan to it as if those
+            # cells near it were free, as keep-out discs are shrunk to leave the goal free. The
+            # local planner still keeps the rover off them, and the approach watchdog reports a
+            # goal that stays blocked
+            near = np.zeros(self.base.shape, bool)
+            _mark_disc(near, self.base, float(goal[0]), float(goal[1]),
+                       self.radius + self.cost_band_m + tolerance_m + self.base.resolution)
+            occ = self.base.occupied | self.points_marked | self.fence | (self.sensed & ~near)
+            if (occ == self.occ).all():
+                raise
+            grid = OccupancyGrid(occ, self.base.resolution, self.base.origin, source=self.base.source)
+            pmap = PlanningMap(grid, self.radius, self.cost_band_m)
+            return self._plan_on(pmap, grid, start, _reachable(pmap, grid, goal, tolerance_m))
 
     def reachable_goal(self, goal, tolerance_m: float = 0.0) -> tuple[float, float]:
         """``goal``, or the nearest point within tolerance_m - 0.05 of it where the rover can
         stand (raises InObstacle / OutOfMap with the reason when there is none)."""
-        try:
-            self.pmap.cell_of(goal, "goal")
-            return float(goal[0]), float(goal[1])
-        except InObstacle as e:
-            r, c = self.grid.world_to_cell(float(goal[0]), float(goal[1]))
-            if self.grid.occupied[r, c]:
-                raise                             # inside an obstacle: refused, whatever the tolerance
-            reach = tolerance_m - 0.05
-            q = _nearest_free(self.pmap.blocked, self.grid, goal, max_m=reach) if reach > 0 else None
-            if q is None:
-                raise InObstacle(f"{e}, and no point within its tolerance ({tolerance_m:.2f} m) is free") from None
-            return q
+        return _reachable(self.pmap, self.grid, goal, tolerance_m)
 
     def _plan_on(self, pmap: PlanningMap, grid: OccupancyGrid, start, goal) -> np.ndarray:
         """Plan on ``pmap``. A start in the lethal zone (the rover's disc touches a newly seen
@@ -175,6 +182,21 @@ class NavMap:
             if (d.min(axis=1) - half_diag < need).any():
                 return True
         return False
+
+
+def _reachable(pmap: PlanningMap, grid: OccupancyGrid, goal, tolerance_m: float) -> tuple[float, float]:
+    try:
+        pmap.cell_of(goal, "goal")
+        return float(goal[0]), float(goal[1])
+    except InObstacle as e:
+        r, c = grid.world_to_cell(float(goal[0]), float(goal[1]))
+        if grid.occupied[r, c]:
+            raise                             # inside an obstacle: refused, whatever the tolerance
+        reach = tolerance_m - 0.05
+        q = _nearest_free(pmap.blocked, grid, goal, max_m=reach) if reach > 0 else None
+        if q is None:
+            raise InObstacle(f"{e}, and no point within its tolerance ({tolerance_m:.2f} m) is free") from None
+        return q
 
 
 def _mark_disc(occ: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) -> None:

@@ -231,9 +231,15 @@ class Tracker:
         self.rejected.update(rep.rejected)
         return rep
 
-    def predict(self, t: float, include_tentative: bool = False) -> Tracks:
-        """Confirmed tracks propagated to time ``t`` (the tracker itself is not changed)."""
+    def predict(self, t: float, include_tentative: bool = False, near=None) -> Tracks:
+        """Confirmed tracks propagated to time ``t`` (the tracker itself is not changed).
+        ``near`` = (x, y, r): also the tentative tracks with two hits or more within r of
+        (x, y) (something just seen close by is an obstacle before it is confirmed)."""
         sel = np.ones(len(self.ids), bool) if include_tentative else self.confirmed.copy()
+        if near is not None and not include_tentative and len(self.ids):
+            x, y, r = near
+            close = np.hypot(self.x[:, 0] - x, self.x[:, 1] - y) <= r
+            sel |= close & (_popcount(self.hist, self.cfg.confirm_n) >= 2)
         idx = np.flatnonzero(sel)
         dt = np.maximum(0.0, t - self.t_state[idx])
         x, P = _propagate(self.x[idx], self.P[idx], dt, self.cfg.accel_noise)
