@@ -36,6 +36,7 @@ test: $(STAMP)
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
 	$(BIN)/python -m bench.tracker
+	$(BIN)/python -m bench.perception
 	$(BIN)/python -m bench.dwa
 	$(BIN)/python -m bench.sitl
 	$(BIN)/python -m bench.service

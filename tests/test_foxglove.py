@@ -112,3 +112,8 @@ def test_recording_reads_back_with_the_mcap_reader(tmp_path, capsys):
     assert abs(ticks - res["time_s"] / 0.1) <= 2
     assert counts["/scan"] == counts["/inputs/scan"] and abs(counts["/scan"] - res["time_s"] * 10) <= 3
     assert counts["/path"] >= 1 and counts["/map"] >= res["time_s"] - 1 and counts["/status"] >= 2
+    # and it renders (python -m rovernav.recording), decoded from the schemas the file carries
+    from rovernav.recording import plot, read
+    rec = read(out)
+    assert len(rec["/tf"]) == ticks and rec["/status"][-1][1].message.startswith("arrived")
+    assert plot(out, tmp_path / "run.png").stat().st_size > 10_000
