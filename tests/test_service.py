@@ -316,3 +316,11 @@ def test_px4_offboard_end_to_end(tmp_path):
     rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
     assert abs(rows[-1]["x"] - 10.0) < 0.6 and abs(rows[-1]["y"] - 7.0) < 0.6
     assert rows[-1]["collisions_moving"] == 0 and rows[-1]["collisions_static"] == 0
+
+
+def test_px4_without_mavsdk_fails_at_start_naming_the_extra(monkeypatch):
+    import importlib.util
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mavsdk" else real(name, *a))
+    with pytest.raises(ConfigError, match=r"vehicle.autopilot: px4 needs the mavsdk package \(pip install 'rovernav\[px4\]'\)"):
+        parse_config({"vehicle": {"autopilot": "px4"}, "map": {"file": MAP}}, None, ROOT)
