@@ -50,10 +50,7 @@ class NavMap:
         if not len(pts):
             return False
         g = self.grid
-        col = np.floor((pts[:, 0] - g.origin[0]) / g.resolution).astype(np.int64)
-        row = np.floor((pts[:, 1] - g.origin[1]) / g.resolution).astype(np.int64)
-        ok = (row >= 0) & (row < g.height) & (col >= 0) & (col < g.width)
-        row, col = row[ok], col[ok]
+        row, col = g.points_to_cells(pts)
         new = ~self.occ[row, col]
         if not new.any():
             return False

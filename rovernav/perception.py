@@ -420,10 +420,7 @@ class ScanPerception:
 
     def _hit(self, pts: np.ndarray, amount: int, stamp: float) -> int:
         g = self.grid
-        col = np.floor((pts[:, 0] - g.origin[0]) / g.resolution).astype(np.int64)
-        row = np.floor((pts[:, 1] - g.origin[1]) / g.resolution).astype(np.int64)
-        ok = (row >= 0) & (row < g.height) & (col >= 0) & (col < g.width)
-        row, col = row[ok], col[ok]
+        row, col = g.points_to_cells(pts)
         ok = ~self.base[row, col]
         row, col = row[ok], col[ok]
         if not len(row):

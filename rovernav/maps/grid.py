@@ -81,6 +81,14 @@ class OccupancyGrid:
         xy[:, 1] = self.origin[1] + (cells[:, 0] + 0.5) * self.resolution
         return xy
 
+    def points_to_cells(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, cols) of the cells holding the points (N, 2); points off the map are left out."""
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        col = np.floor((pts[:, 0] - self.origin[0]) / self.resolution).astype(np.int64)
+        row = np.floor((pts[:, 1] - self.origin[1]) / self.resolution).astype(np.int64)
+        ok = (row >= 0) & (row < self.height) & (col >= 0) & (col < self.width)
+        return row[ok], col[ok]
+
     def in_bounds(self, row: int, col: int) -> bool:
         return 0 <= row < self.height and 0 <= col < self.width
 
