@@ -28,6 +28,7 @@ from rovernav.errors import PlanningError
 from rovernav.maps import load_map
 from rovernav.perception import (PerceptionConfig, ScanPerception, scan_from_distance_sensor,
                                  scan_from_obstacle_distance)
+from rovernav.service.autopilot_plans import AutopilotPlans
 from rovernav.service.config import ServiceConfig
 from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal, parse_scan
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
@@ -115,12 +116,7 @@ class Navigator:
         self._plan_t0 = clock()
         self._vehicle_seen: tuple | None = None
         self._link_changes = 0
-        self._fence_pending = None
-        self._fence_key = None
-        self.fence_regions = 0
-        self.mission: list[tuple[int, float, float]] = []   # waypoints still to drive: (seq, x, y)
-        self.mission_total = 0
-        self.mission_reached: list[int] = []
+        self.plans = AutopilotPlans(self)     # the autopilot's fence and mission
         self._mission_asked = False
         self._rejected_logged: dict = {}
         self._warned: set = set()
@@ -256,45 +252,7 @@ class Navigator:
 
     def _post_fence(self, items, error) -> None:
         if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._on_fence, items, error)
-
-    def _on_fence(self, items, error) -> None:
-        """The autopilot's fence, downloaded: laid over the map as obstacles (through the EKF
-        origin; kept until it is known)."""
-        from rovernav.fence import FenceItem, fence_mask, latlon_to_ned, regions
-        if error is not None:
-            self.counters["fence_errors"] += 1
-            log.warning("fence: %s", error, extra={"key": ("fence_error",)})
-            return
-        origin = self.link.state.ekf_origin
-        if origin is None:
-            self._fence_pending = items
-            return
-        self._fence_pending = None
-        fi = [FenceItem(int(m.command), float(m.param1), m.x / 1e7, m.y / 1e7) for m in items]
-        key = tuple((f.command, f.param1, f.lat, f.lon) for f in fi)
-        if key == self._fence_key:
-            return
-        self._fence_key = key
-
-        def to_map(lat, lon):
-            n, e = latlon_to_ned(lat, lon, origin)
-            x, y, _ = self.link.ned_to_map(n, e, 0.0)
-            return x, y
-        try:
-            regs, _ret = regions(fi, to_map)
-        except ValueError as e:
-            self.rejected["fence_malformed"] += 1
-            log.warning("fence refused: %s", e, extra={"key": ("fence_bad",)})
-            return
-        mask = fence_mask(self.grid, regs) & ~self.grid.occupied
-        self.core.set_fence(mask)
-        self.counters["fence_updates"] += 1
-        self.fence_regions = len(regs)
-        log.info("fence: %d regions (%d inclusion, %d exclusion), %d map cells forbidden", len(regs),
-                 sum(r.inclusion for r in regs), sum(not r.inclusion for r in regs), int(mask.sum()),
-                 extra={"key": ("fence", key), "fields": {"event": "fence", "regions": len(regs),
-                                                          "cells": int(mask.sum())}})
+            self._loop.call_soon_threadsafe(self.plans.on_fence, items, error)
 
     def _post_command(self, payload: bytes) -> None:
         if self._loop is not None:
@@ -350,8 +308,7 @@ class Navigator:
                 "first_setpoint_s": self.first_setpoint_s,
                 "tracks": len(self.tracker.predict(self.pose.t_vehicle)) if self.pose else 0,
                 "perception": dict(self.core.perception.counters) if self.core.perception else None,
-                "mission": {"current": self.mission[0][0] if self.mission else None, "total": self.mission_total,
-                            "reached": list(self.mission_reached)} if self.mission_total else None,
+                "mission": self.plans.status(),
                 "dropped": dict(self.rejected),
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
@@ -419,9 +376,7 @@ class Navigator:
             self._go(self.state, f"goal refused: less than planner.goal_min_interval_s = "
                                  f"{self.cfg.planner.goal_min_interval_s} s after the previous goal")
             return
-        if self.mission:
-            log.info("mission stopped: an operator's goal replaces it", extra={"key": ("mission_stop",)})
-            self.mission = []
+        self.plans.stop()
         self._set_goal(x, y)
 
     def _set_goal(self, x: float, y: float, what: str = "goal") -> bool:
@@ -443,60 +398,13 @@ class Navigator:
             self._run_plan(req)
         return True
 
-    # -- mission following ------------------------------------------------------------------
+    # -- the autopilot's mission (service/autopilot_plans.py) ----------------------------------
     def follow_mission(self) -> None:
-        """Download the autopilot's mission and drive its waypoints in order."""
-        if not hasattr(self.link, "request_mission"):
-            log.warning("mission following needs the ArduPilot link", extra={"key": ("mission_px4",)})
-            return
-        log.info("mission: downloading from the autopilot", extra={"key": ("mission_dl",)})
-        self.link.request_mission()
+        self.plans.follow_mission()
 
     def _post_mission(self, items, error) -> None:
         if self._loop is not None:
-            self._loop.call_soon_threadsafe(self._on_mission, items, error)
-
-    def _on_mission(self, items, error) -> None:
-        from rovernav.fence import latlon_to_ned
-        if error is not None:
-            log.warning("mission: %s", error, extra={"key": ("mission_error",)})
-            return
-        origin = self.link.state.ekf_origin
-        if origin is None:
-            log.warning("mission: the EKF origin is not known yet: asked again in 2 s", extra={"key": ("mission_origin",)})
-            if self._loop is not None:
-                self._loop.call_later(2.0, self.follow_mission)
-            return
-        wps = []
-        for m in items[1:]:                       # item 0 is home, as ArduPilot stores it
-            if int(m.command) != 16:              # MAV_CMD_NAV_WAYPOINT only
-                self.counters["mission_items_skipped"] += 1
-                continue
-            n, e = latlon_to_ned(m.x / 1e7, m.y / 1e7, origin)
-            x, y, _ = self.link.ned_to_map(n, e, 0.0)
-            wps.append((int(m.seq), x, y))
-        self.mission = wps
-        self.mission_total = len(items)
-        log.info("mission: %d waypoints (of %d items)", len(wps), len(items),
-                 extra={"key": ("mission", len(items)), "fields": {"event": "mission", "waypoints": len(wps)}})
-        self._mission_next(None)
-
-    def _mission_next(self, reached: int | None) -> None:
-        """Report the waypoint reached, and drive to the next one (or end the mission)."""
-        if reached is not None:
-            self.mission = self.mission[1:]
-            self.mission_reached.append(reached)
-        current = self.mission[0][0] if self.mission else self.mission_total
-        self.link.send_mission_progress(current, self.mission_total, reached)
-        if reached is not None:
-            log.info("mission: waypoint %d reached", reached, extra={"key": ("wp", reached)})
-        if not self.mission:
-            if reached is not None:
-                log.info("mission complete", extra={"key": ("mission_done",)})
-            return
-        seq, x, y = self.mission[0]
-        if not self._set_goal(x, y, f"mission waypoint {seq}"):
-            self.mission = []
+            self._loop.call_soon_threadsafe(self.plans.on_mission, items, error)
 
     def _on_scan(self, payload: bytes) -> None:
         scan = parse_scan(payload, self.rejected)
@@ -753,8 +661,7 @@ class Navigator:
             self._save_goal()
             if out.state == "arrived":
                 self._stop_rover("arrived", "within goal tolerance")
-                if self.mission:
-                    self._mission_next(self.mission[0][0])
+                self.plans.arrived()
             else:
                 self._stop_rover("fault", out.reason)
         else:
@@ -815,8 +722,7 @@ class Navigator:
             if self.cfg.mission.follow and not self._mission_asked and vs.connected and vs.ekf_origin is not None:
                 self._mission_asked = True
                 self.follow_mission()
-            if self._fence_pending is not None and vs.ekf_origin is not None:
-                self._on_fence(self._fence_pending, None)
+            self.plans.retry_pending()
             if now - self._last_status >= 1.0:
                 self._last_status = now
                 self._log_inputs()
