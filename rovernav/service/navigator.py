@@ -357,6 +357,13 @@ class Navigator:
 
     # -- inputs -----------------------------------------------------------------------------
     def _on_goal(self, payload: bytes) -> None:
+        if self.view is not None:
+            try:
+                rec = json.loads(payload)
+            except ValueError:
+                rec = {"malformed": payload[:256].decode("utf-8", "replace")}
+            self.view.raw_in("/inputs/goal", self.pose.t_vehicle if self.pose else 0.0,
+                             rec if isinstance(rec, dict) else {"malformed": str(rec)[:256]})
         try:
             x, y = parse_goal(payload, self.link.state.ekf_origin, self.link.ned_to_map)
         except Refused as e:
