@@ -61,7 +61,7 @@ def write_service_config(path: Path, mavlink: str, zenoh_port: int, map_file: st
     doc = tomllib.loads(Path(base or ROOT / "configs" / "sitl.toml").read_text())
     doc["vehicle"].update({"mavlink": mavlink, **(vehicle or {})})
     doc["zenoh"].update({"connect": [], "listen": [f"tcp/127.0.0.1:{zenoh_port}"], "multicast_scouting": False})
-    doc["map"]["file"] = str(map_file or ROOT / "configs" / "maps" / "field30.txt")
+    doc["map"]["file"] = str(ROOT / "configs" / "maps" / "field30.txt") if map_file is None else str(map_file)
     for sec, over in sections.items():
         doc.setdefault(sec, {}).update(over)
     write_toml(doc, path)
@@ -91,11 +91,12 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
              plot_dir: str | Path | None = None, progress=print, workdir: str | Path | None = None,
              goal: tuple[float, float] | None = None, timeout_s: float | None = None,
              sensor: str | None = None, proximity: str = "off", foxglove: str | None = None,
-             record: str | None = None) -> dict:
+             record: str | None = None, service_map: str | None = None) -> dict:
     """The stub and the service as separate processes through ``scenario``, judged by the
     stub's ground truth. ``sensor``: what the stub publishes (scan or detections; default: the
     scenario's). ``proximity``: the MAVLink proximity stream the service reads instead of the
-    scan topic ("off": the scan topic)."""
+    scan topic ("off": the scan topic). ``service_map``: the service's map file instead of the
+    scenario's ("": none, the autopilot's fence gives it)."""
     from sitl.scenario import load_scenario
     import zenoh
 
@@ -107,7 +108,8 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     work = Path(workdir or tempfile.mkdtemp(prefix="rovernav-demo-"))
     work.mkdir(parents=True, exist_ok=True)
     mport, zport = free_port(), free_port()
-    write_service_config(work / "service.toml", f"tcp:127.0.0.1:{mport}", zport, scn.map_file, config,
+    write_service_config(work / "service.toml", f"tcp:127.0.0.1:{mport}", zport,
+                         scn.map_file if service_map is None else service_map, config,
                          vehicle={"steering": scn.rover.steering, "min_turn_radius_m": scn.rover.min_turn_radius_m},
                          limits={"v_min": scn.rover.v_min, "v_max": scn.rover.v_max, "w_max": scn.rover.w_max},
                          map={"robot_radius_m": scn.rover.radius_m},

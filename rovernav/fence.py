@@ -100,6 +100,27 @@ def fence_mask(grid: OccupancyGrid, regs: list[Region]) -> np.ndarray:
     return bad
 
 
+def fence_grid(regs: list[Region], resolution: float, margin: float) -> OccupancyGrid | None:
+    """A map made of the fence alone: the inclusion regions' bounding box plus ``margin``, free
+    cells (the fence mask then forbids what lies outside them); None without inclusion regions."""
+    boxes = []
+    for r in regs:
+        if not r.inclusion:
+            continue
+        if r.polygon is not None:
+            boxes.append((*r.polygon.min(axis=0), *r.polygon.max(axis=0)))
+        else:
+            x, y, rad = r.circle
+            boxes.append((x - rad, y - rad, x + rad, y + rad))
+    if not boxes:
+        return None
+    b = np.array(boxes)
+    x0, y0 = b[:, 0].min() - margin, b[:, 1].min() - margin
+    x1, y1 = b[:, 2].max() + margin, b[:, 3].max() + margin
+    w, h = int(math.ceil((x1 - x0) / resolution)), int(math.ceil((y1 - y0) / resolution))
+    return OccupancyGrid(np.zeros((h, w), bool), resolution, (float(x0), float(y0)), source="<the autopilot's fence>")
+
+
 def latlon_to_ned(lat: float, lon: float, origin) -> tuple[float, float]:
     """WGS84 to the autopilot's local north/east (m) from its EKF origin (lat, lon, ...), the
     flat-earth approximation ArduPilot itself uses for its fence (``Location::get_distance_NE``)."""

@@ -3,6 +3,7 @@ mission protocol to the service, end to end."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,7 +57,7 @@ def test_inside_polygon_even_odd_on_a_concave_shape():
 
 def test_the_stub_serves_its_fence_and_the_service_drives_around_it(tmp_path):
     from rovernav.demo import run_demo
-    rep = run_demo(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "fence.toml",
+    rep = run_demo(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "fence.toml",
                    speedup=4.0, progress=None, workdir=tmp_path)
     assert rep["service_state"] == "arrived" and rep["success"], rep
     rows = [json.loads(x) for x in (tmp_path / "truth.jsonl").read_text().splitlines()]
@@ -64,3 +65,23 @@ def test_the_stub_serves_its_fence_and_the_service_drives_around_it(tmp_path):
     assert not inside_polygon(xy[:, 0], xy[:, 1], np.array([[6, 5], [14, 5], [14, 11], [6, 11]], float)).any()
     assert (np.hypot(xy[:, 0] - 22.0, xy[:, 1] - 17.0) > 1.5).all()
     assert "fence: 3 regions (1 inclusion, 2 exclusion)" in (tmp_path / "service.log").read_text()
+
+
+def test_the_fence_alone_gives_the_map(tmp_path):
+    """``[map] file = ""``: the service waits for the autopilot's fence (goals refused with the
+    reason), makes its map of the fence's inclusion region, and drives around the exclusion
+    zones. The stub's world is an open field here, so the fence is all there is to know."""
+    from rovernav.demo import run_demo
+    n = 120
+    rows = ["#" * n] + ["#" + "." * (n - 2) + "#" for _ in range(n - 2)] + ["#" * n]
+    (tmp_path / "open.txt").write_text("; open field\n; resolution = 0.25\n; origin = 0.0, 0.0\n" + "\n".join(rows) + "\n")
+    src = (Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "fence.toml").read_text()
+    (tmp_path / "fence_open.toml").write_text(src.replace('file = "../maps/field30.txt"', 'file = "open.txt"'))
+    rep = run_demo(tmp_path / "fence_open.toml", speedup=4.0, progress=None, workdir=tmp_path / "run", service_map="")
+    assert rep["service_state"] == "arrived" and rep["success"], rep
+    log = (tmp_path / "run" / "service.log").read_text()
+    assert "map: " in log and "from the fence's inclusion regions" in log
+    truth = [json.loads(x) for x in (tmp_path / "run" / "truth.jsonl").read_text().splitlines()]
+    xy = np.array([(r["x"], r["y"]) for r in truth])
+    assert not inside_polygon(xy[:, 0], xy[:, 1], np.array([[6, 5], [14, 5], [14, 11], [6, 11]], float)).any()
+    assert (np.hypot(xy[:, 0] - 22.0, xy[:, 1] - 17.0) > 1.5).all()

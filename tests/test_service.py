@@ -42,6 +42,8 @@ def test_shipped_configs_load():
     ({"vehicle": {"steering": "tank"}}, "vehicle.steering", "one of skid, car"),
     ({"vehicle": {"min_turn_radius_m": 0.0}}, "vehicle.min_turn_radius_m", ">= 0.05"),
     ({"vehicle": {"response_time_s": -1.0}}, "vehicle.response_time_s", ">= 0.0"),
+    ({"map": {"file": "", "fence": False}}, "map.file", "the autopilot's fence then gives the map"),
+    ({"perception": {"proximity": "sonar"}}, "perception.proximity", "one of off, obstacle_distance"),
 ])
 def test_bad_config_names_the_key(doc, key, why):
     doc.setdefault("map", {}).setdefault("file", MAP)

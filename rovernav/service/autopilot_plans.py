@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 
-from rovernav.fence import FenceItem, fence_mask, latlon_to_ned, regions
+from rovernav.fence import FenceItem, fence_grid, fence_mask, latlon_to_ned, regions
 
 log = logging.getLogger("rovernav.service")
 NAV_WAYPOINT = 16
@@ -58,6 +58,17 @@ class AutopilotPlans:
             nav.rejected["fence_malformed"] += 1
             log.warning("fence refused: %s", e, extra={"key": ("fence_bad",)})
             return
+        if not nav.map_ready:
+            grid = fence_grid(regs, nav.cfg.map.resolution_m, nav.cfg.map.fence_margin_m)
+            if grid is None:
+                log.warning("fence: no inclusion region, so no map can be made of it (map.file is empty)",
+                            extra={"key": ("fence_nomap",)})
+                return
+            nav._install_map(grid)
+            nav._warm_up()
+            nav.map_ready = True
+            log.info("map: %d x %d cells of %.2f m from the fence's inclusion regions", grid.width, grid.height,
+                     grid.resolution, extra={"key": ("fence_map",)})
         mask = fence_mask(nav.grid, regs) & ~nav.grid.occupied
         nav.core.set_fence(mask)
         nav.counters["fence_updates"] += 1

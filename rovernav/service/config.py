@@ -75,7 +75,12 @@ class ZenohConfig:
 
 @dataclass(frozen=True)
 class MapConfig:
-    file: str = _f("", required=True)
+    # the loaded map; "" with fence = true: the autopilot's fence alone gives the map (its
+    # inclusion regions' bounding box plus fence_margin_m, at resolution_m; free inside the
+    # fence, an obstacle outside)
+    file: str = _f("")
+    resolution_m: float = _f(0.1, min=0.01, max=5.0)
+    fence_margin_m: float = _f(1.0, min=0.0, max=100.0)
     robot_radius_m: float = _f(0.3, min=0.01, max=5.0)
     plan_margin_m: float = _f(0.4, min=0.0, max=5.0)
     # the autopilot's geofence (downloaded at link up and every fence_poll_s): outside an
@@ -244,7 +249,10 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
             raise ConfigError("vehicle.autopilot", "px4 needs the mavsdk package (pip install 'rovernav[px4]')", path)
     if cfg.safety.safe_speed > lim.v_max:
         raise ConfigError("safety.safe_speed", f"must be <= limits.v_max ({lim.v_max})", path)
-    _resolve_file(cfg.map, "file", "map.file", base, path, "no such map file")
+    if cfg.map.file:
+        _resolve_file(cfg.map, "file", "map.file", base, path, "no such map file")
+    elif not cfg.map.fence:
+        raise ConfigError("map.file", "required (or map.fence = true: the autopilot's fence then gives the map)", path)
     if cfg.vehicle.signing_key_file:
         from rovernav.signing import SigningKeyError, load_key
         if cfg.vehicle.autopilot != "ardupilot":

@@ -25,7 +25,7 @@ import numpy as np
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
-from rovernav.maps import load_map
+from rovernav.maps import OccupancyGrid, load_map
 from rovernav.perception import (PerceptionConfig, ScanPerception, scan_from_distance_sensor,
                                  scan_from_obstacle_distance)
 from rovernav.service.autopilot_plans import AutopilotPlans
@@ -81,11 +81,10 @@ class Navigator:
         self._last_view = -math.inf
         self.clock = clock
         self.notify = notify
-        self.grid = load_map(cfg.map.file)
-        self.core = NavCore(self.grid, core_config(cfg))
-        self.nav = self.core.nav
-        self.limits = self.core.limits
-        self.dwa = self.core.cfg.dwa
+        # no map file: a placeholder until the autopilot's fence gives the map (goals refused)
+        self.map_ready = bool(cfg.map.file)
+        self._install_map(load_map(cfg.map.file) if cfg.map.file else
+                          OccupancyGrid(np.ones((2, 2), bool), cfg.map.resolution_m, source="<no map yet>"))
         self.plan_inline = plan_inline
         self.state = "waiting_vehicle"
         self.reason = "no heartbeat yet"
@@ -148,6 +147,14 @@ class Navigator:
         self.first_setpoint_s: float | None = None
         self._t_start = clock()
         self._warm_up()
+
+    def _install_map(self, grid: OccupancyGrid) -> None:
+        """A (new) map: a new navigation core on it (the fence-made map arrives after start)."""
+        self.grid = grid
+        self.core = NavCore(grid, core_config(self.cfg))
+        self.nav = self.core.nav
+        self.limits = self.core.limits
+        self.dwa = self.core.cfg.dwa
 
     # the core's parts, for status and tests
     @property
@@ -387,6 +394,11 @@ class Navigator:
         self._set_goal(x, y)
 
     def _set_goal(self, x: float, y: float, what: str = "goal") -> bool:
+        if not self.map_ready:
+            self.rejected["goal_no_map"] += 1
+            self._go(self.state, f"{what} refused: no map yet (map.file is empty and the autopilot's fence "
+                                 f"has not come)")
+            return False
         p = self.pose
         try:
             req = self.core.set_goal(p.t_vehicle if p else 0.0, (x, y), (p.x, p.y, p.yaw) if p else None)
