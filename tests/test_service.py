@@ -195,9 +195,21 @@ def test_zenoh_topics_goals_and_notify(stack):
     assert "obstacle" in status()["reason"]
     session.put("rovernav/rover1/goal", "not json")
     assert _wait(lambda: status().get("dropped", {}).get("goal_malformed", 0) >= 1, 10)
+    # an operator follows the transitions with rovernav status --watch (a process of its own)
+    watch = subprocess.Popen([sys.executable, "-m", "rovernav", "status", "--connect", f"tcp/127.0.0.1:{zport}",
+                              "--watch"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(watch.stdout.readline, "")), daemon=True)
+    reader.start()
+    assert _wait(lambda: any(ln.startswith("state ") for ln in lines), 30), (lines, watch.poll())
     # a valid goal is followed
     session.put("rovernav/rover1/goal", json.dumps({"x": 10.0, "y": 7.0, "frame": "map"}))
     assert _wait(lambda: status().get("state") == "arrived", 60), status()
+    assert _wait(lambda: any("  arrived: within goal tolerance" in ln for ln in lines), 10), lines
+    watch.terminate()
+    watch.wait(10)
+    reader.join(5)
+    assert any("  driving: " in ln for ln in lines), lines            # one line per transition
     with lock:
         for topic in ("pose", "path", "tracks", "cmd", "status"):
             assert got.get(topic), topic
