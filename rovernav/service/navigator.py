@@ -656,6 +656,11 @@ class Navigator:
             self._send(0.0, 0.0)
             return
         if self.state != "driving":
+            if self.state in ("arrived", "fault", "idle") and (abs(pose.v) > 0.05 or abs(pose.w) > 0.05):
+                # still moving after the stop: that setpoint was lost (a lossy link), and the
+                # autopilot keeps the last one until GUID_TIMEOUT. Stop again, every pose, until it stands
+                self.counters["stop_repeated"] += 1
+                self._send(0.0, 0.0)
             return
         # latency compensation: the pose is half a round trip old and the setpoint takes half a
         # round trip to act, so the core plans from where the rover will be then
