@@ -9,7 +9,7 @@ it the rover's pose at the scan's stamp. One scan, in the order the code names t
 1. **to_map**: every beam into the map frame, from the sensor's pose (the rover's pose
    interpolated at the scan's stamp, plus the mounting offset).
 2. **explained**: returns within ``explained_m`` (at least 3 sigma of range noise) of an
-   obstacle of the loaded (static) map, or outside the map, are the map's own: dropped. So are
+   obstacle of the loaded (static) map or of its edge (the edge is an obstacle), or beyond it, are the map's own: dropped. So are
    returns in a cell the sensors already mark (they refresh its evidence).
 3. **cluster**: the rest, in beam order, split where two neighbouring returns lie farther apart
    than ``cluster_gap_m + range x increment x gap_per_rad`` or a beam between them had no such
@@ -281,7 +281,7 @@ class ScanPerception:
         self.grid = grid                                   # the loaded map (static)
         self.base = np.ascontiguousarray(grid.occupied)
         fine = grid.refined(0.05)
-        self._fine_df = fine.obstacle_distance             # to the loaded map's obstacles
+        self._fine_df = fine.distance_field                # to the loaded map's obstacles and its edge
         self._fine_res = fine.resolution
         # a return of a wall lies up to 3 sigma of range noise off its face, half a fine cell
         # from the nearest obstacle cell's centre
