@@ -185,7 +185,7 @@ def _wait(cond, timeout):
     return False
 
 
-def test_zenoh_topics_goals_and_notify(stack):
+def test_zenoh_topics_goals_and_notify(stack, request):
     session, got, lock, notes, svc, sitl, zport = stack
     status = lambda: got.get("status", [{}])[-1]  # noqa: E731
     assert _wait(lambda: "status" in got and status().get("state") in ("waiting_guided", "idle"), 30)
@@ -201,6 +201,7 @@ def test_zenoh_topics_goals_and_notify(stack):
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(iter(watch.stdout.readline, "")), daemon=True)
     reader.start()
+    request.addfinalizer(lambda: watch.poll() is None and watch.kill())  # even when an assertion below fails
     assert _wait(lambda: any(ln.startswith("state ") for ln in lines), 30), (lines, watch.poll())
     # a valid goal is followed
     session.put("rovernav/rover1/goal", json.dumps({"x": 10.0, "y": 7.0, "frame": "map"}))
