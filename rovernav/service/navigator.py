@@ -113,7 +113,7 @@ class Navigator:
         self._last_control_done = 0.0     # local time the loop last finished handling a pose
         self._planning: asyncio.Task | None = None
         self._plan_t0 = clock()
-        self._vehicle_seen: tuple | None = None
+        self._vehicle_seen: tuple = (False, -1, False)   # (connected, mode, armed) as last logged: not yet
         self._link_changes = 0
         self.plans = AutopilotPlans(self)     # the autopilot's fence and mission
         self._mission_asked = False
@@ -757,7 +757,7 @@ class Navigator:
         snap = (vs.connected, vs.mode, vs.armed)
         prev = self._vehicle_seen
         self._vehicle_seen = snap
-        if prev is None or snap == prev:
+        if snap == prev:
             return
         if snap[0] != prev[0]:
             self._link_changes += 1          # every change is logged: the heartbeat timeout paces them
