@@ -20,7 +20,6 @@ import numpy as np
 from rovernav.maps import OccupancyGrid
 
 RETURN_POINT, POLY_IN, POLY_EX, CIRCLE_IN, CIRCLE_EX = 5000, 5001, 5002, 5003, 5004
-EARTH_RADIUS_M = 6378137.0
 
 
 @dataclass(frozen=True)
@@ -119,11 +118,3 @@ def fence_grid(regs: list[Region], resolution: float, margin: float) -> Occupanc
     x1, y1 = b[:, 2].max() + margin, b[:, 3].max() + margin
     w, h = int(math.ceil((x1 - x0) / resolution)), int(math.ceil((y1 - y0) / resolution))
     return OccupancyGrid(np.zeros((h, w), bool), resolution, (float(x0), float(y0)), source="<the autopilot's fence>")
-
-
-def latlon_to_ned(lat: float, lon: float, origin) -> tuple[float, float]:
-    """WGS84 to the autopilot's local north/east (m) from its EKF origin (lat, lon, ...), the
-    flat-earth approximation ArduPilot itself uses for its fence (``Location::get_distance_NE``)."""
-    n = math.radians(lat - origin[0]) * EARTH_RADIUS_M
-    e = math.radians(lon - origin[1]) * EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
-    return n, e

@@ -321,9 +321,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
 
 def _latlon(x: float, y: float, origin) -> tuple[float, float]:
     """Map (east, north from the EKF origin) to WGS84, as the autopilot's flat-earth offsets."""
-    from rovernav.fence import EARTH_RADIUS_M
-    return (origin[0] + math.degrees(y / EARTH_RADIUS_M),
-            origin[1] + math.degrees(x / (EARTH_RADIUS_M * math.cos(math.radians(origin[0])))))
+    from rovernav.geometry import ned_to_latlon
+    return ned_to_latlon(y, x, origin)
 
 
 def _fence_items(fence, origin) -> list:

@@ -53,3 +53,20 @@ def map_to_local_ned(x: float, y: float, north0: float = 0.0, east0: float = 0.0
     c, s = math.cos(map_yaw), math.sin(map_yaw)
     de, dn = c * x + s * y, -s * x + c * y
     return dn + north0, de + east0
+
+
+EARTH_RADIUS_M = 6378137.0
+
+
+def latlon_to_ned(lat: float, lon: float, origin) -> tuple[float, float]:
+    """WGS84 to the autopilot's local north/east (m) from its EKF origin (lat, lon, ...): the
+    flat-earth offsets ArduPilot itself uses over a vehicle's range (``Location::get_distance_NE``)."""
+    n = math.radians(lat - origin[0]) * EARTH_RADIUS_M
+    e = math.radians(lon - origin[1]) * EARTH_RADIUS_M * math.cos(math.radians(origin[0]))
+    return n, e
+
+
+def ned_to_latlon(north: float, east: float, origin) -> tuple[float, float]:
+    """The inverse of :func:`latlon_to_ned`."""
+    lat = origin[0] + math.degrees(north / EARTH_RADIUS_M)
+    return lat, origin[1] + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(origin[0]))))

@@ -49,7 +49,7 @@ class TrackerConfig:
     max_detections: int = 512           # per update; more are dropped and counted
     # a track whose estimate stays within still_radius_m of one spot is standing (since then):
     # the displacement over seconds, not the velocity estimate, which for a standing object
-    # jitters by +-0.3 m/s at q = 1 (measured at 10 Hz, 0.05 m position noise)
+    # reads 0.28-0.48 m/s for a standing object at q = 1 (one run, 10 Hz, 0.05 m position noise)
     still_radius_m: float = 0.4
 
     def __post_init__(self) -> None:

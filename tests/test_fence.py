@@ -2,23 +2,21 @@
 mission protocol to the service, end to end."""
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from rovernav.fence import (CIRCLE_EX, POLY_EX, POLY_IN, RETURN_POINT, FenceItem, fence_mask, inside_polygon,
-                            latlon_to_ned, regions)
+from rovernav.fence import CIRCLE_EX, POLY_EX, POLY_IN, RETURN_POINT, FenceItem, fence_mask, inside_polygon, regions
+from rovernav.geometry import latlon_to_ned, ned_to_latlon
 from rovernav.maps import OccupancyGrid
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 
 def _ll(x, y):
-    """map (east, north) -> lat, lon at ORIGIN (the inverse of latlon_to_ned)."""
-    lat = ORIGIN[0] + math.degrees(y / 6378137.0)
-    return lat, ORIGIN[1] + math.degrees(x / (6378137.0 * math.cos(math.radians(ORIGIN[0]))))
+    """map (east, north) -> lat, lon at ORIGIN."""
+    return ned_to_latlon(y, x, ORIGIN)
 
 
 def _to_map(lat, lon):

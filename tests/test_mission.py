@@ -14,6 +14,7 @@ from pathlib import Path
 import zenoh
 
 from rovernav.demo import _wait_port, free_port, stop_processes, write_service_config
+from rovernav.geometry import ned_to_latlon
 from rovernav.service.config import ZenohConfig
 from rovernav.service.zenoh_link import make_config
 from sitl.ardupilot import GroundStation
@@ -23,8 +24,7 @@ HOME = (47.397742, 8.545594)
 
 
 def _ll(x, y):
-    return (HOME[0] + math.degrees(y / 6378137.0),
-            HOME[1] + math.degrees(x / (6378137.0 * math.cos(math.radians(HOME[0])))))
+    return ned_to_latlon(y, x, HOME)
 
 
 def test_a_mission_uploaded_to_the_stub_is_driven_in_order(tmp_path):

@@ -135,7 +135,8 @@ class DWAResult:
     admissible: int = 0
     samples: int = 0
     gap_m: float = math.inf                     # chosen sample: smallest predicted gap to a track (full mode)
-    admissible_ends: np.ndarray | None = None   # (n, 2) end points of the admissible samples (for the view)
+    ends: np.ndarray | None = None              # (S, 3) end poses of every sample, and which were
+    admissible_mask: np.ndarray | None = None   # admissible (references, not copies: for the view)
 
 
 def rollout(state: RobotState, v: np.ndarray, w: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -368,5 +369,4 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     traj = rollout(state, V[best:best + 1], W[best:best + 1], np.arange(n_t + 1) * cfg.step_s)[0]
     return DWAResult(float(V[best]), float(W[best]), "ok", traj,
                      {k: float(v[best]) for k, v in normed.items()}, n_adm, len(V),
-                     float(dyn[best]) if cfg.mode == "full" else math.inf,
-                     np.column_stack([endx[admissible], endy[admissible]]))
+                     float(dyn[best]) if cfg.mode == "full" else math.inf, ev.end, admissible)

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import logging
 
-from rovernav.fence import FenceItem, fence_grid, fence_mask, latlon_to_ned, regions
+from rovernav.fence import FenceItem, fence_grid, fence_mask, regions
+from rovernav.geometry import latlon_to_ned
 
 log = logging.getLogger("rovernav.service")
 NAV_WAYPOINT = 16

@@ -112,7 +112,7 @@ class FoxgloveView:
             lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineStrip, thickness=0.05,
                                       points=[fm.Point3(x=float(a), y=float(b), z=0.1) for a, b, _ in dwa.trajectory],
                                       color=fm.Color(r=0.0, g=0.8, b=0.2, a=1.0))]
-            ends = getattr(dwa, "admissible_ends", None)
+            ends = dwa.ends[dwa.admissible_mask, :2] if dwa.ends is not None else None
             if ends is not None and len(ends):
                 seg = []
                 for ex, ey in ends:

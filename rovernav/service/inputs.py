@@ -11,13 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rovernav.geometry import latlon_to_ned
 from rovernav.perception import Scan, scan_from_message
 from rovernav.tracking import Detection
 
 MAX_DETECTIONS = 512
 MAX_PAYLOAD = 256 * 1024
 MAX_GOAL_PAYLOAD = 4096
-EARTH_RADIUS_M = 6378137.0
 
 
 class Refused(ValueError):
@@ -40,9 +40,7 @@ def parse_goal(payload: bytes, ekf_origin, ned_to_map) -> tuple[float, float]:
         if "lat" in msg or "lon" in msg:
             if ekf_origin is None:
                 raise ValueError("lat/lon goal but the vehicle's EKF origin is not known yet")
-            lat, lon = float(msg["lat"]), float(msg["lon"])
-            n = math.radians(lat - ekf_origin[0]) * EARTH_RADIUS_M
-            e = math.radians(lon - ekf_origin[1]) * EARTH_RADIUS_M * math.cos(math.radians(ekf_origin[0]))
+            n, e = latlon_to_ned(float(msg["lat"]), float(msg["lon"]), ekf_origin)
             x, y, _ = ned_to_map(n, e, 0.0)
         else:
             if msg.get("frame", "map") != "map":

@@ -63,11 +63,9 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
 
 def _map_to_latlon(link, origin, x: float, y: float) -> tuple[float, float]:
     """A map position to WGS84 through the EKF origin (lat, lon, alt) and the link's NED frame."""
-    from rovernav.geometry import map_to_local_ned
-    from rovernav.service.inputs import EARTH_RADIUS_M
+    from rovernav.geometry import map_to_local_ned, ned_to_latlon
     n, e = map_to_local_ned(x, y, getattr(link, "n0", 0.0), getattr(link, "e0", 0.0), getattr(link, "map_yaw", 0.0))
-    lat = origin[0] + math.degrees(n / EARTH_RADIUS_M)
-    return lat, origin[1] + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(origin[0]))))
+    return ned_to_latlon(n, e, origin)
 
 
 class Navigator:
@@ -288,7 +286,7 @@ class Navigator:
         old = self.state
         self.state, self.reason = state, reason
         level = logging.ERROR if state == "fault" else logging.WARNING if (
-            state == "holding" or reason.startswith("goal refused")) else logging.INFO
+            state == "holding" or " refused: " in reason) else logging.INFO
         if state != old:
             # every transition; a pair flapping faster than the rate limit is summarized
             log.log(level, "%s -> %s: %s", old, state, reason, extra={
@@ -780,10 +778,11 @@ class Navigator:
             self._rejected_logged = dict(self.rejected)
             log.warning("dropped inputs: %s", ", ".join(f"{k} {n}" for k, n in sorted(diff.items())),
                         extra={"key": ("dropped",), "fields": {"event": "dropped", **diff}})
-        for w in self.warnings():
+        warnings = self.warnings()
+        for w in warnings:
             if w not in self._warned:
                 log.warning("%s", w, extra={"key": ("warning", w[:32]), "fields": {"event": "warning"}})
-        self._warned = set(self.warnings())
+        self._warned = set(warnings)
 
     # -- lifecycle --------------------------------------------------------------------------
     async def run(self, stop: asyncio.Event) -> None:
