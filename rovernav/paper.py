@@ -24,10 +24,11 @@ _KEYS = ("planning_time_s", "total_turning_angle_deg", "turns", "path_length_m",
 # The paper's improved A* row includes the polyline optimization (its turning angle, 263 deg, is no
 # multiple of 45 deg, so its path is no raw cell path) but no curve smoothing. Both improved rows
 # are printed: without (eq. 8-12 + eq. 15 only) and with the multi-round polyline optimization.
+# All rows use the paper's Euclidean heuristic (eq. 3); the product default is the octile one.
 VARIANTS = (
-    ("classic", "classic A*", dict(planner="classic", smooth=False)),
-    ("improved-raw", "improved A*, no polyline opt.", dict(planner="improved", smooth=False)),
-    ("improved", "improved A* + polyline opt.", dict(planner="improved", smooth=True)),
+    ("classic", "classic A*", dict(planner="classic", smooth=False, heuristic="euclidean")),
+    ("improved-raw", "improved A*, no polyline opt.", dict(planner="improved", smooth=False, heuristic="euclidean")),
+    ("improved", "improved A* + polyline opt.", dict(planner="improved", smooth=True, heuristic="euclidean")),
 )
 
 

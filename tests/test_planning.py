@@ -33,8 +33,9 @@ def grid_and_endpoints(draw):
     return OccupancyGrid(occ, 0.5, (-1.0, 2.0)), tuple(free[i]), tuple(free[j])
 
 
-def dijkstra_cost(blocked: np.ndarray, s, g) -> float:
-    """Independent optimum: scipy's Dijkstra on the same 8-connected, no-corner-cutting graph."""
+def dijkstra_cost(blocked: np.ndarray, s, g, diagonal: float = math.sqrt(2), corners: bool = False) -> float:
+    """Independent optimum: scipy's Dijkstra on the same 8-connected, no-corner-cutting graph
+    (``corners``: diagonal steps may pass between two blocked cells, as pyastar2d's do)."""
     H, W = blocked.shape
     rows, cols, wts = [], [], []
     for r in range(H):
@@ -46,10 +47,10 @@ def dijkstra_cost(blocked: np.ndarray, s, g) -> float:
                     nr, nc = r + dr, c + dc
                     if (dr, dc) == (0, 0) or not (0 <= nr < H and 0 <= nc < W) or blocked[nr, nc]:
                         continue
-                    if dr and dc and (blocked[r + dr, c] or blocked[r, c + dc]):
+                    if dr and dc and not corners and (blocked[r + dr, c] or blocked[r, c + dc]):
                         continue
                     rows.append(r * W + c); cols.append(nr * W + nc)
-                    wts.append(math.sqrt(2) if dr and dc else 1.0)
+                    wts.append(diagonal if dr and dc else 1.0)
     m = coo_matrix((wts, (rows, cols)), shape=(H * W, H * W)).tocsr()
     return float(dijkstra(m, indices=s[0] * W + s[1])[g[0] * W + g[1]])
 
@@ -78,22 +79,55 @@ def brute_clearance(blocked, a, b):
 
 
 @SETTINGS
-@given(grid_and_endpoints())
-def test_classic_is_optimal_and_valid(case):
+@given(grid_and_endpoints(), st.sampled_from(["octile", "euclidean"]))
+def test_classic_is_optimal_and_valid(case, heuristic):
     grid, s, g = case
     pm = PlanningMap(grid)
+    cfg = PlannerConfig(planner="classic", smooth=False, heuristic=heuristic)
     opt = dijkstra_cost(pm.blocked.astype(bool), s, g)
     sxy, gxy = grid.cell_to_world(*s), grid.cell_to_world(*g)
     if math.isinf(opt):
         with pytest.raises(NoPath):
-            plan(pm, sxy, gxy, PlannerConfig(planner="classic", smooth=False))
+            plan(pm, sxy, gxy, cfg)
         return
-    r = plan(pm, sxy, gxy, PlannerConfig(planner="classic", smooth=False))
+    r = plan(pm, sxy, gxy, cfg)
     assert_valid_cell_path(r.cells, pm.blocked, s, g)
     steps = np.abs(np.diff(r.cells, axis=0)).sum(1)
     cost = float(np.where(steps == 2, math.sqrt(2), 1.0).sum())
-    assert cost == pytest.approx(opt, abs=1e-9)
-    assert r.stats["cost_cells"] == pytest.approx(opt, abs=1e-9)
+    # the search is optimal up to its tie-break on h (relative 1e-7) and key rounding (4e-9)
+    assert cost == pytest.approx(opt, rel=2e-7, abs=1e-9)
+    assert r.stats["cost_cells"] == pytest.approx(cost, abs=1e-9)
+
+
+@SETTINGS
+@given(grid_and_endpoints())
+def test_the_kernel_on_pyastar2d_rules_is_optimal_too(case):
+    """The bench's same-problem comparison (diagonals cost 1 and cut corners) solves that
+    problem: its cost is the independent optimum."""
+    from rovernav.planning import _kernels as K
+    grid, s, g = case
+    pm = PlanningMap(grid)
+    opt = dijkstra_cost(pm.blocked.astype(bool), s, g, diagonal=1.0, corners=True)
+    with pm._lock:
+        cells, info = pm.search(s, g, K.HEUR_CHEBYSHEV, False, 0.0, False, False, 0.0, False, 0.0,
+                                diagonal=1.0, corner_cutting=True)
+    if math.isinf(opt):
+        assert not len(cells)
+        return
+    assert info["cost"] == pytest.approx(opt, rel=2e-7) and len(cells) - 1 == round(opt)
+
+
+def test_a_search_that_outgrows_its_heap_resumes_where_it_stopped():
+    occ = random_rectangles(200, 0.25, seed=5)
+    grid = OccupancyGrid(occ, 1.0)
+    big, small = PlanningMap(grid), PlanningMap(grid)
+    small._heap = np.empty(16, np.int64)
+    for cfg in (PlannerConfig(planner="classic", smooth=False), PlannerConfig(smooth=False)):
+        a = plan(big, (0.5, 0.5), (199.5, 199.5), cfg)
+        b = plan(small, (0.5, 0.5), (199.5, 199.5), cfg)
+        assert np.array_equal(a.cells, b.cells)
+        assert a.stats["expanded_nodes"] == b.stats["expanded_nodes"]
+    assert len(small._heap) > 16
 
 
 @SETTINGS

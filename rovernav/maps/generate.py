@@ -76,3 +76,44 @@ def maze(n: int, corridor: int = 9, wall: int = 1, seed: int = 0) -> np.ndarray:
     occ[last:, last:] = False
     occ[last:, :] &= True
     return occ
+
+
+def warehouse(n: int, seed: int = 0, *, tries: int = 50) -> np.ndarray:
+    """n x n boolean warehouse floor (True = occupied): bands of racks along x with aisles
+    between them, broken by cross-aisles at seeded places, seeded pallets and carts in the
+    aisles, walls round the outside. The sizes scale with n (a 1000 x 1000 floor at 0.05 m is
+    50 m across: 0.9 m racks, 1.75 m aisles); (0, 0) and (n-1, n-1) are free and connected."""
+    s = n / 100.0
+    rack = max(2, round(1.8 * s))
+    aisle = max(3, round(3.5 * s))
+    wall = max(1, round(0.3 * s))
+    for attempt in range(tries):
+        rng = np.random.default_rng((seed, attempt, 7))
+        occ = np.zeros((n, n), bool)
+        occ[:wall, :] = occ[-wall:, :] = occ[:, :wall] = occ[:, -wall:] = True
+        y = wall + aisle
+        while y + rack < n - wall - aisle:
+            x = wall + aisle
+            while x < n - wall - aisle:
+                length = int(rng.uniform(12, 30) * s)
+                end = min(x + length, n - wall - aisle)
+                occ[y:y + rack, x:end] = True
+                x = end + int(rng.uniform(0.8, 1.6) * aisle)    # a cross-aisle
+            y += rack + aisle
+        # pallets and carts left in the aisles
+        k = int(0.02 * n * n / max(1.0, (1.2 * s) ** 2))
+        hs = rng.integers(1, max(2, round(1.2 * s)) + 1, k)
+        ws = rng.integers(1, max(2, round(2.0 * s)) + 1, k)
+        rs = rng.integers(0, n, k)
+        cs = rng.integers(0, n, k)
+        for h, w, r, c in zip(hs, ws, rs, cs):
+            occ[r:r + h, c:c + w] = True
+        c0 = wall + max(2, aisle // 2)
+        occ[:c0 + 1, :c0 + 1] = False
+        occ[-c0 - 1:, -c0 - 1:] = False
+        occ[:wall, :] = occ[-wall:, :] = occ[:, :wall] = occ[:, -wall:] = True
+        occ[:c0 + 1, :c0 + 1] = False
+        occ[-c0 - 1:, -c0 - 1:] = False
+        if connected(~occ, (0, 0), (n - 1, n - 1)):
+            return occ
+    raise RuntimeError(f"no connected {n}x{n} warehouse after {tries} tries")

@@ -4,7 +4,7 @@ Everything here works in *cell units*: the centre of cell (row, col) is the poin
 so one unit is one cell. Conversions to metres happen in :mod:`rovernav.planning.astar`.
 
 The algorithms, in plain Python terms, are documented on each kernel; the kernels only add the
-bookkeeping that makes them fast (flat arrays, a lazy-deletion binary heap, stamps instead of
+bookkeeping that makes them fast (flat padded arrays, a lazy-deletion 4-ary heap, stamps instead of
 re-initialising per-cell arrays for each search).
 """
 
@@ -17,182 +17,266 @@ from numba import njit
 
 SQRT2 = math.sqrt(2.0)
 
-# 8-connected moves: (d_row, d_col, cost)
+# 8-connected moves (d_row, d_col): the four orthogonal ones first
 _DR = np.array([-1, 1, 0, 0, -1, -1, 1, 1], dtype=np.int64)
 _DC = np.array([0, 0, -1, 1, -1, 1, -1, 1], dtype=np.int64)
-_COST = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
 
-EXCLUDE_OFF = 0    # vertex-neighbour cells are ordinary cells
-EXCLUDE_HARD = 1   # eq. 15: vertex-neighbour cells are never expanded (except start and goal)
-EXCLUDE_SOFT = 2   # fallback: vertex-neighbour cells cost `soft_penalty` extra cells to enter
+# cell classes of the padded flat grid the search runs on (PlanningMap.cls)
+CLS_BLOCKED = 1    # not traversable (inflated obstacle, or the padding ring around the map)
+CLS_EXCLUDED = 2   # a neighbour of an obstacle vertex (eq. 15)
 
+# search outcomes
+FOUND = 0
+NO_PATH = 1
+HEAP_FULL = 2      # the caller grows the heap arrays and calls again with the same state
 
-@njit(cache=True, inline="always")
-def _less(f1, h1, n1, f2, h2, n2):
-    """Heap order: lower f first, then lower h (closer to the goal), then lower cell index."""
-    if f1 != f2:
-        return f1 < f2
-    if h1 != h2:
-        return h1 < h2
-    return n1 < n2
+HEUR_OCTILE = 0     # the exact obstacle-free distance of the 8-connected grid
+HEUR_EUCLIDEAN = 1  # the paper's eq. 3
+HEUR_CHEBYSHEV = 2  # exact for diagonal steps of cost 1 (pyastar2d's rules, for comparisons only)
 
-
-@njit(cache=True)
-def _grow(a):
-    b = np.empty(2 * a.shape[0], a.dtype)
-    b[:a.shape[0]] = a
-    return b
+# state vector of a (resumable) search: indices
+S_SIZE, S_EXPANDED, S_GENERATED, S_PHASE, S_NDEFER, S_FALLBACK = 0, 1, 2, 3, 4, 5
+STATE_LEN = 6
+TIE = 1e-7          # h is scaled by 1 + TIE: among equal f the node nearer the goal pops first,
+                    # then the lower cell index (:func:`_heap_key`)
 
 
 @njit(cache=True, inline="always")
-def _heap_push(hf, hh, hn, size, f, h, n):
-    """Sift-up insert; the caller guarantees capacity (size < len(hf))."""
-    i = size
-    while i > 0:
-        parent = (i - 1) >> 1
-        if _less(f, h, n, hf[parent], hh[parent], hn[parent]):
-            hf[i] = hf[parent]; hh[i] = hh[parent]; hn[i] = hn[parent]
-            i = parent
-        else:
-            break
-    hf[i] = f; hh[i] = h; hn[i] = n
-
-
-@njit(cache=True, inline="always")
-def _heap_pop(hf, hh, hn, size):
-    """Remove the root; returns its node and the new size (the caller reads hf[0] etc. first)."""
-    size -= 1
-    f = hf[size]; h = hh[size]; n = hn[size]
-    i = 0
-    while True:
-        left = 2 * i + 1
-        if left >= size:
-            break
-        child = left
-        right = left + 1
-        if right < size and _less(hf[right], hh[right], hn[right], hf[left], hh[left], hn[left]):
-            child = right
-        if _less(hf[child], hh[child], hn[child], f, h, n):
-            hf[i] = hf[child]; hh[i] = hh[child]; hn[i] = hn[child]
-            i = child
-        else:
-            break
-    if size > 0:
-        hf[i] = f; hh[i] = h; hn[i] = n
-    return size
-
-
-@njit(cache=True, inline="always")
-def _heuristic(r, c, gr, gc, improved, p_weight, sat):
-    """Euclidean distance to the goal (eq. 3), weighted by (1 + exp(-p * P_obs)) (eq. 12).
+def _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol):
+    """Distance to the goal (octile, or the paper's Euclidean eq. 3), weighted by
+    (1 + exp(-p * P_obs)) (eq. 12) for the improved planner.
 
     P_obs (eq. 8-11) is the obstacle fraction of the rectangle spanned by the node and the goal:
     with the 0.8-cell margin of eq. 9-10 around the two cell centres, the rectangle holds exactly
     the cells with row in [min(r, gr), max(r, gr)] and column in [min(c, gc), max(c, gc)], i.e.
-    N_x * N_y cells (eq. 11). The count comes from the summed-area table in O(1).
+    N_x * N_y cells (eq. 11). The count comes from the summed-area table in O(1). ``r, c`` are
+    map cells (not padded). ``gcol`` holds the table's columns gc and gc + 1 (the goal's), copied
+    once per search: every rectangle has one side on them, and read from the table itself they
+    would cost a cache miss per node (a column of a row-major table is strided).
     """
-    dr = r - gr
-    dc = c - gc
-    h = math.sqrt(dr * dr + dc * dc)
+    ar = abs(r - gr)
+    ac = abs(c - gc)
+    if heur == HEUR_OCTILE:
+        if ar > ac:
+            h = ar + (SQRT2 - 1.0) * ac
+        else:
+            h = ac + (SQRT2 - 1.0) * ar
+    elif heur == HEUR_EUCLIDEAN:
+        h = math.sqrt(ar * ar + ac * ac)
+    else:
+        h = float(max(ar, ac))
     if improved:
-        r0 = min(r, gr); r1 = max(r, gr)
-        c0 = min(c, gc); c1 = max(c, gc)
-        count = sat[r1 + 1, c1 + 1] - sat[r0, c1 + 1] - sat[r1 + 1, c0] + sat[r0, c0]
-        p_obs = count / ((r1 - r0 + 1) * (c1 - c0 + 1))
+        r0 = min(r, gr)
+        r1 = max(r, gr) + 1
+        if c <= gc:   # columns c .. gc: the goal's side is table column gc + 1
+            count = (gcol[1, r1] - gcol[1, r0]) - (sat[r1, c] - sat[r0, c])
+        else:         # columns gc .. c: the goal's side is table column gc
+            count = (sat[r1, c + 1] - sat[r0, c + 1]) - (gcol[0, r1] - gcol[0, r0])
+        p_obs = count / ((ar + 1) * (ac + 1))
         h *= 1.0 + math.exp(-p_weight * p_obs)
     return h
 
 
+@njit(cache=True, inline="always")
+def _heap_key(f, node, bits, buf, ibuf):
+    """The heap key of ``node`` at priority ``f`` >= 0: the IEEE bits of f (which, for
+    non-negative doubles, order as integers do) with their lowest ``bits`` replaced by the node.
+    One integer compare then orders by f, then node; f keeps 52 - bits mantissa bits (28 for
+    maps up to 2^24 cells: a relative rounding of 4e-9, far below the 1e-7 tie-break on h)."""
+    buf[0] = f
+    return ((ibuf[0] >> bits) << bits) | node
+
+
+@njit(cache=True, inline="always")
+def _sift_up(hq, i, key):
+    while i > 0:
+        p = (i - 1) >> 2
+        kp = hq[p]
+        if key < kp:
+            hq[i] = kp
+            i = p
+        else:
+            break
+    hq[i] = key
+
+
 @njit(cache=True)
-def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exclude_mode,
-                 soft_penalty, g, parent, stamp, sid, cost, cost_weight):
-    """8-connected A* on ``blocked`` (uint8, 1 = not traversable) from (sr, sc) to (gr, gc).
+def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, penalty, exclude, fallback,
+                 g, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
+                 diagonal=SQRT2, corner_cutting=False):
+    """8-connected A* on the padded flat cell-class grid ``cls`` (row length ``Wp``; index
+    ``(row + 1) * Wp + col + 1`` for map cell (row, col)) from ``start`` to ``goal``.
 
     Plain algorithm (paper 2.1): pop the open node with the lowest f = g + h; if it is the goal,
-    walk the parents back; otherwise close it and relax its 8 neighbours, skipping blocked cells,
-    closed cells, and diagonal moves whose two orthogonal neighbours are not both free (no corner
-    cutting). Step costs are 1 and sqrt(2) (Euclidean g), times 1 + cost_weight x the mean of the
-    two cells' ``cost`` (the inflation cost in [0, 1], Nav2-style: it only makes a step dearer,
-    so the Euclidean heuristic stays admissible). With ``improved`` the heuristic is
-    weighted by eq. 12; with ``exclude_mode`` HARD, cells flagged in ``excluded`` (neighbours of
-    obstacle vertices, eq. 15) are never entered except the goal; SOFT charges them a penalty.
+    stop; otherwise close it and relax its 8 neighbours, skipping blocked cells, closed cells,
+    and diagonal moves whose two orthogonal neighbours are not both free (no corner cutting).
+    Step costs are 1 and sqrt(2), times 1 + cost_weight x the mean of the two cells' ``cost``
+    (the inflation cost in [0, 1], Nav2-style: it only makes a step dearer, so the octile and the
+    Euclidean heuristics stay admissible). With ``improved`` the heuristic is weighted by eq. 12.
 
-    ``g``, ``parent`` and ``stamp`` are per-cell work arrays reused across searches: a cell's
-    g/parent are valid only when ``stamp == 2*sid`` (open) or ``2*sid+1`` (closed), so nothing
+    Vertex avoidance (eq. 15, ``exclude``): cells flagged CLS_EXCLUDED are not entered (the goal
+    is). With ``fallback``, a search that runs out of open nodes this way goes on instead of
+    starting over: the excluded cells it met, kept aside with their best g plus ``penalty``, are
+    opened, and from there on excluded cells cost ``penalty`` extra to enter (the soft rule). The
+    closed nodes of the strict phase stay closed: the fallback reuses the first search.
+
+    The open list is a 4-ary heap (half the levels of a binary one) of int64 keys that order by
+    f, then node (:func:`_heap_key`; ties of f go to the node nearer the goal, as h is scaled by
+    1 + TIE), without decrease-key: a node whose g improves is pushed again and the stale entry
+    is skipped when it pops (its node is closed). ``hq`` is caller-owned; when they fill up the search returns HEAP_FULL with its progress in
+    ``state``, and the caller calls again with larger arrays. ``g``, ``parent``, ``stamp`` are
+    per-cell work arrays reused across searches: a cell's g / parent are valid only while its
+    stamp is one of this search's tags (3 sid: open, +1: closed, +2: kept aside), so nothing
     per-cell is re-initialised between searches.
 
-    Returns (path (K, 2) int32 rows/cols from start to goal or empty, expanded, generated, cost).
+    ``diagonal`` and ``corner_cutting`` exist to solve pyastar2d's problem in comparisons
+    (diagonal steps of cost 1 that may pass between two blocked cells, with HEUR_CHEBYSHEV).
+
+    Returns the outcome; the path is read back with :func:`trace_path`.
     """
-    H, W = blocked.shape
-    open_tag = 2 * sid
+    open_tag = 3 * sid
     closed_tag = open_tag + 1
-    start = sr * W + sc
-    goal = gr * W + gc
-    cap = 4096
-    hf = np.empty(cap, np.float64)
-    hh = np.empty(cap, np.float64)
-    hn = np.empty(cap, np.int64)
-    size = 0
-    g[start] = 0.0
-    parent[start] = -1
-    stamp[start] = open_tag
-    h0 = _heuristic(sr, sc, gr, gc, improved, p_weight, sat)
-    _heap_push(hf, hh, hn, size, h0, h0, start)
-    size = 1
-    expanded = 0
-    generated = 1
-    found = False
-    while size > 0:
-        n = hn[0]
-        fn = hf[0]
-        hnode = hh[0]
-        size = _heap_pop(hf, hh, hn, size)
+    defer_tag = open_tag + 2
+    gr = goal // Wp - 1
+    gc = goal % Wp - 1
+    cap = hq.shape[0]
+    mask = (np.int64(1) << bits) - 1
+    buf = np.empty(1, np.float64)
+    ibuf = buf.view(np.int64)
+    use_cost = cost_weight > 0.0
+    size = state[S_SIZE]
+    expanded = state[S_EXPANDED]
+    generated = state[S_GENERATED]
+    phase = state[S_PHASE]
+    nd = state[S_NDEFER]
+    if size == 0 and expanded == 0:        # a new search (not a resumed one)
+        g[start] = 0.0
+        parent[start] = -1
+        stamp[start] = open_tag
+        hq[0] = start
+        size = 1
+        generated = 1
+    strict = exclude and phase == 0
+    status = NO_PATH
+    offs = _DR * Wp + _DC
+    steps = np.empty(8, np.float64)
+    steps[:4] = 1.0
+    steps[4:] = diagonal
+    scale = 1.0 + TIE
+    while True:
+        if size == 0:
+            if strict and fallback and nd > 0:
+                # the strict search is exhausted: open what it kept aside (the soft rule)
+                phase = 1
+                strict = False
+                for k in range(nd):
+                    m = deferred[k]
+                    if stamp[m] != defer_tag:
+                        continue
+                    stamp[m] = open_tag
+                    r = m // Wp - 1
+                    c = m % Wp - 1
+                    f = g[m] + _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
+                    _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
+                    size += 1
+                nd = 0
+                state[S_FALLBACK] = 1
+                continue
+            break
+        n = hq[0] & mask
+        # pop the root
+        size -= 1
+        last = hq[size]
+        i = 0
+        while True:
+            ch = 4 * i + 1
+            if ch >= size:
+                break
+            kc = hq[ch]
+            for q in range(ch + 1, min(ch + 4, size)):
+                kq = hq[q]
+                if kq < kc:
+                    ch = q
+                    kc = kq
+            if kc < last:
+                hq[i] = kc
+                i = ch
+            else:
+                break
+        if size > 0:
+            hq[i] = last
         if stamp[n] == closed_tag:
-            continue
-        gn = g[n]
-        if fn > gn + hnode + 1e-9:   # stale entry (a better one was pushed later)
-            continue
+            continue                       # a stale entry: the node was closed with a better g
         stamp[n] = closed_tag
         expanded += 1
         if n == goal:
-            found = True
+            status = FOUND
             break
-        r = n // W
-        c = n - r * W
+        if size + 8 > cap:
+            # no room for this node's successors: reopen it and let the caller grow the heap
+            stamp[n] = open_tag
+            expanded -= 1
+            _sift_up(hq, size, n)
+            size += 1
+            status = HEAP_FULL
+            break
+        gn = g[n]
+        r = n // Wp - 1
+        c = n % Wp - 1
+        cn = cost[n] if use_cost else 0.0
         for k in range(8):
-            nr = r + _DR[k]
-            nc = c + _DC[k]
-            if nr < 0 or nr >= H or nc < 0 or nc >= W:
+            m = n + offs[k]
+            cm = cls[m]
+            if cm & CLS_BLOCKED:
                 continue
-            if blocked[nr, nc]:
+            sm = stamp[m]
+            if sm == closed_tag:
                 continue
-            if k >= 4 and (blocked[nr, c] or blocked[r, nc]):
+            if k >= 4 and not corner_cutting and (cls[n + _DR[k] * Wp] & CLS_BLOCKED
+                                                   or cls[n + _DC[k]] & CLS_BLOCKED):
                 continue
-            m = nr * W + nc
-            if stamp[m] == closed_tag:
-                continue
-            step = _COST[k]
-            if cost_weight > 0.0:
-                step *= 1.0 + cost_weight * 0.5 * (cost[r, c] + cost[nr, nc])
-            if exclude_mode != 0 and excluded[nr, nc] and m != goal:
-                if exclude_mode == 1:
+            step = steps[k]
+            if use_cost:
+                step *= 1.0 + cost_weight * 0.5 * (cn + cost[m])
+            if cm & CLS_EXCLUDED and exclude and m != goal:
+                step += penalty
+                if strict:
+                    if not fallback:
+                        continue
+                    ng = gn + step
+                    if sm != defer_tag:
+                        stamp[m] = defer_tag
+                        g[m] = ng
+                        parent[m] = n
+                        deferred[nd] = m
+                        nd += 1
+                    elif ng < g[m]:
+                        g[m] = ng
+                        parent[m] = n
                     continue
-                step += soft_penalty
             ng = gn + step
-            if stamp[m] == open_tag and ng >= g[m]:
-                continue
-            if stamp[m] != open_tag:
+            if sm == open_tag:
+                if ng >= g[m]:
+                    continue
+            else:
                 generated += 1
             g[m] = ng
             parent[m] = n
             stamp[m] = open_tag
-            hm = _heuristic(nr, nc, gr, gc, improved, p_weight, sat)
-            if size == hf.shape[0]:
-                hf = _grow(hf); hh = _grow(hh); hn = _grow(hn)
-            _heap_push(hf, hh, hn, size, ng + hm, hm, m)
+            f = ng + _heuristic(r + _DR[k], c + _DC[k], gr, gc, heur, improved, p_weight, sat, gcol) * scale
+            _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
             size += 1
-    if not found:
-        return np.empty((0, 2), np.int32), expanded, generated, np.inf
+    state[S_SIZE] = size
+    state[S_EXPANDED] = expanded
+    state[S_GENERATED] = generated
+    state[S_PHASE] = phase
+    state[S_NDEFER] = nd
+    return status
+
+
+@njit(cache=True)
+def trace_path(parent, goal, Wp):
+    """The (K, 2) int32 map cells (row, col) from the start to ``goal`` along ``parent``."""
     length = 1
     n = goal
     while parent[n] >= 0:
@@ -201,10 +285,47 @@ def astar_search(blocked, sr, sc, gr, gc, improved, p_weight, sat, excluded, exc
     path = np.empty((length, 2), np.int32)
     n = goal
     for i in range(length - 1, -1, -1):
-        path[i, 0] = n // W
-        path[i, 1] = n - (n // W) * W
+        path[i, 0] = n // Wp - 1
+        path[i, 1] = n % Wp - 1
         n = parent[n]
-    return path, expanded, generated, g[goal]
+    return path
+
+
+@njit(cache=True)
+def strict_pocket(cls, Wp, a, b, limit, stamp, sid, queue):
+    """Breadth-first flood from ``a`` over the cells the strict rule of eq. 15 allows (free,
+    not vertex neighbours; ``a`` and ``b`` exempt; no corner cutting), at most ``limit`` cells.
+    Returns 1 when ``b`` was reached, 0 when the flood ran out before (``a`` lies in a pocket
+    that the strict rule closes off from ``b``), 2 when it reached ``limit`` cells (undecided).
+    ``queue`` holds at least ``limit`` int64; ``stamp`` == 3 sid marks visited cells."""
+    tag = 3 * sid
+    offs = _DR * Wp + _DC
+    queue[0] = a
+    stamp[a] = tag
+    head = 0
+    tail = 1
+    while head < tail:
+        n = queue[head]
+        head += 1
+        for k in range(8):
+            m = n + offs[k]
+            if stamp[m] == tag:
+                continue
+            cm = cls[m]
+            if cm & CLS_BLOCKED:
+                continue
+            if k >= 4 and (cls[n + _DR[k] * Wp] & CLS_BLOCKED or cls[n + _DC[k]] & CLS_BLOCKED):
+                continue
+            if m == b:
+                return 1
+            if cm & CLS_EXCLUDED:
+                continue
+            if tail >= limit:
+                return 2
+            stamp[m] = tag
+            queue[tail] = m
+            tail += 1
+    return 0
 
 
 @njit(cache=True, inline="always")

@@ -25,6 +25,7 @@ from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning import _kernels as K
 
 PLANNERS = ("classic", "improved")
+HEURISTICS = {"octile": K.HEUR_OCTILE, "euclidean": K.HEUR_EUCLIDEAN}
 
 
 @dataclass(frozen=True)
@@ -33,6 +34,9 @@ class PlannerConfig:
 
     planner: ``classic`` (paper 2.1) or ``improved`` (3.1 heuristic weighting + 3.3 vertex
         avoidance, each switchable below).
+    heuristic: the distance estimate h: ``octile`` (the exact obstacle-free distance of the
+        8-connected grid, the tightest admissible one; default) or ``euclidean`` (the paper's
+        eq. 3, which the Table 1 reproduction uses). The improved planner weights it by eq. 12.
     obstacle_weight_p: ``p`` of eq. 12; larger p -> weaker heuristic inflation in cluttered areas.
     obstacle_probability: use eq. 8-12 (improved only).
     vertex_avoidance: use eq. 15 (improved only).
@@ -50,6 +54,7 @@ class PlannerConfig:
     """
 
     planner: str = "improved"
+    heuristic: str = "octile"
     obstacle_weight_p: float = 2.0
     obstacle_probability: bool = True
     vertex_avoidance: bool = True
@@ -65,6 +70,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner!r}")
+        if self.heuristic not in HEURISTICS:
+            raise ValueError(f"heuristic must be one of {tuple(HEURISTICS)}, got {self.heuristic!r}")
         if self.vertex_fallback not in ("soft", "off", "none"):
             raise ValueError(f"vertex_fallback must be soft, off or none, got {self.vertex_fallback!r}")
         if not (math.isfinite(self.obstacle_weight_p) and self.obstacle_weight_p >= 0):
@@ -115,20 +122,38 @@ class PlanningMap:
         self.vertices = obstacle_vertices(blocked)
         excl = ndimage.binary_dilation(self.vertices, structure=np.ones((3, 3), bool)) & ~blocked
         self.excluded = excl.view(np.uint8)
-        # components of the free cells that eq. 15 leaves (8-connected, a superset of the search
-        # graph's edges): when start and goal fall in different ones the strict search cannot
-        # succeed, and the fallback runs straight away instead of after an exhaustive search
-        self.safe_labels, _ = ndimage.label(~blocked & ~excl, structure=np.ones((3, 3), bool))
         # cell-unit distance from each centre to the nearest blocked centre (inflated grid)
         if blocked.any():
             self.edt = ndimage.distance_transform_edt(~blocked).astype(np.float32)
         else:
             self.edt = np.full(blocked.shape, np.inf, np.float32)
-        self._g = np.empty(H * W, np.float64)
-        self._parent = np.empty(H * W, np.int32)
-        self._stamp = np.zeros(H * W, np.int32)
+        # what the search reads, flat with a ring of blocked cells around the map (no bounds
+        # checks; the ring is the map's edge): cell classes and the inflation cost
+        self.Wp = W + 2
+        cls = np.full((H + 2, W + 2), K.CLS_BLOCKED, np.uint8)
+        cls[1:-1, 1:-1] = blocked.view(np.uint8) | (excl.view(np.uint8) << 1)
+        self.cls = cls.ravel()
+        if self.cost_margin_m > 0:
+            cp = np.ones((H + 2, W + 2), np.float32)
+            cp[1:-1, 1:-1] = self.cost
+            self.cost_flat = cp.ravel()
+        else:
+            self.cost_flat = np.zeros(1, np.float32)
+        n = (H + 2) * (W + 2)
+        self._g = np.empty(n, np.float64)
+        self._parent = np.empty(n, np.int32)
+        self._stamp = np.zeros(n, np.int32)
         self._sid = 0
+        self._no_gcol = np.zeros((2, 1), np.int32)
+        self._heap = np.empty(1 << 12, np.int64)
+        self._key_bits = max(20, (n - 1).bit_length())   # the cell index in a heap key's low bits
+        self._deferred = np.empty(max(int(excl.sum()), 1), np.int64)
+        self._queue = np.empty(POCKET_LIMIT, np.int64)
         self._lock = threading.Lock()
+
+    def flat(self, cell: tuple[int, int]) -> int:
+        """Index of map cell (row, col) in the padded flat arrays the search reads."""
+        return (cell[0] + 1) * self.Wp + cell[1] + 1
 
     # --- validation --------------------------------------------------------------------------
     def cell_of(self, xy: tuple[float, float], what: str) -> tuple[int, int]:
@@ -148,26 +173,52 @@ class PlanningMap:
                              f"than the robot radius {self.robot_radius_m:.2f} m allows")
         return r, c
 
-    def strictly_connected(self, s: tuple[int, int], g: tuple[int, int]) -> bool:
-        """False only when eq. 15 certainly disconnects s from g (start and goal are exempt)."""
-        if max(abs(s[0] - g[0]), abs(s[1] - g[1])) <= 1:
-            return True
-        return bool(self._touching_labels(s) & self._touching_labels(g))
-
-    def _touching_labels(self, cell: tuple[int, int]) -> set[int]:
-        r, c = cell
-        lab = self.safe_labels
-        out = {int(lab[r, c])}
-        out.update(int(v) for v in lab[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].ravel())
-        out.discard(0)
-        return out
+    def strictly_disconnected(self, s: tuple[int, int], g: tuple[int, int]) -> bool:
+        """True when eq. 15 certainly closes the goal off from the start: a bounded flood from
+        the goal (:data:`POCKET_LIMIT` cells) runs out before it reaches the start. The search
+        then starts with the soft rule at once instead of exhausting the strict one over the
+        start's whole region. A start in such a pocket needs no check: the strict phase
+        exhausts the small pocket and the search goes on from there (:func:`K.astar_search`)."""
+        return K.strict_pocket(self.cls, self.Wp, self.flat(g), self.flat(s), POCKET_LIMIT, self._stamp,
+                               self._next_sid(), self._queue) == 0
 
     def _next_sid(self) -> int:
         self._sid += 1
-        if 2 * self._sid + 1 >= np.iinfo(np.int32).max:
+        if 3 * self._sid + 2 >= np.iinfo(np.int32).max:
             self._stamp.fill(0)
             self._sid = 1
         return self._sid
+
+    def search(self, s: tuple[int, int], g: tuple[int, int], heur: int, improved: bool, p_weight: float,
+               exclude: bool, fallback: bool, penalty: float, soft_from_start: bool,
+               cost_weight: float, diagonal: float = math.sqrt(2.0),
+               corner_cutting: bool = False) -> tuple[np.ndarray, dict]:
+        """One A* search (the caller holds the lock); returns (cells or empty, counters).
+        ``diagonal`` / ``corner_cutting``: see :func:`K.astar_search` (comparisons only)."""
+        state = np.zeros(K.STATE_LEN, np.int64)
+        if soft_from_start:
+            state[K.S_PHASE] = 1
+        sid = self._next_sid()
+        start, goal = self.flat(s), self.flat(g)
+        gcol = np.ascontiguousarray(self.sat[:, g[1]:g[1] + 2].T) if improved else self._no_gcol
+        while True:
+            status = K.astar_search(self.cls, self.Wp, start, goal, heur, improved, p_weight, self.sat,
+                                    gcol, penalty, exclude, fallback, self._g, self._parent, self._stamp, sid,
+                                    self.cost_flat, cost_weight, self._heap, self._key_bits,
+                                    self._deferred, state, diagonal, corner_cutting)
+            if status != K.HEAP_FULL:
+                break
+            self._heap = np.concatenate([self._heap, np.empty_like(self._heap)])
+        info = {"expanded": int(state[K.S_EXPANDED]), "generated": int(state[K.S_GENERATED]),
+                "fallback": bool(state[K.S_FALLBACK]) or soft_from_start}
+        if status != K.FOUND:
+            return np.empty((0, 2), np.int32), info
+        info["cost"] = float(self._g[goal])
+        return K.trace_path(self._parent, goal, self.Wp), info
+
+
+# cells a flood from the goal visits before it calls the strict rule undecided
+POCKET_LIMIT = 1024
 
 
 def obstacle_vertices(blocked: np.ndarray) -> np.ndarray:
@@ -203,37 +254,25 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
     s = pmap.cell_of(start_xy, "start")
     g = pmap.cell_of(goal_xy, "goal")
     improved = cfg.planner == "improved"
-    use_p = improved and cfg.obstacle_probability
-    modes = [K.EXCLUDE_OFF]
-    if improved and cfg.vertex_avoidance:
-        modes = [K.EXCLUDE_HARD]
-        if cfg.vertex_fallback == "soft":
-            modes.append(K.EXCLUDE_SOFT)
-        elif cfg.vertex_fallback == "off":
-            modes.append(K.EXCLUDE_OFF)
-    stats: dict = {"planner": cfg.planner, "vertex_fallback": None, "expanded_nodes": 0,
-                   "generated_nodes": 0, "searches": 0}
-    path = np.empty((0, 2), np.int32)
+    exclude = improved and cfg.vertex_avoidance
+    fallback = exclude and cfg.vertex_fallback != "none"
+    penalty = float(cfg.soft_penalty_cells) if cfg.vertex_fallback == "soft" else 0.0
+    stats: dict = {"planner": cfg.planner, "vertex_fallback": None, "searches": 1}
     with pmap._lock:
-        for i, mode in enumerate(modes):
-            if mode == K.EXCLUDE_HARD and len(modes) > 1 and not pmap.strictly_connected(s, g):
-                stats["vertex_precheck"] = "disconnected"
-                continue
-            sid = pmap._next_sid()
-            path, expanded, generated, cost = K.astar_search(
-                pmap.blocked, s[0], s[1], g[0], g[1], use_p, float(cfg.obstacle_weight_p),
-                pmap.sat, pmap.excluded, mode, float(cfg.soft_penalty_cells),
-                pmap._g, pmap._parent, pmap._stamp, sid, pmap.cost, _cost_weight(pmap, cfg))
-            stats["expanded_nodes"] += int(expanded)
-            stats["generated_nodes"] += int(generated)
-            stats["searches"] += 1
-            if len(path):
-                stats["cost_cells"] = float(cost)
-                if i > 0:
-                    stats["vertex_fallback"] = {K.EXCLUDE_SOFT: "soft", K.EXCLUDE_OFF: "off"}[mode]
-                break
+        soft_first = fallback and pmap.strictly_disconnected(s, g)
+        if soft_first:
+            stats["vertex_precheck"] = "disconnected"
+        path, info = pmap.search(s, g, HEURISTICS[cfg.heuristic], improved and cfg.obstacle_probability,
+                                 float(cfg.obstacle_weight_p), exclude, fallback, penalty, soft_first,
+                                 _cost_weight(pmap, cfg))
+    stats["expanded_nodes"] = info["expanded"]
+    stats["generated_nodes"] = info["generated"]
+    if len(path):
+        stats["cost_cells"] = info["cost"]
+        if info["fallback"]:
+            stats["vertex_fallback"] = cfg.vertex_fallback
     if not len(path):
-        extra = " (also with vertex avoidance relaxed)" if len(modes) > 1 else ""
+        extra = " (also with vertex avoidance relaxed)" if fallback else ""
         raise NoPath(f"no collision-free path from ({start_xy[0]:.2f}, {start_xy[1]:.2f}) to "
                      f"({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) m for robot radius "
                      f"{pmap.robot_radius_m:.2f} m{extra}")
