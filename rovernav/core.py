@@ -66,6 +66,7 @@ class PlanRequest:
     why: str
     keep_out: np.ndarray | None = None
     replanned: bool = False                     # answers a replan (the controller's budget runs on)
+    map_version: int = 0                        # the map's version when it was asked for
 
 
 @dataclass
@@ -154,7 +155,8 @@ class NavCore:
         self._seq += 1
         x, y, yaw = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.pending = PlanRequest(self._seq, (x, y, yaw), self.goal, why,
-                                   None if keep_out is None else np.asarray(keep_out, float), replanned)
+                                   None if keep_out is None else np.asarray(keep_out, float), replanned,
+                                   self.nav.version)
         self._last_replan = t
         self._set(t, "planning", why)
         return self.pending
@@ -208,6 +210,12 @@ class NavCore:
         if req.replanned:
             self.ctl.history.append((t, "replan", req.why))
         self._set(t, "driving", req.why)
+        # obstacles the map gained while the plan was made (it read the map as it was): a new
+        # path through them is blocked at once, and the next step asks for another
+        late = self.nav.added_since(req.map_version)
+        if len(late) and self.ctl.follower is not None \
+                and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance, cells=late):
+            self._map_blocked = True
         return [(t, "plan", req.why)]
 
     # -- observations -----------------------------------------------------------------------

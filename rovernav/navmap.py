@@ -18,7 +18,6 @@ class NavMap:
                  planner: str = "improved") -> None:
         self.radius = float(robot_radius_m)
         self.margin = float(plan_margin_m)
-        self.occ = grid.occupied.copy()
         self.base = grid
         self.points_marked = np.zeros(grid.shape, bool)    # static points reported by a detector (kept)
         self.sensed = np.zeros(grid.shape, bool)           # the scan perception's evidence (comes and goes)
@@ -30,12 +29,16 @@ class NavMap:
         # of one margin read 90 % on its first 40 seeds, the hard margin 100 %, from paths that
         # hugged corners)
         self.cost_band_m = 2.0 * self.margin
-        self.new_cells_xy = np.zeros((0, 2))      # the cells the last add_static_points marked
-        self._rebuild()
-
-    def _rebuild(self) -> None:
-        g = self.base
-        self.grid = OccupancyGrid(self.occ.copy(), g.resolution, g.origin, source=g.source)
+        self.new_cells_xy = np.zeros((0, 2))      # the cells the last map update marked
+        self.version = 0                          # +1 on every map change
+        self._added: list[tuple[int, np.ndarray]] = []   # (version, cells it marked), the last few
+        # distances beyond this are not told apart (the planner's cost band, the local planner's
+        # clearance caps and the car's path search all look closer): a changed cell changes the
+        # fields only within it, so map updates are local (:meth:`_apply`)
+        self.distance_cap_m = self.radius + max(self.cost_band_m, 1.0) + 0.5
+        self.grid = OccupancyGrid(grid.occupied.copy(), grid.resolution, grid.origin, source=grid.source,
+                                  distance_cap_m=self.distance_cap_m)
+        self.occ = self.grid.occupied           # the composed map (updated in place)
         # lethal within the rover's radius, an inflation cost beyond it: the plan keeps its
         # clearance where there is room and takes a passage the bare radius fits
         self.pmap = PlanningMap(self.grid, self.radius, self.cost_band_m)
@@ -43,47 +46,77 @@ class NavMap:
         # LOCAL_RESOLUTION_M (its true lower bound of the clearance gives away about 1.4 cells:
         # 0.35 m on a 0.25 m map, which closed passages a car cannot turn out of)
         self.local_grid = self.grid.refined(LOCAL_RESOLUTION_M)
+        self._k = int(round(grid.resolution / self.local_grid.resolution))
+
+    def _apply(self, on: np.ndarray, off: np.ndarray) -> bool:
+        """Cells ((K, 2) rows / columns) that became occupied / free: every layer is updated
+        where the change reaches it (the distance fields within their cap, the planner's layers
+        within its inflation), in place; True when something changed."""
+        g = self.grid
+        on = g.set_cells(on[:, 0], on[:, 1], True)
+        off = g.set_cells(off[:, 0], off[:, 1], False)
+        if not (len(on) or len(off)):
+            return False
+        self.pmap.update(np.concatenate([on, off]))
+        if self.local_grid is not g:
+            k = self._k
+            sub = np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), -1).reshape(-1, 2)
+            for cells, value in ((on, True), (off, False)):
+                if len(cells):
+                    fine = (cells[:, None, :] * k + sub[None]).reshape(-1, 2)
+                    self.local_grid.set_cells(fine[:, 0], fine[:, 1], value)
+        self.new_cells_xy = g.cells_to_world(on) if len(on) else np.zeros((0, 2))
+        self.version += 1
+        if len(on):
+            self._added = self._added[-31:] + [(self.version, self.new_cells_xy)]
+        return True
+
+    def added_since(self, version: int) -> np.ndarray:
+        """Centres (x, y) of the cells marked by the updates after ``version`` (the last 32)."""
+        parts = [xy for v, xy in self._added if v > version]
+        return np.concatenate(parts) if parts else np.zeros((0, 2))
 
     def add_static_points(self, pts: np.ndarray) -> bool:
         """Mark cells hit by sensed points; True when the map changed."""
         pts = np.asarray(pts, float).reshape(-1, 2)
         if not len(pts):
             return False
-        g = self.grid
-        row, col = g.points_to_cells(pts)
+        row, col = self.grid.points_to_cells(pts)
         new = ~self.occ[row, col]
         if not new.any():
             return False
         self.points_marked[row[new], col[new]] = True
-        self.occ[row[new], col[new]] = True
-        cells = np.unique(np.stack([row[new], col[new]], 1), axis=0)
-        self.new_cells_xy = g.cells_to_world(cells)
-        self._rebuild()
-        return True
+        return self._apply(np.stack([row[new], col[new]], 1), np.zeros((0, 2), np.int64))
 
     def set_sensed(self, sensed: np.ndarray) -> bool:
         """The cells a scan perception marks now (cells may come and go: raytrace clearing);
         True when the map changed. Only the newly marked cells count for :meth:`blocked_ahead`."""
-        self.sensed = np.asarray(sensed, bool).copy()
-        return self._compose()
+        sensed = np.asarray(sensed, bool)
+        flip = np.flatnonzero(sensed.ravel() != self.sensed.ravel())
+        if not len(flip):
+            return False
+        self.sensed = sensed.copy()
+        return self._compose(flip)
 
     def set_fence(self, forbidden: np.ndarray) -> bool:
         """The geofence's forbidden cells (outside an inclusion fence, inside an exclusion one),
         laid over the map for the planner, the local planner and the recoveries alike; True when
         the map changed."""
-        self.fence = np.asarray(forbidden, bool).copy()
-        return self._compose()
-
-    def _compose(self) -> bool:
-        occ = self.base.occupied | self.points_marked | self.sensed | self.fence
-        changed = occ != self.occ
-        if not changed.any():
+        forbidden = np.asarray(forbidden, bool)
+        flip = np.flatnonzero(forbidden.ravel() != self.fence.ravel())
+        if not len(flip):
             return False
-        added = np.argwhere(changed & occ)
-        self.new_cells_xy = self.base.cells_to_world(added) if len(added) else np.zeros((0, 2))
-        self.occ = occ
-        self._rebuild()
-        return True
+        self.fence = forbidden.copy()
+        return self._compose(flip)
+
+    def _compose(self, flat: np.ndarray) -> bool:
+        """Re-compose the map at the flat cell indices ``flat`` from its layers."""
+        want = (self.base.occupied.ravel()[flat] | self.points_marked.ravel()[flat]
+                | self.sensed.ravel()[flat] | self.fence.ravel()[flat])
+        have = self.occ.ravel()[flat]
+        W = self.occ.shape[1]
+        cells = np.stack([flat // W, flat % W], 1)
+        return self._apply(cells[want & ~have], cells[~want & have])
 
     def plan(self, start: tuple[float, float], goal: tuple[float, float], keep_out=None,
              tolerance_m: float = 0.0) -> np.ndarray:
@@ -111,7 +144,8 @@ class NavMap:
                 r = min(r + self.margin, np.hypot(goal[0] - x, goal[1] - y) - infl)
                 if r > 0:
                     _mark_disc(occ, g, x, y, r)
-            grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source)
+            grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source,
+                                 distance_cap_m=self.distance_cap_m)
             try:
                 return self._plan_on(PlanningMap(grid, self.radius, self.cost_band_m), grid, start,
                                      self.reachable_goal(goal, tolerance_m))
@@ -133,7 +167,8 @@ class NavMap:
             occ = self.base.occupied | self.points_marked | self.fence | (self.sensed & ~near)
             if (occ == self.occ).all():
                 raise
-            grid = OccupancyGrid(occ, self.base.resolution, self.base.origin, source=self.base.source)
+            grid = OccupancyGrid(occ, self.base.resolution, self.base.origin, source=self.base.source,
+                                 distance_cap_m=self.distance_cap_m)
             pmap = PlanningMap(grid, self.radius, self.cost_band_m)
             return self._plan_on(pmap, grid, start, _reachable(pmap, grid, goal, tolerance_m))
 
@@ -163,12 +198,12 @@ class NavMap:
         path[-1] = goal
         return path
 
-    def blocked_ahead(self, follower, clearance: float | None = None) -> bool:
+    def blocked_ahead(self, follower, clearance: float | None = None, cells: np.ndarray | None = None) -> bool:
         """The path ahead of the follower passes within ``clearance`` (default: the radius plus
-        half the planning margin) of an obstacle cell the last map update added. Only new cells
-        count: a plan through a narrow passage that is known already is not "blocked" again by
-        every map update."""
-        new = self.new_cells_xy
+        half the planning margin) of an obstacle cell the last map update added (or of
+        ``cells``, centres in metres). Only new cells count: a plan through a narrow passage
+        that is known already is not "blocked" again by every map update."""
+        new = self.new_cells_xy if cells is None else cells
         if not len(new):
             return False
         need = self.radius + 0.5 * self.margin if clearance is None else clearance

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy import ndimage
+
+from rovernav.maps import edt
 
 
 @dataclass(eq=False)
@@ -27,12 +28,17 @@ class OccupancyGrid:
     cost: np.ndarray | None = None
     source: str = "<memory>"
     meta: dict = field(default_factory=dict)
+    # distances beyond this are not told apart (the field holds min(distance, cap)): a changed
+    # cell then changes the field only within the cap of it (:meth:`set_cells`)
+    distance_cap_m: float = math.inf
 
     def __post_init__(self) -> None:
         occ = np.asarray(self.occupied)
         if occ.ndim != 2 or occ.size == 0:
             raise ValueError(f"occupancy array must be 2-D and non-empty, got shape {occ.shape}")
         self.occupied = np.ascontiguousarray(occ.astype(bool, copy=False))
+        if not (self.distance_cap_m > 0):
+            raise ValueError(f"distance_cap_m must be > 0 m, got {self.distance_cap_m}")
         if not (math.isfinite(self.resolution) and self.resolution > 0):
             raise ValueError(f"resolution must be a positive number of metres, got {self.resolution}")
         self.resolution = float(self.resolution)
@@ -102,26 +108,47 @@ class OccupancyGrid:
     # --- derived fields --------------------------------------------------------------------------
     @cached_property
     def distance_field(self) -> np.ndarray:
-        """Metres from each cell centre to the nearest occupied cell centre (0 inside obstacles).
+        """Metres from each cell centre to the nearest occupied cell centre (0 inside obstacles),
+        at most ``distance_cap_m``.
 
         The map's edge is an obstacle: the ring of cells just outside the map counts as
         occupied, so everything built on this field (the planner's inflation, the local
         planner's collision checks, the recoveries, a car's drivable path) keeps the rover's
         disc inside the map, as the referee does. float32, same shape as the grid. Computed once
-        (exact Euclidean distance transform) and reused.
+        (exact Euclidean distance transform) and kept up to date by :meth:`set_cells`.
         """
-        occ = np.pad(self.occupied, 1, constant_values=True)
-        d = ndimage.distance_transform_edt(~occ)[1:-1, 1:-1]
-        return (d * self.resolution).astype(np.float32)
+        return edt.distance_field(self.occupied, self.resolution, self.distance_cap_m)
 
     @cached_property
     def obstacle_distance(self) -> np.ndarray:
         """As :attr:`distance_field` but to the occupied cells only (the map's edge is not an
-        obstacle here; +inf everywhere when the map has none): for metrics that measure the
-        clearance to what the map draws, as the paper's Table 1 does."""
-        if not self.occupied.any():
-            return np.full(self.shape, np.inf, dtype=np.float32)
-        return (ndimage.distance_transform_edt(~self.occupied) * self.resolution).astype(np.float32)
+        obstacle here; +inf everywhere when the map has none), never capped: for metrics that
+        measure the clearance to what the map draws, as the paper's Table 1 does."""
+        return edt.distance_field(self.occupied, self.resolution, math.inf, edge=False)
+
+    def set_cells(self, rows: np.ndarray, cols: np.ndarray, value: bool) -> np.ndarray:
+        """Mark the cells occupied (``value`` True) or free, in place; returns the (K, 2) cells
+        that changed. The distance field, when it has been computed, is updated where the change
+        can reach it (within ``distance_cap_m``) and equals a full transform of the new grid;
+        :attr:`obstacle_distance` is dropped (recomputed on use)."""
+        rows = np.asarray(rows, np.int64).ravel()
+        cols = np.asarray(cols, np.int64).ravel()
+        flip = self.occupied[rows, cols] != value
+        if not flip.any():
+            return np.zeros((0, 2), np.int64)
+        cells = np.unique(np.stack([rows[flip], cols[flip]], 1), axis=0)
+        self.occupied[cells[:, 0], cells[:, 1]] = value
+        self.__dict__.pop("obstacle_distance", None)
+        if "distance_field" in self.__dict__:
+            df = self.__dict__["distance_field"]
+            if value:       # new obstacles: distances only fall, to them
+                edt.add_obstacles(df, cells, self.resolution, self.distance_cap_m)
+            else:           # cleared: distances rise where they were the nearest, within the cap
+                reach = int(math.ceil(self.distance_cap_m / self.resolution)) + 1 \
+                    if math.isfinite(self.distance_cap_m) else max(self.shape)
+                edt.update_distance(self.occupied, df, self.resolution, self.distance_cap_m,
+                                    edt.affected(cells, self.shape, reach))
+        return cells
 
     def refined(self, max_resolution_m: float) -> "OccupancyGrid":
         """The same obstacles on cells no larger than ``max_resolution_m`` (each cell split
@@ -133,7 +160,7 @@ class OccupancyGrid:
             return self
         occ = np.repeat(np.repeat(self.occupied, k, axis=0), k, axis=1)
         return OccupancyGrid(occ, self.resolution / k, self.origin, None, None,
-                             f"{self.source} refined x{k}", dict(self.meta))
+                             f"{self.source} refined x{k}", dict(self.meta), self.distance_cap_m)
 
     def inflate(self, radius_m: float) -> "OccupancyGrid":
         """Grid whose occupied cells are those a disc robot of ``radius_m`` cannot stand on.

@@ -100,7 +100,7 @@ def _sift_up(hq, i, key):
     hq[i] = key
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, penalty, exclude, fallback,
                  g, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
                  diagonal=SQRT2, corner_cutting=False):
@@ -245,6 +245,8 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
                         continue
                     ng = gn + step
                     if sm != defer_tag:
+                        if nd >= deferred.shape[0]:
+                            continue       # (only while the map grows under a running search)
                         stamp[m] = defer_tag
                         g[m] = ng
                         parent[m] = n
@@ -274,7 +276,18 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     return status
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
+def sat_update(blocked, sat, r0, c0):
+    """Recompute the summed-area table ``sat`` ((H+1, W+1), a zero row and column in front) of
+    ``blocked`` for rows >= r0 and columns >= c0, the only entries a change at (r0, c0) or
+    beyond can alter."""
+    H, W = blocked.shape
+    for r in range(r0, H):
+        for c in range(c0, W):
+            sat[r + 1, c + 1] = blocked[r, c] + sat[r, c + 1] + sat[r + 1, c] - sat[r, c]
+
+
+@njit(cache=True, nogil=True)
 def trace_path(parent, goal, Wp):
     """The (K, 2) int32 map cells (row, col) from the start to ``goal`` along ``parent``."""
     length = 1
@@ -291,7 +304,7 @@ def trace_path(parent, goal, Wp):
     return path
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def strict_pocket(cls, Wp, a, b, limit, stamp, sid, queue):
     """Breadth-first flood from ``a`` over the cells the strict rule of eq. 15 allows (free,
     not vertex neighbours; ``a`` and ``b`` exempt; no corner cutting), at most ``limit`` cells.
@@ -345,7 +358,7 @@ def _point_segment_dist(px, py, x0, y0, x1, y1):
     return math.sqrt(ex * ex + ey * ey)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_min_dist(x0, y0, x1, y1, blocked, edt, cap, stop_below):
     """Exact distance from segment (x0, y0)-(x1, y1) to the nearest blocked cell centre (eq. 14).
 
@@ -391,12 +404,12 @@ def segment_min_dist(x0, y0, x1, y1, blocked, edt, cap, stop_below):
     return best
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _seg_ok(a, b, blocked, edt, need):
     return segment_min_dist(a[1], a[0], b[1], b[0], blocked, edt, need + 1e-6, need) > need
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def remove_collinear(pts, flags, eps, blocked, edt, d_safe, d_touch):
     """Eq. 13: drop P_i when P_{i-1}, P_i, P_{i+1} are collinear within ``eps`` (sine of the turn,
     same direction). The merged segment must stay as safe as its two parts: at least ``d_safe``
@@ -440,7 +453,7 @@ def remove_collinear(pts, flags, eps, blocked, edt, d_safe, d_touch):
     return keep_pts[:m].copy(), keep_flags[:m - 1].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_max_cost(a, b, cost):
     """The highest inflation cost of the cells the straight segment a -> b crosses."""
     L = math.hypot(b[0] - a[0], b[1] - a[1])
@@ -455,7 +468,7 @@ def segment_max_cost(a, b, cost):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def segment_cost(a, b, cost, cost_weight):
     """The cost of driving the straight segment a -> b ((row, col) cell units): its length
     weighted by 1 + cost_weight x the inflation cost of the cells it crosses (midpoint rule on
@@ -476,7 +489,7 @@ def segment_cost(a, b, cost, cost_weight):
     return acc * L / n
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def shortcut_pass(pts, flags, blocked, edt, d_safe, patience, cost, cost_weight):
     """Connectivity check (3.2.2): from P_i, try P_{i+2}, P_{i+3}, ... and keep the farthest P_j
     whose segment P_i P_j is farther than ``d_safe`` from every obstacle (eq. 14); the scan gives up

@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy import ndimage
 
 from rovernav.errors import InObstacle, NoPath, OutOfMap, PlanningError
+from rovernav.maps import edt
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning import _kernels as K
 
@@ -103,42 +103,34 @@ class PlanningMap:
         self.grid = grid
         self.robot_radius_m = float(robot_radius_m)
         self.cost_margin_m = float(cost_margin_m)
-        self.inflated = grid.inflate(robot_radius_m)
-        blocked = self.inflated.occupied
-        if self.cost_margin_m > 0:
-            lethal = robot_radius_m + 0.5 * grid.resolution
-            x = np.clip((grid.distance_field - lethal) / self.cost_margin_m, 0.0, 1.0)
-            self.cost = ((1.0 - x) ** 2).astype(np.float32)
-            self.cost[blocked] = 1.0
-        else:
-            self.cost = np.zeros((1, 1), np.float32)
-        self.blocked = blocked.view(np.uint8)
-        H, W = blocked.shape
-        # summed-area table of blocked cells, with a zero row/column in front: O(1) rectangle counts
-        sat = np.zeros((H + 1, W + 1), np.int32)
-        np.cumsum(blocked, axis=0, dtype=np.int32, out=sat[1:, 1:])
-        np.cumsum(sat[1:, 1:], axis=1, out=sat[1:, 1:])
-        self.sat = sat
-        self.vertices = obstacle_vertices(blocked)
-        excl = ndimage.binary_dilation(self.vertices, structure=np.ones((3, 3), bool)) & ~blocked
-        self.excluded = excl.view(np.uint8)
-        # cell-unit distance from each centre to the nearest blocked centre (inflated grid)
-        if blocked.any():
-            self.edt = ndimage.distance_transform_edt(~blocked).astype(np.float32)
-        else:
-            self.edt = np.full(blocked.shape, np.inf, np.float32)
+        if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):
+            raise ValueError(f"inflation radius must be >= 0 m, got {robot_radius_m}")
+        need = self.robot_radius_m + 0.5 * grid.resolution + self.cost_margin_m
+        if need > grid.distance_cap_m:
+            raise ValueError(f"the grid's distance cap {grid.distance_cap_m} m is below the radius + "
+                             f"cost margin {need:.2f} m the planning map reads")
+        H, W = grid.shape
+        self.blocked = np.zeros((H, W), np.uint8)
+        self.cost = np.ones((H, W), np.float32) if self.cost_margin_m > 0 else np.zeros((1, 1), np.float32)
+        self.vertices = np.zeros((H, W), bool)
+        self.excluded = np.zeros((H, W), np.uint8)
         # what the search reads, flat with a ring of blocked cells around the map (no bounds
         # checks; the ring is the map's edge): cell classes and the inflation cost
         self.Wp = W + 2
-        cls = np.full((H + 2, W + 2), K.CLS_BLOCKED, np.uint8)
-        cls[1:-1, 1:-1] = blocked.view(np.uint8) | (excl.view(np.uint8) << 1)
-        self.cls = cls.ravel()
-        if self.cost_margin_m > 0:
-            cp = np.ones((H + 2, W + 2), np.float32)
-            cp[1:-1, 1:-1] = self.cost
-            self.cost_flat = cp.ravel()
-        else:
-            self.cost_flat = np.zeros(1, np.float32)
+        self.cls = np.full((H + 2) * (W + 2), K.CLS_BLOCKED, np.uint8)
+        self.cost_flat = np.ones((H + 2) * (W + 2), np.float32) if self.cost_margin_m > 0 \
+            else np.zeros(1, np.float32)
+        # cell-unit distance from each centre to the nearest blocked centre (inflated grid), up to
+        # EDT_CAP_CELLS: the polyline optimizer's lower bound (its checks look no farther)
+        self.edt = np.empty((H, W), np.float32)
+        full = [(0, H, 0, W)]
+        self._inflate(full)
+        self._vertex_rule(full)
+        edt.update_distance(self.blocked.view(bool), self.edt, 1.0, EDT_CAP_CELLS, full, edge=False)
+        # summed-area table of blocked cells, with a zero row/column in front: O(1) rectangle counts
+        self.sat = np.zeros((H + 1, W + 1), np.int32)
+        self._sat_from = (0, 0)                 # rows / columns from which the table is stale
+        self._refresh_sat()
         n = (H + 2) * (W + 2)
         self._g = np.empty(n, np.float64)
         self._parent = np.empty(n, np.int32)
@@ -147,9 +139,119 @@ class PlanningMap:
         self._no_gcol = np.zeros((2, 1), np.int32)
         self._heap = np.empty(1 << 12, np.int64)
         self._key_bits = max(20, (n - 1).bit_length())   # the cell index in a heap key's low bits
-        self._deferred = np.empty(max(int(excl.sum()), 1), np.int64)
+        self._deferred = np.empty(max(int(self.excluded.sum()), 1), np.int64)
         self._queue = np.empty(POCKET_LIMIT, np.int64)
         self._lock = threading.Lock()
+
+    @property
+    def inflated(self) -> OccupancyGrid:
+        """The blocked cells as a grid (cells the robot's disc cannot stand on)."""
+        g = self.grid
+        return OccupancyGrid(self.blocked.astype(bool), g.resolution, g.origin, source=f"{g.source} inflated")
+
+    # --- layers, built whole or updated where the grid changed ---------------------------------
+    def _inflate(self, rects) -> np.ndarray:
+        """blocked, cost and their flat copies inside ``rects`` from the grid's distance field;
+        returns the (K, 2) cells whose blocked state changed."""
+        df = self.grid.distance_field
+        lethal = self.robot_radius_m + 0.5 * self.grid.resolution
+        changed = []
+        cp = self.cls.reshape(-1, self.Wp)
+        for r0, r1, c0, c1 in rects:
+            d = df[r0:r1, c0:c1]
+            b = (d <= lethal + 1e-9).view(np.uint8)
+            diff = np.argwhere(b != self.blocked[r0:r1, c0:c1])
+            if len(diff):
+                changed.append(diff + (r0, c0))
+            self.blocked[r0:r1, c0:c1] = b
+            view = cp[r0 + 1:r1 + 1, c0 + 1:c1 + 1]
+            view[...] = (view & ~np.uint8(K.CLS_BLOCKED)) | b
+            if self.cost_margin_m > 0:
+                x = np.clip((d - lethal) / self.cost_margin_m, 0.0, 1.0)
+                c = ((1.0 - x) ** 2).astype(np.float32)
+                c[b.view(bool)] = 1.0
+                self.cost[r0:r1, c0:c1] = c
+                self.cost_flat.reshape(-1, self.Wp)[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = c
+        return np.concatenate(changed) if changed else np.zeros((0, 2), np.int64)
+
+    def _vertex_rule(self, rects) -> None:
+        """Obstacle vertices and the cells eq. 15 excludes (free neighbours of a vertex) inside
+        ``rects``, from the blocked cells one and two cells around them."""
+        H, W = self.blocked.shape
+        B = self.blocked.view(bool)
+        cp = self.cls.reshape(-1, self.Wp)
+        for r0, r1, c0, c1 in rects:
+            # vertices one cell around the rectangle (the exclusion there reaches into it)
+            a0, a1, b0, b1 = max(r0 - 1, 0), min(r1 + 1, H), max(c0 - 1, 0), min(c1 + 1, W)
+            P = np.ones((a1 - a0 + 2, b1 - b0 + 2), bool)      # cells beyond the map count as blocked
+            P[1:-1, 1:-1] = B[a0:a1, b0:b1]
+            if a0 > 0:
+                P[0, 1:-1] = B[a0 - 1, b0:b1]
+            if a1 < H:
+                P[-1, 1:-1] = B[a1, b0:b1]
+            if b0 > 0:
+                P[1:-1, 0] = B[a0:a1, b0 - 1]
+            if b1 < W:
+                P[1:-1, -1] = B[a0:a1, b1]
+            vert = P[1:-1, 1:-1] & (~P[1:-1, :-2] | ~P[1:-1, 2:]) & (~P[:-2, 1:-1] | ~P[2:, 1:-1])
+            self.vertices[a0:a1, b0:b1] = vert
+            near = np.zeros((r1 - r0, c1 - c0), bool)
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    near |= _shifted(vert, r0 - a0 + dr, c0 - b0 + dc, r1 - r0, c1 - c0)
+            ex = (near & ~B[r0:r1, c0:c1]).view(np.uint8)
+            self.excluded[r0:r1, c0:c1] = ex
+            view = cp[r0 + 1:r1 + 1, c0 + 1:c1 + 1]
+            view[...] = (view & np.uint8(K.CLS_BLOCKED)) | (ex << 1)
+
+    def _refresh_sat(self) -> None:
+        """Bring the summed-area table up to date (only rows / columns from the first change on)."""
+        mark, self._sat_from = self._sat_from, None     # a change marked meanwhile stays marked
+        if mark is not None:
+            K.sat_update(self.blocked, self.sat, mark[0], mark[1])
+
+    def update(self, cells: np.ndarray) -> np.ndarray:
+        """The grid's cells ``cells`` ((K, 2) rows / columns) changed (:meth:`OccupancyGrid.set_cells`
+        updated its distance field): update every layer where the change reaches, and nothing
+        else. The result equals a new PlanningMap of the grid (a test compares them). Returns the
+        cells whose blocked state changed. Safe beside a running search: that search sees some
+        mix of the old and the new map, as a search that started a moment earlier would have
+        planned on the old one."""
+        cells = np.asarray(cells, np.int64).reshape(-1, 2)
+        if not len(cells):
+            return cells
+        g = self.grid
+        reach = int(math.ceil((self.robot_radius_m + self.cost_margin_m) / g.resolution)) + 2
+        changed = self._inflate(edt.affected(cells, g.shape, reach))
+        if not len(changed):
+            return changed
+        self._vertex_rule(edt.affected(changed, g.shape, 2))
+        now = self.blocked[changed[:, 0], changed[:, 1]].astype(bool)
+        if now.all():
+            # only newly blocked cells: distances fall, to them. A free cell's nearest blocked
+            # cell has a free 4-neighbour (the step towards the free cell is nearer to it), so
+            # the new cells on the edge of what is blocked now are the only sources needed
+            self.edt[changed[:, 0], changed[:, 1]] = 0.0
+            B = self.blocked.view(bool)
+            H, W = B.shape
+            r, c = changed[:, 0], changed[:, 1]
+            inner = np.ones(len(changed), bool)
+            for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)    # beyond the map: blocked
+                inner[ok] &= B[rr[ok], cc[ok]]
+            edge = ~inner
+            edt.add_obstacles(self.edt, changed[edge], 1.0, EDT_CAP_CELLS)
+        else:
+            edt.update_distance(self.blocked.view(bool), self.edt, 1.0, EDT_CAP_CELLS,
+                                edt.affected(changed, g.shape, int(EDT_CAP_CELLS) + 1), edge=False)
+        r0, c0 = (int(v) for v in changed.min(axis=0))
+        if self._sat_from is not None:
+            r0, c0 = min(r0, self._sat_from[0]), min(c0, self._sat_from[1])
+        self._sat_from = (r0, c0)
+        n_ex = int(self.excluded.sum())
+        if n_ex > len(self._deferred):
+            self._deferred = np.empty(2 * n_ex, np.int64)
+        return changed
 
     def flat(self, cell: tuple[int, int]) -> int:
         """Index of map cell (row, col) in the padded flat arrays the search reads."""
@@ -219,6 +321,19 @@ class PlanningMap:
 
 # cells a flood from the goal visits before it calls the strict rule undecided
 POCKET_LIMIT = 1024
+# the planning map's cell-unit distance to blocked cells is kept up to this (the polyline checks
+# ask for the safety distance, a few cells; a larger one falls back to a full transform)
+EDT_CAP_CELLS = 12.0
+
+
+def _shifted(a: np.ndarray, r: int, c: int, h: int, w: int) -> np.ndarray:
+    """a[r:r+h, c:c+w] where the window may stick out of ``a`` (False there)."""
+    out = np.zeros((h, w), bool)
+    rs, cs = max(r, 0), max(c, 0)
+    re, ce = min(r + h, a.shape[0]), min(c + w, a.shape[1])
+    if rs < re and cs < ce:
+        out[rs - r:re - r, cs - c:ce - c] = a[rs:re, cs:ce]
+    return out
 
 
 def obstacle_vertices(blocked: np.ndarray) -> np.ndarray:
@@ -259,6 +374,8 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
     penalty = float(cfg.soft_penalty_cells) if cfg.vertex_fallback == "soft" else 0.0
     stats: dict = {"planner": cfg.planner, "vertex_fallback": None, "searches": 1}
     with pmap._lock:
+        if improved and cfg.obstacle_probability:
+            pmap._refresh_sat()
         soft_first = fallback and pmap.strictly_disconnected(s, g)
         if soft_first:
             stats["vertex_precheck"] = "disconnected"
@@ -316,7 +433,10 @@ def optimize_polyline(pmap: PlanningMap, pts: np.ndarray, cfg: PlannerConfig
     flags = np.zeros(max(len(pts) - 1, 0), np.bool_)
     if len(pts) < 3:
         return pts, flags, 0
-    args = (pmap.blocked, pmap.edt)
+    bound = pmap.edt
+    if max(d_safe, d_touch) + 2.0 > EDT_CAP_CELLS:     # asks beyond the kept distances: compute them
+        bound = edt.distance_field(pmap.blocked.view(bool), 1.0, math.inf, edge=False)
+    args = (pmap.blocked, bound)
     cost = (pmap.cost, _cost_weight(pmap, cfg))
     rounds = 0
     for rounds in range(1, cfg.max_rounds + 1):

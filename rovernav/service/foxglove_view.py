@@ -85,7 +85,7 @@ class FoxgloveView:
         self.ch["tf"].log(fm.FrameTransform(timestamp=ts, parent_frame_id="map", child_frame_id="base_link",
                                             translation=fm.Vector3(x=x, y=y, z=0.0), rotation=_quat(fm, yaw)),
                           log_time=_ns(t))
-        key = (id(core.nav.grid), core.nav.sensed.sum())
+        key = (id(core.nav), core.nav.version)
         if key != self._grid_key or t - self._grid_t >= 1.0:
             self._grid_key, self._grid_t = key, t
             self.ch["map"].log(self._grid(core, ts), log_time=_ns(t))
