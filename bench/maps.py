@@ -85,7 +85,7 @@ def main(argv=None) -> int:
                 rebuild.append(time.perf_counter() - t)
                 bad = [a for a in LAYERS if not np.array_equal(getattr(nav.pmap, a), getattr(ref.pmap, a))]
                 if bad or not np.array_equal(nav.grid.distance_field, ref.grid.distance_field):
-                        raise SystemExit(f"{kind}: the updated map differs from a rebuild in {bad or 'distance field'}")
+                    raise SystemExit(f"{kind}: the updated map differs from a rebuild in {bad or 'distance field'}")
                 checked += 1
                 nav.set_sensed(np.zeros(base.shape, bool))
                 nav.pmap._refresh_sat()

@@ -18,12 +18,13 @@ MODE_CLASSIC = 0   # moving obstacles as static discs at their current positions
 MODE_PAPER = 1     # as classic for admissibility, plus eq. 18 at t_end
 MODE_FULL = 2      # predicted positions at every step, inflated by radius and uncertainty
 HALF_DIAG = 0.7071067811865476
+SQRT2 = 1.4142135623730951
 
 
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
-             adm, clear, dyn, endx, endy, endyaw, goal_d, commit):
+             adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -33,6 +34,8 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     the rover stopped at the end point and obstacles moving on for ``extend_s``.
     ``clear_len``: the arc length over which static clearance is compared (see below).
     ``goal_d``: the closest approach of the trajectory to (gx, gy).
+    ``static_cap``: ``clear`` is exact below it; above it, it is only known to be above (steps
+    whose clearance bound is sure to stay above it are not read from the field).
     ``commit`` (per sample): a predicted contact with a moving obstacle makes the sample
     inadmissible only up to this time (the rover can still brake after it, and re-decides every
     period); later ones count in the dynamic critic only. Static obstacles, and tracks with zero
@@ -60,6 +63,21 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
         if d0 < R[k]:
             R[k] = max(d0 - 1e-3, 0.0)
+    # the obstacles' distance from the start less how far they and their discs reach: with the
+    # sample's own reach it tells whether one can matter (the same for every sample)
+    reach0 = np.empty(K)
+    order = np.empty(K, np.int64)
+    n_standing = 0
+    for k in range(K):
+        reach0[k] = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0) - travel[k] - R[k]
+        if mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0):
+            order[n_standing] = k
+            n_standing += 1
+    m = n_standing
+    for k in range(K):
+        if not (mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0)):
+            order[m] = k
+            m += 1
     # per-sample compacted copies of the obstacles that can matter (reused buffers)
     bx = np.empty(K)
     by = np.empty(K)
@@ -78,10 +96,15 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         reach_s = abs(v) * horizon
         half_step = 0.5 * abs(v) * step
         floor = 0.0
+        skip_to = 0
+        step_len = abs(v) * step
+        # the ones that stand (zero velocity as examined) first: they count at every step, the
+        # moving ones only while the sample is committed, so the loops below need no test per
+        # obstacle
         n = 0
-        for k in range(K):
-            d0 = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0)
-            if d0 - reach_s - travel[k] - R[k] <= cap:   # can come within the cap: examine
+        for q in range(K):
+            k = order[q]
+            if reach0[k] - reach_s <= cap:   # can come within the cap: examine
                 bx[n] = opos[k, 0]
                 by[n] = opos[k, 1]
                 bvx[n] = ovel[k, 0] * moving
@@ -90,6 +113,8 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 bR2[n] = R[k] * R[k]
                 dmin2[n] = 1e30
                 n += 1
+            if q == n_standing - 1:
+                n_stand = n
         dmin_static = 1e30
         ok = True
         gd2 = (gx - x0) ** 2 + (gy - y0) ** 2
@@ -109,41 +134,54 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 else:
                     x = x0 + v / w * (sn - s0)
                     y = y0 - v / w * (c - c0)
-            col = int(math.floor((x - ox) / res))
-            row = int(math.floor((y - oy) / res))
-            if row < 0 or row >= H or col < 0 or col >= Wd:
-                ok = False
-                break
-            # a lower bound of the true clearance from the rover's disc to the obstacle cells'
-            # squares: df holds centre-to-centre distances (1-Lipschitz), the rover is |p - c|
-            # from its cell's centre, a square reaches res / sqrt(2) closer than its centre, and
-            # between two steps the rover moves |v| step (half of it to the nearer end)
-            qx = x - ox - (col + 0.5) * res
-            qy = y - oy - (row + 0.5) * res
-            d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
-            if i == 0:
-                # where the bound is already <= 0 (no contact: it is conservative), the rule is
-                # "no step closer than now", so the rover can turn or back away instead of
-                # being stuck for good; elsewhere every step must keep the bound above 0
-                floor = min(0.0, d - 1e-3)
-            if d <= floor:
-                ok = False
-                break
-            if d < dmin_static:
-                dmin_static = d
+            if i >= skip_to:
+                col = int(math.floor((x - ox) / res))
+                row = int(math.floor((y - oy) / res))
+                if row < 0 or row >= H or col < 0 or col >= Wd:
+                    ok = False
+                    break
+                # a lower bound of the true clearance from the rover's disc to the obstacle
+                # cells' squares: df holds centre-to-centre distances (1-Lipschitz), the rover is
+                # |p - c| from its cell's centre, a square reaches res / sqrt(2) closer than its
+                # centre, and between two steps the rover moves |v| step (half of it to the
+                # nearer end)
+                qx = x - ox - (col + 0.5) * res
+                qy = y - oy - (row + 0.5) * res
+                d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
+                if i == 0:
+                    # where the bound is already <= 0 (no contact: it is conservative), the rule
+                    # is "no step closer than now", so the rover can turn or back away instead
+                    # of being stuck for good; elsewhere every step must keep the bound above 0
+                    floor = min(0.0, d - 1e-3)
+                if d <= floor:
+                    ok = False
+                    break
+                if d < dmin_static:
+                    dmin_static = d
+                # the bound falls by at most |v| step per step plus sqrt(2) res (the offset in
+                # the cell, at both ends): the next steps whose bound is sure to stay above the
+                # static cap (no critic tells such values apart) need not read the field
+                room = d - max(static_cap, 1e-6) - SQRT2 * res
+                if room > 0.0 and step_len > 0.0:
+                    skip_to = i + 1 + int(room / step_len)
+                elif room > 0.0:
+                    skip_to = n_t + 1
             g2 = (gx - x) ** 2 + (gy - y) ** 2
             if g2 < gd2:
                 gd2 = g2
-            worst = 1e30
-            committed = t <= commit[s]
-            for j in range(n):
+            upto = n if t <= commit[s] else n_stand     # obstacles a contact with rules out
+            hit = False
+            for j in range(upto):
                 dx = x - bx[j] - bvx[j] * t
                 dy = y - by[j] - bvy[j] * t
                 d2 = dx * dx + dy * dy
                 dmin2[j] = min(dmin2[j], d2)
-                if committed or (bvx[j] == 0.0 and bvy[j] == 0.0):
-                    worst = min(worst, d2 - bR2[j])
-            if worst <= 0.0:
+                hit |= d2 <= bR2[j]
+            for j in range(upto, n):
+                dx = x - bx[j] - bvx[j] * t
+                dy = y - by[j] - bvy[j] * t
+                dmin2[j] = min(dmin2[j], dx * dx + dy * dy)
+            if hit:
                 ok = False
                 break
         adm[s] = ok

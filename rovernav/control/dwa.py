@@ -196,7 +196,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
                 float(np.abs(V).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d,
-                _commit(V, limits, cfg) if commit else np.full(S, np.inf))
+                _commit(V, limits, cfg) if commit else np.full(S, np.inf), float(cfg.clearance_cap_m))
     return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 
@@ -315,7 +315,9 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if cfg.mode == "full" and obstacles is not None and len(obstacles.pos) and not ev.admissible.any():
         # in a crowd the constant-velocity predictions cover every arc somewhere within the
         # horizon: the rover froze. Then only contacts within a sample's braking time rule it
-        # out; the later ones are left to the dynamic critic (the rover re-decides every period)
+        # out; the later ones are left to the dynamic critic (the rover re-decides every period).
+        # (Measured: one pass giving both, without the early exit on late contacts, was slower:
+        # 2.0 against 1.5 ms median, as only 19 of 300 bench states need this second pass)
         ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles, commit=True)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist

@@ -86,7 +86,7 @@ class FoxgloveView:
                                             translation=fm.Vector3(x=x, y=y, z=0.0), rotation=_quat(fm, yaw)),
                           log_time=_ns(t))
         key = (id(core.nav), core.nav.version)
-        if key != self._grid_key or t - self._grid_t >= 1.0:
+        if key != self._grid_key or t - self._grid_t >= 1.0 - 1e-6:     # (0.1 s ticks add up to 0.9999...)
             self._grid_key, self._grid_t = key, t
             self.ch["map"].log(self._grid(core, ts), log_time=_ns(t))
         if len(core.paths) != self._n_paths and core.path is not None:
