@@ -35,6 +35,8 @@ test: $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
+	$(BIN)/python -m bench.maps
+	$(BIN)/python -m bench.coldstart
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.perception
 	$(BIN)/python -m bench.dwa

@@ -7,8 +7,9 @@ rover's route within sensor range, and the service at 20 Hz with configs/sitl.to
 a goal is sent over Zenoh. After a warm-up it samples the service's own status (queryable
 ``rovernav/<vehicle>/status``): latency from a pose message arriving (MAVLink reader thread) to
 the setpoint leaving, p50 and p99, and the number of confirmed tracks; the service process's CPU
-time comes from /proc. Targets (issue): p99 <= 10 ms, CPU <= 10 % of one core at 20 Hz with 20
-tracks; the ratios printed are against those targets.
+time comes from /proc. Targets (performance issue): p99 <= 5 ms, CPU <= 6 % of one core at 20 Hz
+with 20 tracks; the ratios printed are against those targets. ``--profile OUT.prof`` runs the
+service under cProfile (slower: for where the time goes, not for the figures).
 """
 
 from __future__ import annotations
@@ -57,12 +58,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--tracks", type=int, default=20)
+    ap.add_argument("--profile", metavar="OUT.prof", help="run the service under cProfile, write its stats here")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="rovernav-bench-"))
     mport, zport = free_port(), free_port()
     write_service_config(tmp / "svc.toml", f"tcp:127.0.0.1:{mport}", zport)
     rate = tomllib.loads((tmp / "svc.toml").read_text())["vehicle"]["control_rate_hz"]
-    svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp / "svc.toml")],
+    prof = ["-m", "cProfile", "-o", str(Path(args.profile).resolve())] if args.profile else []
+    svc = subprocess.Popen([sys.executable, *prof, "-m", "rovernav", "run", "--config", str(tmp / "svc.toml")],
                            stdout=open(tmp / "svc.log", "w"), stderr=subprocess.STDOUT)
     sitl = None
     session = None
@@ -100,8 +103,8 @@ def main(argv=None) -> int:
         print(f"service at {rate:g} Hz, {args.seconds:g} s sampled, confirmed tracks "
               f"median {tracks[len(tracks) // 2]} (min {tracks[0]}, max {tracks[-1]}), pose stream {last.get('pose_rate_hz')} Hz")
         print(f"pose -> setpoint latency: p50 {p50:.2f} ms, worst per-second p99 {p99:.2f} ms "
-              f"-> p99 / 10 ms target {p99 / 10:.2f}")
-        print(f"service CPU: {100 * cpu:.1f} % of one core -> / 10 % target {cpu / 0.10:.2f}")
+              f"-> p99 / 5 ms target {p99 / 5:.2f}")
+        print(f"service CPU: {100 * cpu:.1f} % of one core -> / 6 % target {cpu / 0.06:.2f}")
         print(f"start to first setpoint: {last.get('first_setpoint_s')} s after the service started "
               f"(the SITL starts once the service listens; the goal is sent when the service sees the vehicle)")
         print(f"overruns: {last.get('counters', {}).get('overruns', 0)}, state {last.get('state')} ({last.get('reason')})")

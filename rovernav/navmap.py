@@ -22,7 +22,10 @@ class NavMap:
         self.points_marked = np.zeros(grid.shape, bool)    # static points reported by a detector (kept)
         self.sensed = np.zeros(grid.shape, bool)           # the scan perception's evidence (comes and goes)
         self.fence = np.zeros(grid.shape, bool)            # the autopilot's geofence: forbidden cells
-        self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved")
+        # the ablation's classic A* is the paper's (eq. 3: Euclidean h, raw cell path); with the
+        # octile h its optimal staircase among the equal-cost ones runs diagonal-first past
+        # corners (measured: static clearance 0.23 m instead of 0.64 m on the paper scenarios)
+        self.pcfg = PlannerConfig(planner=planner, smooth=planner == "improved", heuristic="euclidean")
         # the inflation cost falls to zero at twice the margin: at the margin itself a step still
         # costs 1 + cost_weight / 4 times its length, so the plan keeps about the margin where
         # there is room (measured: on the 200-seed yard suite 97.0 %, as the hard margin; a band

@@ -35,8 +35,11 @@ class PlannerConfig:
     planner: ``classic`` (paper 2.1) or ``improved`` (3.1 heuristic weighting + 3.3 vertex
         avoidance, each switchable below).
     heuristic: the distance estimate h: ``octile`` (the exact obstacle-free distance of the
-        8-connected grid, the tightest admissible one; default) or ``euclidean`` (the paper's
-        eq. 3, which the Table 1 reproduction uses). The improved planner weights it by eq. 12.
+        8-connected grid, the tightest admissible one) or ``euclidean`` (the paper's eq. 3).
+        None (default): octile for classic A* (the optimal search: measured 1.6-15x fewer
+        visited nodes than with eq. 3 on the bench maps), euclidean for the improved planner,
+        which weights it by eq. 12 (as the paper does; measured as fast or faster there than an
+        octile base, e.g. 11 against 18 ms on the 1000^2 warehouse).
     obstacle_weight_p: ``p`` of eq. 12; larger p -> weaker heuristic inflation in cluttered areas.
     obstacle_probability: use eq. 8-12 (improved only).
     vertex_avoidance: use eq. 15 (improved only).
@@ -54,7 +57,7 @@ class PlannerConfig:
     """
 
     planner: str = "improved"
-    heuristic: str = "octile"
+    heuristic: str | None = None
     obstacle_weight_p: float = 2.0
     obstacle_probability: bool = True
     vertex_avoidance: bool = True
@@ -70,6 +73,8 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner!r}")
+        if self.heuristic is None:
+            object.__setattr__(self, "heuristic", "octile" if self.planner == "classic" else "euclidean")
         if self.heuristic not in HEURISTICS:
             raise ValueError(f"heuristic must be one of {tuple(HEURISTICS)}, got {self.heuristic!r}")
         if self.vertex_fallback not in ("soft", "off", "none"):
