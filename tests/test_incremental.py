@@ -113,3 +113,12 @@ def test_a_safety_distance_beyond_the_kept_distances_is_still_exact():
     assert len(far.waypoints_xy) >= len(near.waypoints_xy)
     with pytest.raises(ValueError, match="distance cap"):
         PlanningMap(OccupancyGrid(occ, 0.05, distance_cap_m=0.2), 0.3)
+
+
+def test_the_excluded_count_is_kept_with_the_updates():
+    grid = OccupancyGrid(warehouse(80, seed=1), 0.1, distance_cap_m=1.5)
+    pm = PlanningMap(grid, 0.2, 0.3)
+    rng = np.random.default_rng(2)
+    for k in range(8):
+        pm.update(grid.set_cells(rng.integers(0, 80, 6), rng.integers(0, 80, 6), k % 3 != 2))
+        assert pm._n_excluded == int(pm.excluded.sum()) <= len(pm._deferred)

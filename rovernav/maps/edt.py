@@ -171,13 +171,14 @@ def affected(cells: np.ndarray, shape: tuple[int, int], reach: int, tile: int = 
     keys = (cells[:, 0] // tile) * ((W + tile - 1) // tile) + cells[:, 1] // tile
     order = np.argsort(keys, kind="stable")
     ks, cs = keys[order], cells[order]
-    bounds = np.flatnonzero(np.diff(ks)) + 1
-    out = []
-    for grp in np.split(cs, bounds):
-        r0, c0 = grp.min(axis=0)
-        r1, c1 = grp.max(axis=0) + 1
-        out.append((max(int(r0) - reach, 0), min(int(r1) + reach, H),
-                    max(int(c0) - reach, 0), min(int(c1) + reach, W)))
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(ks)) + 1])
+    lo = np.minimum.reduceat(cs, starts, axis=0)
+    hi = np.maximum.reduceat(cs, starts, axis=0) + 1
+    r0 = np.maximum(lo[:, 0] - reach, 0)
+    r1 = np.minimum(hi[:, 0] + reach, H)
+    c0 = np.maximum(lo[:, 1] - reach, 0)
+    c1 = np.minimum(hi[:, 1] + reach, W)
+    out = list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
     return out
 
 

@@ -277,6 +277,72 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
 
 
 @njit(cache=True, nogil=True)
+def inflate_rect(df, thr, lethal, margin, blocked, cost, cls, cost_flat, Wp, r0, r1, c0, c1, changed, nch):
+    """blocked = df <= thr, and the inflation cost 1 inside, (1 - (df - lethal) / margin)^2
+    clipped to [0, 1] beyond (float32 throughout, as numpy computes it on the float32 field),
+    with their flat padded copies, inside rows r0..r1 x columns c0..c1. Cells whose blocked
+    state changed are appended to ``changed`` from row ``nch``; returns the new count."""
+    one = np.float32(1.0)
+    zero = np.float32(0.0)
+    use_cost = margin > 0.0
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            d = df[r, c]
+            b = np.uint8(1) if d <= thr else np.uint8(0)
+            if b != blocked[r, c]:
+                changed[nch, 0] = r
+                changed[nch, 1] = c
+                nch += 1
+                blocked[r, c] = b
+            i = (r + 1) * Wp + c + 1
+            cls[i] = (cls[i] & np.uint8(~CLS_BLOCKED & 0xFF)) | b
+            if use_cost:
+                if b:
+                    cv = one
+                else:
+                    x = (d - lethal) / margin
+                    if x < zero:
+                        x = zero
+                    elif x > one:
+                        x = one
+                    cv = (one - x) * (one - x)
+                cost[r, c] = cv
+                cost_flat[i] = cv
+    return nch
+
+
+@njit(cache=True, nogil=True)
+def vertex_rect(blocked, vertices, excluded, cls, Wp, r0, r1, c0, c1):
+    """Eq. 15's tables inside rows r0..r1 x columns c0..c1: obstacle vertices (blocked cells with
+    a free 4-neighbour along x and one along y; beyond the map counts as blocked) one cell
+    around the rectangle, and the excluded cells (free, within one cell of a vertex) in it,
+    with the flat padded cell classes. Returns the change in the number of excluded cells."""
+    H, W = blocked.shape
+    delta = 0
+    for r in range(max(r0 - 1, 0), min(r1 + 1, H)):
+        for c in range(max(c0 - 1, 0), min(c1 + 1, W)):
+            v = False
+            if blocked[r, c]:
+                fx = (c > 0 and blocked[r, c - 1] == 0) or (c < W - 1 and blocked[r, c + 1] == 0)
+                fy = (r > 0 and blocked[r - 1, c] == 0) or (r < H - 1 and blocked[r + 1, c] == 0)
+                v = fx and fy
+            vertices[r, c] = v
+    for r in range(r0, r1):
+        for c in range(c0, c1):
+            e = np.uint8(0)
+            if blocked[r, c] == 0:
+                for rr in range(max(r - 1, 0), min(r + 2, H)):
+                    for cc in range(max(c - 1, 0), min(c + 2, W)):
+                        if vertices[rr, cc]:
+                            e = np.uint8(1)
+            delta += int(e) - int(excluded[r, c])
+            excluded[r, c] = e
+            i = (r + 1) * Wp + c + 1
+            cls[i] = (cls[i] & np.uint8(CLS_BLOCKED)) | (e << np.uint8(1))
+    return delta
+
+
+@njit(cache=True, nogil=True)
 def sat_update(blocked, sat, r0, c0):
     """Recompute the summed-area table ``sat`` ((H+1, W+1), a zero row and column in front) of
     ``blocked`` for rows >= r0 and columns >= c0, the only entries a change at (r0, c0) or

@@ -129,6 +129,7 @@ class PlanningMap:
         # EDT_CAP_CELLS: the polyline optimizer's lower bound (its checks look no farther)
         self.edt = np.empty((H, W), np.float32)
         full = [(0, H, 0, W)]
+        self._n_excluded = 0
         self._inflate(full)
         self._vertex_rule(full)
         edt.update_distance(self.blocked.view(bool), self.edt, 1.0, EDT_CAP_CELLS, full, edge=False)
@@ -144,7 +145,7 @@ class PlanningMap:
         self._no_gcol = np.zeros((2, 1), np.int32)
         self._heap = np.empty(1 << 12, np.int64)
         self._key_bits = max(20, (n - 1).bit_length())   # the cell index in a heap key's low bits
-        self._deferred = np.empty(max(int(self.excluded.sum()), 1), np.int64)
+        self._deferred = np.empty(max(self._n_excluded, 1), np.int64)
         self._queue = np.empty(POCKET_LIMIT, np.int64)
         self._lock = threading.Lock()
 
@@ -160,54 +161,22 @@ class PlanningMap:
         returns the (K, 2) cells whose blocked state changed."""
         df = self.grid.distance_field
         lethal = self.robot_radius_m + 0.5 * self.grid.resolution
-        changed = []
-        cp = self.cls.reshape(-1, self.Wp)
+        # float32 thresholds, as numpy compares and subtracts a Python float on a float32 field
+        thr, l32 = np.float32(lethal + 1e-9), np.float32(lethal)
+        m32 = np.float32(self.cost_margin_m)
+        changed = np.empty((sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects), 2), np.int64)
+        nch = 0
         for r0, r1, c0, c1 in rects:
-            d = df[r0:r1, c0:c1]
-            b = (d <= lethal + 1e-9).view(np.uint8)
-            diff = np.argwhere(b != self.blocked[r0:r1, c0:c1])
-            if len(diff):
-                changed.append(diff + (r0, c0))
-            self.blocked[r0:r1, c0:c1] = b
-            view = cp[r0 + 1:r1 + 1, c0 + 1:c1 + 1]
-            view[...] = (view & ~np.uint8(K.CLS_BLOCKED)) | b
-            if self.cost_margin_m > 0:
-                x = np.clip((d - lethal) / self.cost_margin_m, 0.0, 1.0)
-                c = ((1.0 - x) ** 2).astype(np.float32)
-                c[b.view(bool)] = 1.0
-                self.cost[r0:r1, c0:c1] = c
-                self.cost_flat.reshape(-1, self.Wp)[r0 + 1:r1 + 1, c0 + 1:c1 + 1] = c
-        return np.concatenate(changed) if changed else np.zeros((0, 2), np.int64)
+            nch = K.inflate_rect(df, thr, l32, m32, self.blocked, self.cost, self.cls, self.cost_flat,
+                                 self.Wp, r0, r1, c0, c1, changed, nch)
+        return changed[:nch]
 
     def _vertex_rule(self, rects) -> None:
         """Obstacle vertices and the cells eq. 15 excludes (free neighbours of a vertex) inside
         ``rects``, from the blocked cells one and two cells around them."""
-        H, W = self.blocked.shape
-        B = self.blocked.view(bool)
-        cp = self.cls.reshape(-1, self.Wp)
         for r0, r1, c0, c1 in rects:
-            # vertices one cell around the rectangle (the exclusion there reaches into it)
-            a0, a1, b0, b1 = max(r0 - 1, 0), min(r1 + 1, H), max(c0 - 1, 0), min(c1 + 1, W)
-            P = np.ones((a1 - a0 + 2, b1 - b0 + 2), bool)      # cells beyond the map count as blocked
-            P[1:-1, 1:-1] = B[a0:a1, b0:b1]
-            if a0 > 0:
-                P[0, 1:-1] = B[a0 - 1, b0:b1]
-            if a1 < H:
-                P[-1, 1:-1] = B[a1, b0:b1]
-            if b0 > 0:
-                P[1:-1, 0] = B[a0:a1, b0 - 1]
-            if b1 < W:
-                P[1:-1, -1] = B[a0:a1, b1]
-            vert = P[1:-1, 1:-1] & (~P[1:-1, :-2] | ~P[1:-1, 2:]) & (~P[:-2, 1:-1] | ~P[2:, 1:-1])
-            self.vertices[a0:a1, b0:b1] = vert
-            near = np.zeros((r1 - r0, c1 - c0), bool)
-            for dr in (-1, 0, 1):
-                for dc in (-1, 0, 1):
-                    near |= _shifted(vert, r0 - a0 + dr, c0 - b0 + dc, r1 - r0, c1 - c0)
-            ex = (near & ~B[r0:r1, c0:c1]).view(np.uint8)
-            self.excluded[r0:r1, c0:c1] = ex
-            view = cp[r0 + 1:r1 + 1, c0 + 1:c1 + 1]
-            view[...] = (view & np.uint8(K.CLS_BLOCKED)) | (ex << 1)
+            self._n_excluded += K.vertex_rect(self.blocked, self.vertices, self.excluded, self.cls,
+                                              self.Wp, r0, r1, c0, c1)
 
     def _refresh_sat(self) -> None:
         """Bring the summed-area table up to date (only rows / columns from the first change on)."""
@@ -253,9 +222,8 @@ class PlanningMap:
         if self._sat_from is not None:
             r0, c0 = min(r0, self._sat_from[0]), min(c0, self._sat_from[1])
         self._sat_from = (r0, c0)
-        n_ex = int(self.excluded.sum())
-        if n_ex > len(self._deferred):
-            self._deferred = np.empty(2 * n_ex, np.int64)
+        if self._n_excluded > len(self._deferred):
+            self._deferred = np.empty(2 * self._n_excluded, np.int64)
         return changed
 
     def flat(self, cell: tuple[int, int]) -> int:
@@ -330,15 +298,6 @@ POCKET_LIMIT = 1024
 # ask for the safety distance, a few cells; a larger one falls back to a full transform)
 EDT_CAP_CELLS = 12.0
 
-
-def _shifted(a: np.ndarray, r: int, c: int, h: int, w: int) -> np.ndarray:
-    """a[r:r+h, c:c+w] where the window may stick out of ``a`` (False there)."""
-    out = np.zeros((h, w), bool)
-    rs, cs = max(r, 0), max(c, 0)
-    re, ce = min(r + h, a.shape[0]), min(c + w, a.shape[1])
-    if rs < re and cs < ce:
-        out[rs - r:re - r, cs - c:ce - c] = a[rs:re, cs:ce]
-    return out
 
 
 def obstacle_vertices(blocked: np.ndarray) -> np.ndarray:
