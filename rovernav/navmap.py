@@ -38,7 +38,7 @@ class NavMap:
         # distances beyond this are not told apart (the planner's cost band, the local planner's
         # clearance caps and the car's path search all look closer): a changed cell changes the
         # fields only within it, so map updates are local (:meth:`_apply`)
-        self.distance_cap_m = self.radius + max(self.cost_band_m, 1.0) + 0.5
+        self.distance_cap_m = self.radius + max(self.cost_band_m, 1.0) + 0.5 + grid.resolution
         self.grid = OccupancyGrid(grid.occupied.copy(), grid.resolution, grid.origin, source=grid.source,
                                   distance_cap_m=self.distance_cap_m)
         self.occ = self.grid.occupied           # the composed map (updated in place)
@@ -94,22 +94,21 @@ class NavMap:
     def set_sensed(self, sensed: np.ndarray) -> bool:
         """The cells a scan perception marks now (cells may come and go: raytrace clearing);
         True when the map changed. Only the newly marked cells count for :meth:`blocked_ahead`."""
-        sensed = np.asarray(sensed, bool)
-        flip = np.flatnonzero(sensed.ravel() != self.sensed.ravel())
-        if not len(flip):
-            return False
-        self.sensed = sensed.copy()
-        return self._compose(flip)
+        return self._set_layer("sensed", sensed)
 
     def set_fence(self, forbidden: np.ndarray) -> bool:
         """The geofence's forbidden cells (outside an inclusion fence, inside an exclusion one),
         laid over the map for the planner, the local planner and the recoveries alike; True when
         the map changed."""
-        forbidden = np.asarray(forbidden, bool)
-        flip = np.flatnonzero(forbidden.ravel() != self.fence.ravel())
+        return self._set_layer("fence", forbidden)
+
+    def _set_layer(self, name: str, mask: np.ndarray) -> bool:
+        """Replace a layer (a whole-map mask) and re-compose the map where it differs."""
+        mask = np.asarray(mask, bool)
+        flip = np.flatnonzero(mask.ravel() != getattr(self, name).ravel())
         if not len(flip):
             return False
-        self.fence = forbidden.copy()
+        setattr(self, name, mask.copy())
         return self._compose(flip)
 
     def _compose(self, flat: np.ndarray) -> bool:
