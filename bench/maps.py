@@ -92,6 +92,19 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         ndimage.distance_transform_edt(~np.pad(base.occupied, 1, constant_values=True))
         scipy_edt.append(time.perf_counter() - t)
+    # a plan around keep-out discs (tracks parked on the path): the working map's layers copied
+    # and updated for the discs, against building them for the changed occupancy
+    occ = nav.occ.copy()
+    for r, c in free[rng.choice(len(free), 3, replace=False)]:
+        occ[max(r - 8, 0):r + 8, max(c - 8, 0):c + 8] = True
+    keep, keep_ref = [], []
+    for _ in range(3):
+        t = time.perf_counter()
+        nav._variant(occ)
+        keep.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        NavMap(OccupancyGrid(occ, res), 0.35, 0.4)
+        keep_ref.append(time.perf_counter() - t)
     full = statistics.median(rebuild)
     print(f"map: {n}x{n} warehouse at {res} m ({n * res:.0f} m across), rover radius 0.35 m, margin 0.4 m; "
           f"{args.repeat} rounds")
@@ -105,6 +118,8 @@ def main(argv=None) -> int:
           f"{1e3 * statistics.median(sat):.2f} ms, max {1e3 * max(sat):.2f} ms")
     print(f"set_sensed with a whole-map mask (10 cells on, then off): median "
           f"{1e3 * statistics.median(mask_cost):.2f} ms for both (finding the changed cells is O(cells))")
+    print(f"a plan's map with 3 keep-out discs: derived from the working map "
+          f"{1e3 * statistics.median(keep):.1f} ms, built {1e3 * statistics.median(keep_ref):.1f} ms")
     print(f"updated maps equal to a rebuild: {checked} of {checked} checked (every layer, bit for bit)")
     return 0
 

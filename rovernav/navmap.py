@@ -146,11 +146,9 @@ class NavMap:
                 r = min(r + self.margin, np.hypot(goal[0] - x, goal[1] - y) - infl)
                 if r > 0:
                     _mark_disc(occ, g, x, y, r)
-            grid = OccupancyGrid(occ, g.resolution, g.origin, source=g.source,
-                                 distance_cap_m=self.distance_cap_m)
+            grid, pmap = self._variant(occ)
             try:
-                return self._plan_on(PlanningMap(grid, self.radius, self.cost_band_m), grid, start,
-                                     self.reachable_goal(goal, tolerance_m))
+                return self._plan_on(pmap, grid, start, self.reachable_goal(goal, tolerance_m))
             except PlanningError:
                 pass
         try:
@@ -169,10 +167,19 @@ class NavMap:
             occ = self.base.occupied | self.points_marked | self.fence | (self.sensed & ~near)
             if (occ == self.occ).all():
                 raise
-            grid = OccupancyGrid(occ, self.base.resolution, self.base.origin, source=self.base.source,
-                                 distance_cap_m=self.distance_cap_m)
-            pmap = PlanningMap(grid, self.radius, self.cost_band_m)
+            grid, pmap = self._variant(occ)
             return self._plan_on(pmap, grid, start, _reachable(pmap, grid, goal, tolerance_m))
+
+    def _variant(self, occ: np.ndarray) -> tuple[OccupancyGrid, PlanningMap]:
+        """The grid and planning map of the occupancy ``occ`` for one plan: copies of the
+        working map's, updated where ``occ`` differs (a few discs), not built anew."""
+        g = self.grid
+        grid = OccupancyGrid(g.occupied.copy(), g.resolution, g.origin, source=g.source,
+                             distance_cap_m=self.distance_cap_m)
+        grid.__dict__["distance_field"] = g.distance_field.copy()
+        on = np.argwhere(occ & ~g.occupied)
+        off = np.argwhere(~occ & g.occupied)
+        return grid, self.pmap.derived(grid, on, off)
 
     def reachable_goal(self, goal, tolerance_m: float = 0.0) -> tuple[float, float]:
         """``goal``, or the nearest point within tolerance_m - 0.05 of it where the rover can

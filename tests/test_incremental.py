@@ -122,3 +122,18 @@ def test_the_excluded_count_is_kept_with_the_updates():
     for k in range(8):
         pm.update(grid.set_cells(rng.integers(0, 80, 6), rng.integers(0, 80, 6), k % 3 != 2))
         assert pm._n_excluded == int(pm.excluded.sum()) <= len(pm._deferred)
+
+
+def test_a_plan_around_keep_out_discs_uses_a_derived_map_equal_to_a_rebuild():
+    base = OccupancyGrid(warehouse(150, seed=6), 0.1)
+    nav = NavMap(base, 0.3, 0.3)
+    occ = nav.occ.copy()
+    occ[40:46, 60:70] = True
+    occ[12, 12] = False
+    grid, pm = nav._variant(occ)
+    ref = PlanningMap(OccupancyGrid(occ, 0.1, distance_cap_m=nav.distance_cap_m), 0.3, nav.cost_band_m)
+    pm._refresh_sat()
+    for name in LAYERS:
+        assert np.array_equal(getattr(pm, name), getattr(ref, name)), name
+    assert np.array_equal(grid.distance_field, ref.grid.distance_field)
+    assert np.array_equal(nav.occ, base.occupied)          # the working map is untouched

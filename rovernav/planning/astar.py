@@ -137,7 +137,11 @@ class PlanningMap:
         self.sat = np.zeros((H + 1, W + 1), np.int32)
         self._sat_from = (0, 0)                 # rows / columns from which the table is stale
         self._refresh_sat()
-        n = (H + 2) * (W + 2)
+        self._init_work()
+
+    def _init_work(self) -> None:
+        """The search's work arrays (nothing of the map in them)."""
+        n = self.cls.shape[0]
         self._g = np.empty(n, np.float64)
         self._parent = np.empty(n, np.int32)
         self._stamp = np.zeros(n, np.int32)
@@ -148,6 +152,20 @@ class PlanningMap:
         self._deferred = np.empty(max(self._n_excluded, 1), np.int64)
         self._queue = np.empty(POCKET_LIMIT, np.int64)
         self._lock = threading.Lock()
+
+    def derived(self, grid: OccupancyGrid, on: np.ndarray, off: np.ndarray) -> "PlanningMap":
+        """A planning map of ``grid``, a copy of this map's grid where the cells ``on`` ((K, 2))
+        are occupied and ``off`` are free (``grid``'s distance field not yet updated for them):
+        this map's layers copied and updated where the cells reach, in place of a build."""
+        pm = PlanningMap.__new__(PlanningMap)
+        pm.grid, pm.robot_radius_m, pm.cost_margin_m, pm.Wp = grid, self.robot_radius_m, self.cost_margin_m, self.Wp
+        for name in ("blocked", "cost", "vertices", "excluded", "cls", "cost_flat", "edt", "sat"):
+            setattr(pm, name, getattr(self, name).copy())
+        pm._sat_from, pm._n_excluded = self._sat_from, self._n_excluded
+        pm._init_work()
+        changed = [grid.set_cells(on[:, 0], on[:, 1], True), grid.set_cells(off[:, 0], off[:, 1], False)]
+        pm.update(np.concatenate(changed))
+        return pm
 
     @property
     def inflated(self) -> OccupancyGrid:
