@@ -278,7 +278,7 @@ class NavCore:
         self._last_obs_t = self.t if t_now is None else t_now
         # the tracker decides what stands: tracks still for still_s are in the map as their discs
         if self.perception.update_map(frame, self.tracker.standing_discs(scan.stamp, pc.still_s)):
-            if self.nav.set_sensed(self.perception.sensed) and self.state == "driving" \
+            if self.nav.set_sensed_cells(self.perception.sensed_cells()) and self.state == "driving" \
                     and self.ctl.follower is not None \
                     and self.nav.blocked_ahead(self.ctl.follower, self.ctl.path_clearance):
                 self._map_blocked = True

@@ -21,6 +21,7 @@ class NavMap:
         self.base = grid
         self.points_marked = np.zeros(grid.shape, bool)    # static points reported by a detector (kept)
         self.sensed = np.zeros(grid.shape, bool)           # the scan perception's evidence (comes and goes)
+        self._sensed_cells = np.zeros(0, np.int64)         # the same, as sorted flat indices
         self.fence = np.zeros(grid.shape, bool)            # the autopilot's geofence: forbidden cells
         # the ablation's classic A* is the paper's (eq. 3: Euclidean h, raw cell path); with the
         # octile h its optimal staircase among the equal-cost ones runs diagonal-first past
@@ -91,10 +92,26 @@ class NavMap:
         self.points_marked[row[new], col[new]] = True
         return self._apply(np.stack([row[new], col[new]], 1), np.zeros((0, 2), np.int64))
 
+    def set_sensed_cells(self, flat: np.ndarray) -> bool:
+        """As :meth:`set_sensed`, from the flat indices (sorted, unique) of the sensed cells:
+        O(sensed cells), where a whole-map mask costs O(cells) to compare."""
+        flat = np.asarray(flat, np.int64)
+        on = np.setdiff1d(flat, self._sensed_cells, assume_unique=True)
+        off = np.setdiff1d(self._sensed_cells, flat, assume_unique=True)
+        if not (len(on) or len(off)):
+            return False
+        s = self.sensed.ravel()
+        s[on] = True
+        s[off] = False
+        self._sensed_cells = flat
+        return self._compose(np.concatenate([on, off]))
+
     def set_sensed(self, sensed: np.ndarray) -> bool:
         """The cells a scan perception marks now (cells may come and go: raytrace clearing);
         True when the map changed. Only the newly marked cells count for :meth:`blocked_ahead`."""
-        return self._set_layer("sensed", sensed)
+        changed = self._set_layer("sensed", sensed)
+        self._sensed_cells = np.flatnonzero(self.sensed)
+        return changed
 
     def set_fence(self, forbidden: np.ndarray) -> bool:
         """The geofence's forbidden cells (outside an inclusion fence, inside an exclusion one),

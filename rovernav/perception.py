@@ -42,7 +42,8 @@ After the tracker (:meth:`ScanPerception.update_map`):
   rover turned away left marks for 30 s in a first version.
 
 The evidence lives on the loaded map's cells; :class:`rovernav.navmap.NavMap` takes the marked
-set (``sensed``) and rebuilds its planning and collision grids when it changed.
+set (``sensed_cells``, flat indices) and updates its planning and collision layers where it
+changed. The per-scan work is O(returns + cells with evidence), not O(cells of the map).
 """
 
 from __future__ import annotations
@@ -289,17 +290,32 @@ class ScanPerception:
         self.evidence = np.zeros(grid.shape, np.int8)
         self._seen = np.full(grid.shape, -1, np.int64)
         self._scan_no = 0
-        self.standing_mask = np.zeros(grid.shape, bool)   # discs of the standing tracks, this scan
+        self._standing = np.zeros(0, np.int64)              # flat cells of the standing tracks' discs
         self._last_hit = np.zeros(grid.shape)              # stamp of each cell's last hit
         self._active = np.zeros(0, np.int64)               # flat indices of the cells with evidence
         self._history: list[tuple[float, np.ndarray]] = []   # (stamp, unexplained returns) of recent scans
         self.counters = {"scans": 0, "returns": 0, "explained": 0, "clusters": 0, "structure": 0,
                          "cleared": 0, "marked_by_tracks": 0}
 
+    def sensed_cells(self) -> np.ndarray:
+        """Flat indices (sorted) of the cells the sensors mark as obstacles now (never a
+        loaded-map cell): O(cells with evidence), not O(cells of the map)."""
+        act = self._active[self.evidence.ravel()[self._active] >= self.cfg.occupied_at]
+        return np.union1d(act, self._standing)
+
     @property
     def sensed(self) -> np.ndarray:
-        """The cells the sensors mark as obstacles now (never a loaded-map cell)."""
-        return (self.evidence >= self.cfg.occupied_at) | self.standing_mask
+        """:meth:`sensed_cells` as a whole-map mask."""
+        mask = np.zeros(self.grid.shape, bool)
+        mask.ravel()[self.sensed_cells()] = True
+        return mask
+
+    @property
+    def standing_mask(self) -> np.ndarray:
+        """The discs of the standing tracks (this scan) as a whole-map mask."""
+        mask = np.zeros(self.grid.shape, bool)
+        mask.ravel()[self._standing] = True
+        return mask
 
     def process(self, scan: Scan, pose, movers: np.ndarray | None = None) -> ScanFrame:
         """Steps 1-3 for one scan taken at ``pose``; the detections are in the frame.
@@ -326,13 +342,12 @@ class ScanPerception:
         # past a sensed cell vanished from the tracker
         cand = ok & ~by_map
         on_sensed = np.zeros(len(px), bool)
-        occ = self.evidence >= cfg.occupied_at
-        if cand.any() and occ.any():
+        if cand.any() and len(self._active):
             ic = np.flatnonzero(cand)
             r0 = np.floor((py[ic] - g.origin[1]) / g.resolution).astype(np.int64)
             c0 = np.floor((px[ic] - g.origin[0]) / g.resolution).astype(np.int64)
             inb = (r0 >= 0) & (r0 < g.height) & (c0 >= 0) & (c0 < g.width)
-            on_sensed[ic[inb]] = occ[r0[inb], c0[inb]]
+            on_sensed[ic[inb]] = self.evidence[r0[inb], c0[inb]] >= cfg.occupied_at
         valid = cand & ~on_sensed
         inc = float(np.median(np.abs(np.diff(ang)))) if len(ang) > 1 else 0.0
         span = abs(inc) * len(ang)
@@ -382,7 +397,7 @@ class ScanPerception:
         stand (``standing_discs``). True when the set of sensed cells changed."""
         cfg = self.cfg
         g = self.grid
-        before = self.sensed
+        before = self.sensed_cells()
         self._scan_no += 1
         ends = frame.beams_end
         keep = np.hypot(ends[:, 0] - frame.origin[0], ends[:, 1] - frame.origin[1]) > 0.0
@@ -404,12 +419,10 @@ class ScanPerception:
             old = self._last_hit.ravel()[self._active] < frame.stamp - cfg.memory_s
             ev[self._active[old]] = 0
             self._active = self._active[~old & (ev[self._active] > 0)]
-        mask = np.zeros(g.shape, bool)
-        for x, y, r in np.asarray(standing_discs, float).reshape(-1, 3):
-            _disc(mask, g, x, y, r)
-        mask &= ~self.base
-        self.standing_mask = mask
-        return bool((self.sensed != before).any())
+        parts = [_disc_cells(g, x, y, r) for x, y, r in np.asarray(standing_discs, float).reshape(-1, 3)]
+        cells = np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+        self._standing = cells[~self.base.ravel()[cells]]
+        return not np.array_equal(self.sensed_cells(), before)
 
     def _reference(self, stamp: float, age: float):
         """The returns (not the loaded map's) of the newest scan at least ``age`` older."""
@@ -434,20 +447,22 @@ class ScanPerception:
         return len(row)
 
 
-def _disc(mask: np.ndarray, g: OccupancyGrid, x: float, y: float, r: float) -> None:
-    """Mark the cells a disc overlaps (cells whose square comes within r of its centre)."""
+def _disc_cells(g: OccupancyGrid, x: float, y: float, r: float) -> np.ndarray:
+    """Flat indices of the cells a disc overlaps (cells whose square comes within r of its
+    centre), only its bounding box visited."""
     res = g.resolution
     c0 = max(int(np.floor((x - r - g.origin[0]) / res)), 0)
     c1 = min(int(np.floor((x + r - g.origin[0]) / res)) + 1, g.width)
     r0 = max(int(np.floor((y - r - g.origin[1]) / res)), 0)
     r1 = min(int(np.floor((y + r - g.origin[1]) / res)) + 1, g.height)
     if c0 >= c1 or r0 >= r1:
-        return
+        return np.zeros(0, np.int64)
     cx = g.origin[0] + (np.arange(c0, c1) + 0.5) * res
     cy = g.origin[1] + (np.arange(r0, r1) + 0.5) * res
     dx = np.maximum(np.abs(cx[None, :] - x) - res / 2, 0.0)
     dy = np.maximum(np.abs(cy[:, None] - y) - res / 2, 0.0)
-    mask[r0:r1, c0:c1] |= dx * dx + dy * dy <= r * r
+    rr, cc = np.nonzero(dx * dx + dy * dy <= r * r)
+    return ((rr + r0) * g.width + cc + c0).astype(np.int64)
 
 
 # -- messages to scans ---------------------------------------------------------------------------
