@@ -13,7 +13,7 @@ new obstacle in a scan, 10 cells within 0.3 m) or scattered over the whole map, 
   refresh that the next improved plan pays (rows and columns from the first change on), and
   what ``set_sensed`` adds to find the changed cells in a whole-map mask (O(cells));
 - a full rebuild of the same layers (a new NavMap of the changed map);
-- scipy's distance transform of the whole map, the one the rebuild used before.
+- scipy's distance transform of the whole map, the one the rebuild used before, and ours.
 
 Every update is checked equal to the rebuild. Medians of N rounds.
 """
@@ -27,7 +27,7 @@ import time
 import numpy as np
 from scipy import ndimage
 
-from rovernav.maps import OccupancyGrid
+from rovernav.maps import OccupancyGrid, edt
 from rovernav.maps.generate import warehouse
 from rovernav.navmap import NavMap
 
@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     free = np.argwhere(nav.pmap.blocked == 0)
     rng = np.random.default_rng(1)
     out = {f"{k} {w}": [] for k in ("clustered", "scattered") for w in ("add", "clear")}
-    sat, rebuild, scipy_edt, mask_cost = [], [], [], []
+    sat, rebuild, scipy_edt, own_edt, mask_cost = [], [], [], [], []
     checked = 0
     for k in range(args.repeat):
         for kind in ("clustered", "scattered"):
@@ -92,6 +92,9 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         ndimage.distance_transform_edt(~np.pad(base.occupied, 1, constant_values=True))
         scipy_edt.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        edt.distance_field(base.occupied, res)
+        own_edt.append(time.perf_counter() - t)
     # a plan around keep-out discs (tracks parked on the path): the working map's layers copied
     # and updated for the discs, against building them for the changed occupancy
     occ = nav.occ.copy()
@@ -109,7 +112,8 @@ def main(argv=None) -> int:
     print(f"map: {n}x{n} warehouse at {res} m ({n * res:.0f} m across), rover radius 0.35 m, margin 0.4 m; "
           f"{args.repeat} rounds")
     print(f"full rebuild of the working map (new NavMap): {1e3 * full:8.1f} ms   (first build: {1e3 * first:.1f} ms)")
-    print(f"scipy distance transform of the map alone:   {1e3 * statistics.median(scipy_edt):8.1f} ms")
+    print(f"distance transform of the map alone: scipy {1e3 * statistics.median(scipy_edt):.1f} ms, "
+          f"rovernav.maps.edt {1e3 * statistics.median(own_edt):.1f} ms (the same values, bit for bit)")
     for kind, ts in out.items():
         med = statistics.median(ts)
         print(f"10-cell update, {kind:15}: median {1e3 * med:6.2f} ms, max {1e3 * max(ts):6.2f} ms, "

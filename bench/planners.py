@@ -245,6 +245,17 @@ def main(argv=None) -> int:
             print(f"{r['planner']:34} {1e3 * r['time_s']:10.2f} {r['time_s'] / ref:11.2f} {vis:>9} {L:>9} {T:>6}"
                   + (f"  (vertex fallback: {r['fallback']})" if r.get("fallback") else ""))
         by = {r["planner"]: r for r in rows}
+        # the heuristics beside each other (one untimed search each): visited nodes and turns
+        pm = PlanningMap(OccupancyGrid(occ, 1.0))
+        S, G = (s[1] + 0.5, s[0] + 0.5), (g[1] + 0.5, g[0] + 0.5)
+        hv = {}
+        for pl in ("classic", "improved"):
+            for h in ("octile", "euclidean"):
+                r = plan(pm, S, G, PlannerConfig(planner=pl, heuristic=h, smooth=False))
+                hv[(pl, h)] = (r.stats["expanded_nodes"], turning(r.waypoints_xy)[1])
+        print("visited nodes (turns) by heuristic: " + ", ".join(
+            f"{pl} {h} {n} ({t})" for (pl, h), (n, t) in hv.items()))
+        report[name + "_heuristics"] = {f"{pl} {h}": v for (pl, h), v in hv.items()}
         vis_ratio = by["rovernav improved A*"]["visited"] / by["rovernav classic A*"]["visited"]
         print(f"visited nodes, improved / classic: {vis_ratio:.3f}")
         report[name] = {"prep_s": prep, "rows": rows, "visited_ratio": vis_ratio}

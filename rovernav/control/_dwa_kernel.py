@@ -66,18 +66,12 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     # the obstacles' distance from the start less how far they and their discs reach: with the
     # sample's own reach it tells whether one can matter (the same for every sample)
     reach0 = np.empty(K)
-    order = np.empty(K, np.int64)
-    n_standing = 0
+    stands = np.empty(K, np.bool_)
     for k in range(K):
         reach0[k] = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0) - travel[k] - R[k]
-        if mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0):
-            order[n_standing] = k
-            n_standing += 1
-    m = n_standing
-    for k in range(K):
-        if not (mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0)):
-            order[m] = k
-            m += 1
+        stands[k] = mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0)
+    order = np.argsort(~stands, kind="mergesort")      # standing first, each group in index order
+    n_standing = int(stands.sum())
     # per-sample compacted copies of the obstacles that can matter (reused buffers)
     bx = np.empty(K)
     by = np.empty(K)

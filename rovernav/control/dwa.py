@@ -316,8 +316,8 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
         # in a crowd the constant-velocity predictions cover every arc somewhere within the
         # horizon: the rover froze. Then only contacts within a sample's braking time rule it
         # out; the later ones are left to the dynamic critic (the rover re-decides every period).
-        # (Measured: one pass giving both, without the early exit on late contacts, was slower:
-        # 2.0 against 1.5 ms median, as only 19 of 300 bench states need this second pass)
+        # (One pass giving both, without the early exit on late contacts, was slower in a
+        # one-off comparison: only 19 of 300 bench states need this second pass)
         ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles, commit=True)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist

@@ -19,7 +19,7 @@ from numba import njit
 _BIG = np.int64(1) << 40
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _edt_sq(occ, out):
     """Squared distance (in cells, int64) from each cell of the 2-D bool ``occ`` to the nearest
     True cell (``_BIG`` when there is none); ``out`` has occ's shape."""
@@ -86,7 +86,7 @@ def _edt_sq(occ, out):
             out[r, c] = (c - p) * (c - p) + f[p]
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _write(d2, out, r0, c0, wr0, wc0, nr, nc, res, cap):
     """out[r0:r0+nr, c0:c0+nc] = min(sqrt(d2) * res, cap) as float32, from the window d2 whose
     cell (0, 0) is map cell (wr0, wc0)."""
@@ -99,7 +99,7 @@ def _write(d2, out, r0, c0, wr0, wc0, nr, nc, res, cap):
                 out[r0 + i, c0 + j] = min(np.float32(math.sqrt(q) * res), cap)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _add_sources(out, cells, res, cap):
     """out = min(out, distance to each of ``cells`` (K, 2)), within ``cap``: the exact update for
     cells that became obstacles (a distance to the nearest obstacle can only fall)."""
@@ -178,8 +178,7 @@ def affected(cells: np.ndarray, shape: tuple[int, int], reach: int, tile: int = 
     r1 = np.minimum(hi[:, 0] + reach, H)
     c0 = np.maximum(lo[:, 1] - reach, 0)
     c1 = np.minimum(hi[:, 1] + reach, W)
-    out = list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
-    return out
+    return list(zip(r0.tolist(), r1.tolist(), c0.tolist(), c1.tolist()))
 
 
 def update_distance(occ: np.ndarray, out: np.ndarray, resolution: float, cap: float,

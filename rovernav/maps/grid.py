@@ -162,6 +162,11 @@ class OccupancyGrid:
         return OccupancyGrid(occ, self.resolution / k, self.origin, None, None,
                              f"{self.source} refined x{k}", dict(self.meta), self.distance_cap_m)
 
+    def lethal_m(self, radius_m: float) -> float:
+        """The largest distance-field value a disc robot of ``radius_m`` cannot stand at: its
+        disc reaches an obstacle cell's face (or the map's edge) within it."""
+        return radius_m + 0.5 * self.resolution
+
     def inflate(self, radius_m: float) -> "OccupancyGrid":
         """Grid whose occupied cells are those a disc robot of ``radius_m`` cannot stand on.
 
@@ -174,7 +179,9 @@ class OccupancyGrid:
         if radius_m == 0:
             occ = self.occupied.copy()
         else:
-            occ = self.distance_field <= radius_m + 0.5 * self.resolution + 1e-9
+            if self.lethal_m(radius_m) > self.distance_cap_m:
+                raise ValueError(f"inflation by {radius_m} m reads beyond the distance cap {self.distance_cap_m} m")
+            occ = self.distance_field <= self.lethal_m(radius_m) + 1e-9
         return OccupancyGrid(occ, self.resolution, self.origin, None, None,
                              f"{self.source} inflated {radius_m:g} m", dict(self.meta))
 

@@ -123,8 +123,9 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     The open list is a 4-ary heap (half the levels of a binary one) of int64 keys that order by
     f, then node (:func:`_heap_key`; ties of f go to the node nearer the goal, as h is scaled by
     1 + TIE), without decrease-key: a node whose g improves is pushed again and the stale entry
-    is skipped when it pops (its node is closed). ``hq`` is caller-owned; when they fill up the search returns HEAP_FULL with its progress in
-    ``state``, and the caller calls again with larger arrays. ``g``, ``parent``, ``stamp`` are
+    is skipped when it pops (its node is closed). ``hq`` is caller-owned; when it fills up the
+    search returns HEAP_FULL with its progress in ``state``, and the caller calls again with a
+    larger one. ``g``, ``parent``, ``stamp`` are
     per-cell work arrays reused across searches: a cell's g / parent are valid only while its
     stamp is one of this search's tags (3 sid: open, +1: closed, +2: kept aside), so nothing
     per-cell is re-initialised between searches.
@@ -216,7 +217,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             # no room for this node's successors: reopen it and let the caller grow the heap
             stamp[n] = open_tag
             expanded -= 1
-            _sift_up(hq, size, n)
+            _sift_up(hq, size, n)          # key n: f = 0, so it pops first on resuming
             size += 1
             status = HEAP_FULL
             break

@@ -36,10 +36,10 @@ class PlannerConfig:
         avoidance, each switchable below).
     heuristic: the distance estimate h: ``octile`` (the exact obstacle-free distance of the
         8-connected grid, the tightest admissible one) or ``euclidean`` (the paper's eq. 3).
-        None (default): octile for classic A* (the optimal search: measured 1.6-15x fewer
-        visited nodes than with eq. 3 on the bench maps), euclidean for the improved planner,
-        which weights it by eq. 12 (as the paper does; measured as fast or faster there than an
-        octile base, e.g. 11 against 18 ms on the 1000^2 warehouse).
+        None (default): octile for classic A* (the optimal search: 1.0x to 53x fewer visited
+        nodes than with eq. 3 on the planner bench's maps), euclidean for the improved planner,
+        which weights it by eq. 12 as the paper does (fewer visited nodes than an octile base
+        on 7 of the bench's 9 quick maps; ``python -m bench.planners`` prints both).
     obstacle_weight_p: ``p`` of eq. 12; larger p -> weaker heuristic inflation in cluttered areas.
     obstacle_probability: use eq. 8-12 (improved only).
     vertex_avoidance: use eq. 15 (improved only).
@@ -110,7 +110,7 @@ class PlanningMap:
         self.cost_margin_m = float(cost_margin_m)
         if not (math.isfinite(self.robot_radius_m) and self.robot_radius_m >= 0):
             raise ValueError(f"inflation radius must be >= 0 m, got {robot_radius_m}")
-        need = self.robot_radius_m + 0.5 * grid.resolution + self.cost_margin_m
+        need = grid.lethal_m(self.robot_radius_m) + self.cost_margin_m
         if need > grid.distance_cap_m:
             raise ValueError(f"the grid's distance cap {grid.distance_cap_m} m is below the radius + "
                              f"cost margin {need:.2f} m the planning map reads")
@@ -178,8 +178,8 @@ class PlanningMap:
         """blocked, cost and their flat copies inside ``rects`` from the grid's distance field;
         returns the (K, 2) cells whose blocked state changed."""
         df = self.grid.distance_field
-        lethal = self.robot_radius_m + 0.5 * self.grid.resolution
-        # float32 thresholds, as numpy compares and subtracts a Python float on a float32 field
+        lethal = self.grid.lethal_m(self.robot_radius_m)
+        # float32 thresholds, the same rule as OccupancyGrid.inflate,, as numpy compares and subtracts a Python float on a float32 field
         thr, l32 = np.float32(lethal + 1e-9), np.float32(lethal)
         m32 = np.float32(self.cost_margin_m)
         changed = np.empty((sum((r1 - r0) * (c1 - c0) for r0, r1, c0, c1 in rects), 2), np.int64)
@@ -323,12 +323,14 @@ def obstacle_vertices(blocked: np.ndarray) -> np.ndarray:
 
     A blocked cell is a vertex when it has a free 4-neighbour along x *and* a free 4-neighbour
     along y, i.e. it is a convex corner of its region. Cells beyond the map count as blocked, so
-    a wall along the map border has corners only where it ends.
+    a wall along the map border has corners only where it ends. (The rule PlanningMap keeps,
+    computed by the same kernel.)
     """
-    B = np.pad(blocked, 1, constant_values=True)
-    free_x = ~B[1:-1, :-2] | ~B[1:-1, 2:]
-    free_y = ~B[:-2, 1:-1] | ~B[2:, 1:-1]
-    return blocked & free_x & free_y
+    B = np.ascontiguousarray(blocked, bool).view(np.uint8)
+    H, W = B.shape
+    vert = np.zeros((H, W), bool)
+    K.vertex_rect(B, vert, np.zeros((H, W), np.uint8), np.zeros((H + 2) * (W + 2), np.uint8), W + 2, 0, H, 0, W)
+    return vert
 
 
 @dataclass
@@ -354,7 +356,7 @@ def plan(pmap: PlanningMap, start_xy: tuple[float, float], goal_xy: tuple[float,
     exclude = improved and cfg.vertex_avoidance
     fallback = exclude and cfg.vertex_fallback != "none"
     penalty = float(cfg.soft_penalty_cells) if cfg.vertex_fallback == "soft" else 0.0
-    stats: dict = {"planner": cfg.planner, "vertex_fallback": None, "searches": 1}
+    stats: dict = {"planner": cfg.planner, "vertex_fallback": None}
     with pmap._lock:
         if improved and cfg.obstacle_probability:
             pmap._refresh_sat()
