@@ -5,8 +5,10 @@ Each step holds one body-frame command, speed + yaw rate (SET_POSITION_TARGET_LO
 BODY_NED, type_mask 1479), sent on every ATTITUDE message, for a duration of *vehicle* time
 (time_boot_ms), followed by a stop. Measured per step from the vehicle's own LOCAL_POSITION_NED
 and ATTITUDE: the mean forward speed and yaw rate over the last ``settle_s`` of the step, the
-distance over the step, and the distance rolled after the stop command. So the figures do
-not depend on the machine's speed: a loaded machine only slows the firmware's clock.
+distance over the step, and the distance rolled after the stop command (from the newest
+position read when it is sent: the telemetry queued meanwhile is drained first). So the figures
+depend little on the machine's speed: a loaded machine slows the firmware's clock, and only the
+stop's own delivery lag remains in vehicle time.
 
 Commands and figures are in the map convention (ENU: yaw rate positive counter-clockwise);
 NED is converted here, at the link.
@@ -69,6 +71,15 @@ def _hold(gcs: GroundStation, v: float, w: float, duration: float, settle: float
             pos.append((t, msg.x, msg.y, msg.vx, msg.vy))
         t0 = t if t0 is None else t0
         if t - t0 >= duration and pos and att:
+            # what queued up meanwhile (a loaded machine reads the telemetry late): the next
+            # step's command, a stop above all, is measured from the newest position, not from
+            # one the vehicle has long driven past
+            while (msg := gcs.m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=False)) is not None:
+                t = msg.time_boot_ms / 1000.0
+                if msg.get_type() == "ATTITUDE":
+                    att.append((t, msg.yaw, -msg.yawspeed))
+                else:
+                    pos.append((t, msg.x, msg.y, msg.vx, msg.vy))
             return att, pos
 
 
@@ -88,11 +99,14 @@ def run_probe(gcs: GroundStation, sequence=SEQUENCE, settle_s: float = 2.0) -> l
     out = []
     for v, w, dur in sequence:
         att, pos = _hold(gcs, v, w, dur, settle_s)
-        t_end = att[-1][0]
-        late_a = [a for a in att if a[0] >= t_end - settle_s]
-        late_p = [p for p in pos if p[0] >= t_end - settle_s]
+        # the step's figures over its duration in vehicle time (the samples drained after it
+        # are where the stop is measured from, not part of the step)
+        t_end = min(att[0][0], pos[0][0]) + dur
+        late_a = [a for a in att if t_end - settle_s <= a[0] <= t_end]
+        late_p = [p for p in pos if t_end - settle_s <= p[0] <= t_end]
         fwd = _forward(late_p, att)
-        disp = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(pos, pos[1:]))
+        inside = [p for p in pos if p[0] <= t_end]
+        disp = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(inside, inside[1:]))
         _, spos = _hold(gcs, 0.0, 0.0, STOP_S, 0.0)
         stop = sum(math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip([pos[-1]] + spos, spos))
         out.append(StepFigures(v, w, dur, sum(fwd) / len(fwd), sum(a[2] for a in late_a) / len(late_a),
