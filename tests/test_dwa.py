@@ -45,7 +45,7 @@ def test_window_and_admissibility(x, y, yaw, v, w, mode):
     assert res.v >= v - LIM.dec_v * cfg.control_dt - 1e-9 and res.v <= max(v + LIM.acc_v * cfg.control_dt, v - LIM.dec_v * cfg.control_dt) + 1e-9
     assert abs(res.w - w) <= max(LIM.acc_w, LIM.dec_w) * cfg.control_dt + 1e-9
     assert (static_clear(grid, res.trajectory) > 0).all()
-    if mode == "full":
+    if mode == "full" and not res.crowd:
         t = np.arange(len(res.trajectory)) * cfg.step_s
         pred = obs.pos[0] + t[:, None] * obs.vel[0]
         gap = np.hypot(*(res.trajectory[:, :2] - pred).T) - 0.3 - LIM.radius - cfg.sigma_k * 0.05
@@ -190,3 +190,84 @@ def test_a_carrot_within_reach_is_approached_not_stood_before():
                         (RobotState(3.0, 4.2, 0.0, 0.0, 0.0), (3.8, 4.1))):
         res = dwa_step(st_, carrot, (8.0, 4.0), grid, LIM, DWAConfig(mode="full"))
         assert res.reason == "ok" and res.v > 0.05, res
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from(["skid", "car"]))
+def test_ramp_rollouts_are_the_reference_ramps(seed, steering):
+    """A target sample's compiled rollout ends where :func:`ramp_rollout` does: velocities
+    moving toward the target at the acceleration limits, a car's yaw rate held to |v| / R."""
+    from rovernav.control.dwa import evaluate_samples, ramp_rollout
+    rng = np.random.default_rng(seed)
+    lim = RobotLimits(steering=steering)
+    grid = open_map(160)
+    state = RobotState(20 + rng.normal(), 20 + rng.normal(), rng.uniform(-3, 3), rng.uniform(lim.v_min, lim.v_max),
+                       rng.uniform(-lim.w_max, lim.w_max))
+    if lim.is_car:
+        state.w = float(np.clip(state.w, -lim.w_limit(state.v), lim.w_limit(state.v)))
+    V = rng.uniform(lim.v_min, lim.v_max, 50)
+    W = rng.uniform(-lim.w_max, lim.w_max, 50)
+    cfg = DWAConfig(mode="full")
+    ev = evaluate_samples(state, V, W, (30.0, 30.0), grid, lim, cfg, None, ramp=np.ones(50, bool))
+    n_t = int(round(cfg.horizon_s / cfg.step_s))
+    for k in range(50):
+        ref = ramp_rollout(state, V[k], W[k], n_t, cfg.step_s, lim)[-1]
+        assert np.allclose(ev.end[k, :2], ref[:2], atol=1e-9)
+        assert abs(math.remainder(ev.end[k, 2] - ref[2], 2 * math.pi)) < 1e-9
+
+
+def _crowd(rng, n, state, speed=1.0):
+    ang = rng.uniform(-math.pi, math.pi, n)
+    dist = rng.uniform(0.8, 3.5, n)
+    pos = np.column_stack([state.x + dist * np.cos(ang), state.y + dist * np.sin(ang)])
+    head = rng.uniform(-math.pi, math.pi, n)
+    vel = speed * rng.uniform(0.3, 1.0, n)[:, None] * np.column_stack([np.cos(head), np.sin(head)])
+    return obstacles(pos, vel, radius=0.25, sigma=0.05)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000))
+def test_in_a_crowd_the_rover_never_moves_toward_a_track_it_is_predicted_to_touch(seed):
+    """The crowd decision may accept a track walking into the rover later, never the rover
+    moving toward one it is predicted to touch within its braking time and slack (the track's
+    disc grown with the prediction's age)."""
+    from rovernav.control.dwa import ramp_rollout, rollout
+    rng = np.random.default_rng(seed)
+    grid = open_map(160)
+    state = RobotState(20.0, 20.0, rng.uniform(-3, 3), rng.uniform(0.0, LIM.v_max), rng.uniform(-0.5, 0.5))
+    obs = _crowd(rng, int(rng.integers(4, 12)), state)
+    cfg = DWAConfig(mode="full", n_v=9, n_w=15)
+    res = dwa_step(state, (30.0, 30.0), (30.0, 30.0), grid, LIM, cfg, obs)
+    if not res.crowd:
+        return
+    n_t = int(round(cfg.horizon_s / cfg.step_s))
+    t = np.arange(n_t + 1) * cfg.step_s
+    vt, wt = res.target
+    traj = ramp_rollout(state, vt, wt, n_t, cfg.step_s, LIM)
+    # the rover's velocity along the ramp (the first step's command, then on toward the target)
+    speed = np.diff(traj[:, :2], axis=0)
+    heading = np.column_stack([np.cos(traj[1:, 2]), np.sin(traj[1:, 2])])
+    v_along = (speed * heading).sum(axis=1) / cfg.step_s
+    commit = max(abs(vt), abs(state.v)) / LIM.dec_v + cfg.control_dt + cfg.commit_slack_s
+    R = obs.radius + LIM.radius + cfg.sigma_k * 0.05
+    for i in range(1, n_t + 1):
+        if t[i] > commit:
+            break
+        pred = obs.pos + obs.vel * t[i]
+        to = pred - traj[i, :2]
+        d = np.hypot(to[:, 0], to[:, 1])
+        touch = d <= R + cfg.contact_growth_mps * t[i]
+        toward = v_along[i - 1] * (to @ heading[i - 1]) > cfg.fault_cos * abs(v_along[i - 1]) * d + 1e-9
+        assert not (touch & toward).any(), (i, t[i])
+
+
+def test_a_rover_in_a_crowd_steps_out_of_a_walkers_way_instead_of_standing():
+    """Pedestrians around the standing rover, one walking at it from behind: standing is not the
+    answer (it walked into the standing rover); the rover moves off, forward."""
+    grid = open_map(160)
+    state = RobotState(20.0, 20.0, 0.0, 0.0, 0.0)
+    pos = [[18.3, 20.0], [22.5, 23.0], [22.5, 17.0], [17.0, 23.5], [17.0, 16.5]]
+    vel = [[1.0, 0.0], [0.0, 0.4], [0.0, -0.4], [-0.4, 0.0], [-0.4, 0.0]]
+    res = dwa_step(state, (30.0, 20.0), (30.0, 20.0), grid, LIM, DWAConfig(mode="full"), obstacles(pos, vel, 0.25))
+    assert res.crowd and res.reason == "ok"
+    assert res.v > 0.05

@@ -24,7 +24,8 @@ SQRT2 = 1.4142135623730951
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
-             adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap):
+             adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
+             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -40,6 +41,18 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     inadmissible only up to this time (the rover can still brake after it, and re-decides every
     period); later ones count in the dynamic critic only. Static obstacles, and tracks with zero
     velocity, are checked over the whole horizon.
+    ``fault`` (with ``commit``): within the commit time a contact with a moving obstacle rules a
+    sample out only where the rover itself moves toward it or across its way: unless the
+    obstacle is behind the moving rover's beam by more than ``fault_cos`` (the cosine of
+    the bearing below -fault_cos), or the rover stands; the obstacle's disc grows by
+    ``growth`` per second of prediction there (its velocity is an estimate).
+    ``ramp`` (per sample): (V, W) is a target the rover reaches at its acceleration limits
+    (``acc_v``/``dec_v``, ``acc_w``/``dec_w``) from its present (``v0``, ``w0``), each step an
+    exact arc at the step's velocities (a car's yaw rate held to |v| / ``car_r``); otherwise the
+    arc is held from the start (the dynamic window's samples).
+    ``ttc`` (full mode): the first time a moving obstacle's inflated disc is predicted to reach
+    the rover, over the horizon and the extension (+inf: never); the critic scores a later
+    contact better than an earlier one.
     """
     S = V.shape[0]
     K = opos.shape[0]
@@ -84,14 +97,22 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     for s in range(S):
         v = V[s]
         w = W[s]
+        rs = ramp[s]
         ca = math.cos(w * step)
         sa = math.sin(w * step)
         straight = abs(w) < 1e-9
-        reach_s = abs(v) * horizon
-        half_step = 0.5 * abs(v) * step
+        vbound = max(abs(v), abs(v0)) if rs else abs(v)    # the speed is between v0 and v
+        reach_s = vbound * horizon
+        half_step = 0.5 * vbound * step
         floor = 0.0
         skip_to = 0
-        step_len = abs(v) * step
+        step_len = vbound * step
+        cv = v0
+        cw = w0
+        we = 0.0
+        pw = 1e30
+        yaw_acc = 0.0
+        trav = 0.0
         # the ones that stand (zero velocity as examined) first: they count at every step, the
         # moving ones only while the sample is committed, so the loops below need no test per
         # obstacle
@@ -110,6 +131,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             if q == n_standing - 1:
                 n_stand = n
         dmin_static = 1e30
+        first = math.inf
         ok = True
         gd2 = (gx - x0) ** 2 + (gy - y0) ** 2
         c = c0
@@ -118,7 +140,32 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         y = y0
         for i in range(n_t + 1):
             t = i * step
-            if i > 0:
+            if i > 0 and rs:
+                # toward the target at the limits (speeding up: acc, slowing or reversing: dec)
+                m = (acc_v if (cv * v >= 0.0 and abs(v) > abs(cv)) else dec_v) * step
+                cv += min(max(v - cv, -m), m)
+                m = (acc_w if (cw * w >= 0.0 and abs(w) > abs(cw)) else dec_w) * step
+                cw += min(max(w - cw, -m), m)
+                we = cw
+                if car_r > 0.0:
+                    we = min(max(cw, -abs(cv) / car_r), abs(cv) / car_r)
+                if we != pw:
+                    ca = math.cos(we * step)
+                    sa = math.sin(we * step)
+                    pw = we
+                cn = c * ca - sn * sa
+                sn2 = sn * ca + c * sa
+                if abs(we) < 1e-9:
+                    x += cv * step * c
+                    y += cv * step * sn
+                else:
+                    x += cv / we * (sn2 - sn)
+                    y -= cv / we * (cn - c)
+                c = cn
+                sn = sn2
+                yaw_acc += we * step
+                trav += abs(cv) * step
+            elif i > 0:
                 cn = c * ca - sn * sa
                 sn = sn * ca + c * sa
                 c = cn
@@ -165,16 +212,42 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 gd2 = g2
             upto = n if t <= commit[s] else n_stand     # obstacles a contact with rules out
             hit = False
-            for j in range(upto):
+            if fault and upto > n_stand:
+                for j in range(n_stand):
+                    dx = x - bx[j] - bvx[j] * t
+                    dy = y - by[j] - bvy[j] * t
+                    d2 = dx * dx + dy * dy
+                    dmin2[j] = min(dmin2[j], d2)
+                    hit |= d2 <= bR2[j]
+                for j in range(n_stand, upto):
+                    dx = x - bx[j] - bvx[j] * t
+                    dy = y - by[j] - bvy[j] * t
+                    d2 = dx * dx + dy * dy
+                    dmin2[j] = min(dmin2[j], d2)
+                    rg = bR[j] + growth * t
+                    if d2 <= rg * rg:
+                        # the rover's own speed toward the track: it must not be the one that
+                        # drives into it; a track walking into a rover that moves away or
+                        # across is scored (by when), not ruled out
+                        vr = cv if rs else v
+                        if vr * (c * dx + sn * dy) < fault_cos * abs(vr) * math.sqrt(d2):
+                            hit = True
+                        elif t < first:
+                            first = t
+            else:
+                for j in range(upto):
+                    dx = x - bx[j] - bvx[j] * t
+                    dy = y - by[j] - bvy[j] * t
+                    d2 = dx * dx + dy * dy
+                    dmin2[j] = min(dmin2[j], d2)
+                    hit |= d2 <= bR2[j]
+            for j in range(upto, n):
                 dx = x - bx[j] - bvx[j] * t
                 dy = y - by[j] - bvy[j] * t
                 d2 = dx * dx + dy * dy
                 dmin2[j] = min(dmin2[j], d2)
-                hit |= d2 <= bR2[j]
-            for j in range(upto, n):
-                dx = x - bx[j] - bvx[j] * t
-                dy = y - by[j] - bvy[j] * t
-                dmin2[j] = min(dmin2[j], dx * dx + dy * dy)
+                if d2 <= bR2[j] and t < first:
+                    first = t
             if hit:
                 ok = False
                 break
@@ -186,18 +259,25 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         # time step of travel) up to clear_len, so that slowing down near an obstacle does not
         # look like gaining clearance (a crawling sample would otherwise see only the spot it
         # stands on: a car, which cannot turn away in place, crawled along walls for good)
-        travelled = abs(v) * horizon
-        if abs(v) > 1e-6 and travelled < clear_len:
-            ds = max(abs(v) * step, 0.5 * res)
+        # (a ramp continues from its end pose at its final velocities)
+        if rs:
+            px0, py0, pyaw, pv, pwr, base = x, y, yaw0 + yaw_acc, cv, we, trav
+        else:
+            px0, py0, pyaw, pv, pwr, base = x0, y0, yaw0, v, w, 0.0
+        pc = math.cos(pyaw)
+        ps = math.sin(pyaw)
+        travelled = trav if rs else abs(v) * horizon
+        if abs(pv) > 1e-6 and travelled < clear_len:
+            ds = max(abs(pv) * step, 0.5 * res)
             while travelled < clear_len:
                 travelled = min(travelled + ds, clear_len)
-                tt = travelled / abs(v)
-                if straight:
-                    ex = x0 + v * tt * c0
-                    ey = y0 + v * tt * s0
+                tt = (travelled - base) / abs(pv)
+                if abs(pwr) < 1e-9:
+                    ex = px0 + pv * tt * pc
+                    ey = py0 + pv * tt * ps
                 else:
-                    ex = x0 + v / w * (math.sin(yaw0 + w * tt) - s0)
-                    ey = y0 - v / w * (math.cos(yaw0 + w * tt) - c0)
+                    ex = px0 + pv / pwr * (math.sin(pyaw + pwr * tt) - ps)
+                    ey = py0 - pv / pwr * (math.cos(pyaw + pwr * tt) - pc)
                 col = int(math.floor((ex - ox) / res))
                 row = int(math.floor((ey - oy) / res))
                 if row < 0 or row >= H or col < 0 or col >= Wd:
@@ -237,6 +317,17 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 gap = math.hypot(x - ax - f * dx, y - ay - f * dy) - R[k]
                 if gap < dyn_s:
                     dyn_s = gap
+                if gap <= 0.0 and first > horizon:
+                    # when: the first root of |p - a - u tau| = R over the extension
+                    px = x - ax
+                    py = y - ay
+                    b = (px * ovel[k, 0] + py * ovel[k, 1])
+                    u2 = ovel[k, 0] * ovel[k, 0] + ovel[k, 1] * ovel[k, 1]
+                    c = px * px + py * py - R[k] * R[k]
+                    tau = 0.0
+                    if c > 0.0:
+                        tau = (b - math.sqrt(max(b * b - u2 * c, 0.0))) / u2
+                    first = min(first, horizon + max(tau, 0.0))
         if mode == MODE_PAPER:
             for k in range(K):       # eq. 18: end point to the predicted position at t_end
                 px = opos[k, 0] + ovel[k, 0] * horizon
@@ -246,9 +337,10 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                     dyn_s = de
         clear[s] = stat_s
         dyn[s] = dyn_s
+        ttc[s] = first
         endx[s] = x
         endy[s] = y
-        endyaw[s] = yaw0 + w * horizon
+        endyaw[s] = yaw0 + (yaw_acc if rs else w * horizon)
         goal_d[s] = math.sqrt(gd2)
 
 
@@ -274,3 +366,4 @@ def polyline_distance(x, y, path, out):
             if d2 < best:
                 best = d2
         out[i] = math.sqrt(best)
+

@@ -18,6 +18,16 @@ Critic modes (``DWAConfig.mode``):
   rewards slowing down in front of an oncoming obstacle, because that pushes the contact past
   the horizon; standing in its way must score as badly as driving into it).
 
+  In a crowd (``crowd_tracks`` moving tracks within ``crowd_radius_m``), or wherever no sample
+  is contact-free, the decision is :func:`crowd_step` instead: constant-velocity predictions of
+  a crowd cover every arc within the horizon, so "no contact anywhere" left nothing but
+  standing, and pedestrians walked into the standing rover. There a sample is ruled out only
+  where the rover itself moves toward a track within its braking time (the rover never drives
+  into anyone, and can always brake before it would); the rest, with velocity targets beyond
+  the window reached at the acceleration limits (speeding away, turning well aside), are ranked
+  by RVO's penalty: how soon a contact is predicted, plus the deviation from the preferred
+  velocity toward the carrot.
+
 Beyond the paper, in every mode: ``path`` (weight ``DWAConfig.path``) rewards end points close to
 the global path ahead (Nav2's path-distance critic); with a far carrot, heading alone cuts
 corners into obstacles and stalls there. ``path=0`` gives the paper's exact eq. 17.
@@ -36,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -101,11 +112,25 @@ class DWAConfig:
     dynamic_offset_m: float = 1.0
     separation_time_s: float = 1.5   # full mode: speed <= gap to the nearest track / this
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
-    # full mode, when no sample is admissible over the whole horizon: a predicted contact with a
-    # moving track rules a sample out only within its braking time |v| / dec_v + control_dt +
-    # this; later ones are scored by the dynamic critic (constant-velocity predictions of a
-    # crowd cover every arc within 3 s: the rover froze)
-    commit_slack_s: float = 0.5
+    # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
+    # is contact-free over the horizon (constant-velocity predictions of a crowd cover every arc
+    # within 3 s): the least bad sample (:func:`crowd_step`). A predicted contact rules a sample
+    # out only where the rover itself moves toward the track (the cosine of its bearing above
+    # fault_cos; the track's disc grown by contact_growth_mps per second of prediction) within
+    # its braking time |v| / dec_v + control_dt + commit_slack_s; the rest are ranked by
+    # contact_weight_m / (time to the first predicted contact) + the deviation from the
+    # preferred velocity (RVO's penalty), over the window's samples and a grid of
+    # n_v_targets x n_w_targets velocity targets beyond it; last period's target stays while
+    # within crowd_hysteresis of the best
+    crowd_tracks: int = 4
+    crowd_radius_m: float = 4.0
+    commit_slack_s: float = 1.0
+    fault_cos: float = 0.0
+    contact_growth_mps: float = 0.2
+    contact_weight_m: float = 1.0
+    n_v_targets: int = 7
+    n_w_targets: int = 13
+    crowd_hysteresis: float = 0.15
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
 
@@ -114,6 +139,14 @@ class DWAConfig:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.n_v < 2 or self.n_w < 3 or self.step_s <= 0 or self.horizon_s < self.step_s:
             raise ValueError("need n_v >= 2, n_w >= 3 and 0 < step_s <= horizon_s")
+        if self.n_v_targets < 2 or self.n_w_targets < 3:
+            raise ValueError("need n_v_targets >= 2 and n_w_targets >= 3")
+        for k in ("commit_slack_s", "contact_growth_mps", "contact_weight_m", "crowd_hysteresis", "crowd_radius_m"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be finite and >= 0, got {v}")
+        if not -1.0 <= self.fault_cos <= 1.0:
+            raise ValueError(f"fault_cos must be in [-1, 1], got {self.fault_cos}")
 
 
 @dataclass
@@ -137,6 +170,8 @@ class DWAResult:
     gap_m: float = math.inf                     # chosen sample: smallest predicted gap to a track (full mode)
     ends: np.ndarray | None = None              # (S, 3) end poses of every sample, and which were
     admissible_mask: np.ndarray | None = None   # admissible (references, not copies: for the view)
+    crowd: bool = False                         # chosen by :func:`crowd_step` (no contact-free sample)
+    target: tuple | None = None                 # ... the (v, w) target it steers toward
 
 
 def rollout(state: RobotState, v: np.ndarray, w: np.ndarray, times: np.ndarray) -> np.ndarray:
@@ -163,17 +198,22 @@ class SampleEval:
     admissible: np.ndarray   # (S,) bool
     clearance: np.ndarray    # (S,) m, static (and, in classic/paper, current-obstacle) clearance
     dynamic: np.ndarray      # (S,) m, eq. 18 end distance (paper) or horizon minimum gap (full)
+    contact_s: np.ndarray    # (S,) s, with ``commit``: first predicted contact with a moving track (inf: none)
     goal_dist: np.ndarray    # (S,) m, closest approach to the goal along the trajectory
     end: np.ndarray          # (S, 3) end pose
 
 
 def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
-                     limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False) -> SampleEval:
+                     limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False,
+                     ramp: np.ndarray | None = None) -> SampleEval:
     """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``). With
     ``commit``, a predicted contact with a moving track rules a sample out only within its
-    braking time (:func:`_commit`), not over the whole horizon."""
+    braking time (:func:`_commit`), not over the whole horizon. ``ramp`` (per sample): (V, W)
+    is a target reached at the acceleration limits from the present velocities (see
+    :func:`ramp_rollout`), not an arc held from the start."""
     V = np.ascontiguousarray(V, float)
     W = np.ascontiguousarray(W, float)
+    ramp = np.zeros(len(V), np.bool_) if ramp is None else np.ascontiguousarray(ramp, np.bool_)
     n_t = int(round(cfg.horizon_s / cfg.step_s))
     S = len(V)
     obst = obstacles if obstacles is not None and len(obstacles.pos) else None
@@ -190,14 +230,122 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
     clear = np.zeros(S)
     dyn = np.full(S, np.inf)
     endx = np.zeros(S); endy = np.zeros(S); endyaw = np.zeros(S); goal_d = np.zeros(S)
+    ttc = np.full(S, np.inf)
     _k.evaluate(state.x, state.y, state.yaw, V, W, n_t, cfg.step_s, grid.distance_field,
                 float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), limits.radius,
                 opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
-                float(np.abs(V).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
+                float(np.abs(V[~ramp]).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d,
-                _commit(V, limits, cfg) if commit else np.full(S, np.inf), float(cfg.clearance_cap_m))
-    return SampleEval(n_t, adm, clear, dyn, goal_d, np.stack([endx, endy, endyaw], axis=1))
+                _commit(np.where(ramp, np.maximum(np.abs(V), abs(state.v)), V), limits, cfg) if commit
+                else np.full(S, np.inf), float(cfg.clearance_cap_m), ttc,
+                commit, float(cfg.fault_cos),
+                ramp, float(state.v), float(state.w), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
+                limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps))
+    return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
+
+
+NO_ADMISSIBLE = "no admissible trajectory: every sample collides or cannot brake in time"
+
+
+def crowd_step(state: RobotState, carrot, grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig, obstacles,
+               V: np.ndarray, W: np.ndarray, v_lo: float, v_hi: float, v_top: float, prefer=None) -> DWAResult:
+    """The full DWA's decision in a crowd, or when no sample is contact-free over the horizon.
+
+    Standing still is no safe choice there: a track predicted to walk into the rover does so
+    whether it stands or not (pedestrians who do not see it walked into the standing rover).
+    So the rule becomes the rover's own part only: no sample may move the rover toward a track
+    it is predicted to touch (bearing cosine above ``fault_cos``; the track's disc grown by
+    ``contact_growth_mps`` per second, its velocity being an estimate) within its braking time
+    plus ``commit_slack_s``, nor touch the map or a parked track over the horizon. Of the rest,
+    including velocity targets beyond the window reached at the acceleration limits (speeding
+    away, turning well aside), the one with the least ``contact_weight_m / t_contact + |v - v_pref|`` (the penalty
+    of RVO, van den Berg et al. 2008): t_contact is the first predicted contact with a moving
+    track over the horizon and the extension (none: 0), v the sample's mean velocity over the
+    horizon, v_pref ``v_top`` toward the carrot. A target chosen is commanded by the first step
+    of its ramp. ``prefer``: the target chosen last period, kept while its penalty is within
+    ``crowd_hysteresis`` of the best (without it the choice flipped between speeding up and
+    backing off from one period to the next, and the rover crawled at the mean)."""
+    Vx, Wx, ramp = _with_targets(state, limits, cfg, V, W, v_lo, v_hi, v_top)
+    if prefer is not None:
+        Vx = np.append(Vx, prefer[0])
+        Wx = np.append(Wx, prefer[1])
+        ramp = np.append(ramp, True)
+    ev = evaluate_samples(state, Vx, Wx, carrot, grid, limits, cfg, obstacles, commit=True, ramp=ramp)
+    stop = np.array([[state.x, state.y, state.yaw]])
+    if not ev.admissible.any():
+        return DWAResult(0.0, 0.0, NO_ADMISSIBLE, stop, {}, 0, len(Vx))
+    T = cfg.horizon_s
+    dx, dy = carrot[0] - state.x, carrot[1] - state.y
+    L = math.hypot(dx, dy)
+    reach = min(max(v_top, 0.0) * T, L)
+    px = state.x + (dx / L * reach if L > 1e-9 else 0.0)
+    py = state.y + (dy / L * reach if L > 1e-9 else 0.0)
+    deviation = np.hypot(ev.end[:, 0] - px, ev.end[:, 1] - py) / T
+    urgency = np.where(np.isfinite(ev.contact_s), cfg.contact_weight_m / np.maximum(ev.contact_s, cfg.step_s), 0.0)
+    penalty = np.where(ev.admissible, urgency + deviation, np.inf)
+    k = int(np.argmin(penalty))
+    if prefer is not None and penalty[-1] <= penalty[k] + cfg.crowd_hysteresis:
+        k = len(Vx) - 1
+    n_t = ev.n_t
+    if ramp[k]:
+        traj = ramp_rollout(state, float(Vx[k]), float(Wx[k]), n_t, cfg.step_s, limits)
+        v, w = ramp_step(state.v, state.w, float(Vx[k]), float(Wx[k]), limits, cfg.control_dt)
+        if limits.is_car:
+            w = min(max(w, -limits.w_limit(v)), limits.w_limit(v))
+    else:
+        traj = rollout(state, Vx[k:k + 1], Wx[k:k + 1], np.arange(n_t + 1) * cfg.step_s)[0]
+        v, w = float(Vx[k]), float(Wx[k])
+    return DWAResult(v, w, "ok", traj, {"urgency": float(urgency[k]), "deviation": float(deviation[k])},
+                     int(ev.admissible.sum()), len(Vx), float(ev.dynamic[k]), ev.end, ev.admissible, crowd=True,
+                     target=(float(Vx[k]), float(Wx[k])))
+
+
+def _with_targets(state: RobotState, limits: RobotLimits, cfg: DWAConfig, V, W, v_lo: float, v_hi: float,
+                  v_top: float):
+    """The window's samples plus a coarse grid of velocity targets outside it (speeds from
+    v_min to ``v_top``, yaw rates over +-w_max), flagged as ramps."""
+    dt = cfg.control_dt
+    w_lo = max(-limits.w_max, state.w - limits.dec_w * dt)
+    w_hi = min(limits.w_max, state.w + limits.acc_w * dt)
+    vt, wt = np.meshgrid(np.linspace(limits.v_min, max(v_top, limits.v_min), cfg.n_v_targets),
+                         np.linspace(-limits.w_max, limits.w_max, cfg.n_w_targets), indexing="ij")
+    vt, wt = vt.ravel(), wt.ravel()
+    far = (vt < v_lo - 1e-9) | (vt > v_hi + 1e-9) | (wt < w_lo - 1e-9) | (wt > w_hi + 1e-9)
+    vt, wt = vt[far], wt[far]
+    ramp = np.concatenate([np.zeros(len(V), np.bool_), np.ones(len(vt), np.bool_)])
+    return np.concatenate([V, vt]), np.concatenate([W, wt]), ramp
+
+
+def ramp_step(v: float, w: float, v_t: float, w_t: float, limits: RobotLimits, dt: float) -> tuple[float, float]:
+    """One step of dt toward the target (v_t, w_t) at the acceleration limits (speeding up at
+    acc, slowing down or reversing at dec); a car's yaw rate is held to |v| / R_min. The same
+    rule as the compiled ramp rollout."""
+    m = (limits.acc_v if (v * v_t >= 0.0 and abs(v_t) > abs(v)) else limits.dec_v) * dt
+    v = v + min(max(v_t - v, -m), m)
+    m = (limits.acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else limits.dec_w) * dt
+    w = w + min(max(w_t - w, -m), m)
+    return v, w
+
+
+def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: float, limits: RobotLimits) -> np.ndarray:
+    """(n_t + 1, 3) poses of a ramp toward (v_t, w_t): each step the velocities move toward the
+    target at the limits (:func:`ramp_step`), then an exact arc at them."""
+    out = np.empty((n_t + 1, 3))
+    x, y, yaw, v, w = state.x, state.y, state.yaw, state.v, state.w
+    out[0] = x, y, yaw
+    for i in range(1, n_t + 1):
+        v, w = ramp_step(v, w, v_t, w_t, limits, step)
+        we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
+        if abs(we) < 1e-9:
+            x += v * step * math.cos(yaw)
+            y += v * step * math.sin(yaw)
+        else:
+            x += v / we * (math.sin(yaw + we * step) - math.sin(yaw))
+            y -= v / we * (math.cos(yaw + we * step) - math.cos(yaw))
+        yaw += we * step
+        out[i] = x, y, yaw
+    return out
 
 
 def _commit(V: np.ndarray, limits: RobotLimits, cfg: DWAConfig) -> np.ndarray:
@@ -264,7 +412,7 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
 
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
              grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
-             obstacles=None, path: np.ndarray | None = None) -> DWAResult:
+             obstacles=None, path: np.ndarray | None = None, prefer=None) -> DWAResult:
     """One DWA decision. ``obstacles``: an object with ``pos`` (K, 2), ``vel`` (K, 2),
     ``radius`` (K,) and ``pos_cov`` (K, 2, 2) at the current time (e.g. ``Tracker.predict``)."""
     stop = np.array([[state.x, state.y, state.yaw]])
@@ -311,22 +459,25 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     # trajectories' closest approach to it, as on the final approach to the goal)
     near = not final and d_carrot < limits.v_max * cfg.horizon_s
     target = carrot if near else goal
+    if cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos):
+        vel = np.asarray(obstacles.vel, float)
+        rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
+        around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
+        if int(around.sum()) >= cfg.crowd_tracks:
+            return crowd_step(state, carrot, grid, limits, cfg, obstacles, V, W, v_lo, v_hi, v_top, prefer)
     ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles)
     if cfg.mode == "full" and obstacles is not None and len(obstacles.pos) and not ev.admissible.any():
         # in a crowd the constant-velocity predictions cover every arc somewhere within the
-        # horizon: the rover froze. Then only contacts within a sample's braking time rule it
-        # out; the later ones are left to the dynamic critic (the rover re-decides every period).
-        # (One pass giving both, without the early exit on late contacts, was slower in a
-        # one-off comparison: only 19 of 300 bench states need this second pass)
-        ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles, commit=True)
+        # horizon: the rover froze, and stood where the tracks walked into it. There no
+        # trajectory is contact-free, and the choice is the least bad one (:func:`crowd_step`)
+        return crowd_step(state, carrot, grid, limits, cfg, obstacles, V, W, v_lo, v_hi, v_top, prefer)
     n_t = ev.n_t
     admissible, clear, dyn, goal_d = ev.admissible, ev.clearance, ev.dynamic, ev.goal_dist
     endx, endy, endyaw = ev.end[:, 0], ev.end[:, 1], ev.end[:, 2]
     S = len(V)
     n_adm = int(admissible.sum())
     if n_adm == 0:
-        reason = "no admissible trajectory: every sample collides or cannot brake in time"
-        return DWAResult(0.0, 0.0, reason, stop, {}, 0, S)
+        return DWAResult(0.0, 0.0, NO_ADMISSIBLE, stop, {}, 0, S)
     cap = cfg.clearance_cap_m
     if path is not None and len(path) >= 2:
         # where the path itself threads a passage with less clearance than the cap, trajectories

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, dwa_step,
+from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
                                   evaluate_samples, rollout, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
@@ -155,6 +155,7 @@ class LocalController:
         self.path = np.zeros((0, 2))
         self.sharp_corners = 0
         self._ok_run = 0
+        self._target = None                  # the DWA's crowd decision of the last period (its target)
 
     @property
     def lookahead_m(self) -> float:
@@ -277,8 +278,9 @@ class LocalController:
         """Evade, don't freeze: a rover about to stand (a stop, a wait, a yield) where a track is
         predicted to walk into it moves out of the way instead: of the dynamic window's samples
         (reversing included where allowed), the admissible one with the largest predicted gap to
-        the tracks. Only when standing is itself inadmissible (a predicted contact over the
-        horizon, with the rover at rest)."""
+        the tracks; when none is contact-free, the DWA's crowd decision (:func:`crowd_step`:
+        never into a track, the latest contact, toward the carrot). Only when standing is itself
+        inadmissible (a predicted contact over the horizon, with the rover at rest)."""
         obstacles = self._settle_view(obstacles)
         stand = evaluate_samples(st, np.zeros(1), np.zeros(1), self.goal_xy, grid, self.limits, self.dwa, obstacles)
         if stand.admissible[0]:
@@ -289,19 +291,23 @@ class LocalController:
         v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
         ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
-        if not ev_.admissible.any() and cfg.mode == "full":
-            # as the DWA does in a crowd: contacts only within each sample's braking time
-            ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles, commit=True)
-        if not ev_.admissible.any():
+        if ev_.admissible.any():
+            k = int(np.argmax(np.where(ev_.admissible, ev_.dynamic, -np.inf)))
+            v, w = float(V[k]), float(W[k])
+        elif cfg.mode == "full":
+            carrot = cmd.follow.carrot if cmd.follow is not None else self.goal_xy
+            res = crowd_step(st, carrot, grid, lim, cfg, obstacles, V, W, v_lo, v_hi, lim.v_max)
+            if res.reason != "ok":
+                return cmd
+            v, w = res.v, res.w
+        else:
             return cmd
-        gap = np.where(ev_.admissible, ev_.dynamic, -np.inf)
-        k = int(np.argmax(gap))
         why = "evading: a track is predicted to walk into the standing rover"
         if self.reason != why:
             self.history.append((t, self.state, why))
             cmd.events.append((t, self.state, why))
             self.reason = why
-        return replace(cmd, v=float(V[k]), w=float(W[k]), reason=why)
+        return replace(cmd, v=v, w=w, reason=why)
 
     def _settle_view(self, obstacles):
         """The tracks with the parked ones (as the last ``_settle`` marked them) standing."""
@@ -378,7 +384,8 @@ class LocalController:
         if self.drive is not None and self.state == "driving":
             res = self._pursuit(st, fs, grid, obstacles, ahead, carrot, goal)
         else:
-            res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead)
+            res = dwa_step(st, carrot, goal, grid, self.limits, self.dwa, obstacles, ahead, prefer=self._target)
+        self._target = res.target
         if res.reason == "arrived":
             self._go(t, "arrived", "within goal tolerance", ev)
             return Command(0.0, 0.0, "arrived", self.reason, fs, res, events=ev)
