@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -123,7 +124,24 @@ def main() -> int:
                 ts.append(time.perf_counter() - s)
                 cpu.append(time.thread_time() - c)
                 samples = r.samples
-        out[mode] = (np.array(ts) * 1e3, np.array(cpu) * 1e3)
+        out[mode] = (np.array(ts) * 1e3, np.array(cpu) * 1e3, samples)
+    # the crowd decision (crowd_step): 8 of the 20 tracks moved to within 1.2-3.5 m of the rover
+    crowd = SimpleNamespace(**obs.__dict__)
+    crowd.pos = obs.pos.copy()
+    ang = rng.uniform(-math.pi, math.pi, 8)
+    crowd.pos[:8] = np.column_stack([15 + rng.uniform(1.2, 3.5, 8) * np.cos(ang), 15 + rng.uniform(1.2, 3.5, 8) * np.sin(ang)])
+    for st in states[:20]:
+        dwa_step(st, goal, goal, grid, LIM, CFG, crowd)
+    ts, cpu, n_crowd, n_s = [], [], 0, []
+    for st in states:
+        s, c = time.perf_counter(), time.thread_time()
+        r = dwa_step(st, goal, goal, grid, LIM, CFG, crowd)
+        ts.append(time.perf_counter() - s)
+        cpu.append(time.thread_time() - c)
+        n_crowd += r.crowd
+        n_s.append(r.samples)
+    out[f"full, in a crowd ({n_crowd} of {len(states)} crowd decisions)"] = (np.array(ts) * 1e3, np.array(cpu) * 1e3,
+                                                                             float(np.median(n_s)))
     n_t = int(round(CFG.horizon_s / CFG.step_s))
     # numpy peer, and the admissible sets compared
     tn, mismatch = [], 0
@@ -144,10 +162,10 @@ def main() -> int:
     med = float(np.median(out["full"][0]))
     print(f"scene: {grid.width}x{grid.height} cells at {grid.resolution} m, {len(obs.pos)} tracks, "
           f"{samples} samples x {n_t} steps")
-    for mode, (ts, cpu) in out.items():
+    for mode, (ts, cpu, n_s) in out.items():
         print(f"dwa_step {mode:33s}: wall median {np.median(ts):.3f} ms, p99 {np.percentile(ts, 99):.3f} ms; "
               f"thread CPU median {np.median(cpu):.3f} ms, p99 {np.percentile(cpu, 99):.3f} ms; "
-              f"{np.median(ts) * 1e3 / samples:.3f} us per rollout")
+              f"{np.median(ts) * 1e3 / n_s:.3f} us per rollout ({n_s:.0f} samples)")
     print(f"numpy tensor evaluation (admissibility only): median {np.median(tn):.3f} ms "
           f"-> dwa_step/numpy {med / np.median(tn):.2f}; samples classified differently: {mismatch} of {60 * len(V)}")
     print(f"python loop (PythonRobotics style), 240 rollouts: {tp:.1f} ms, {tp * 1e3 / 240:.1f} us per rollout "
