@@ -231,7 +231,7 @@ def test_in_a_crowd_the_rover_never_moves_toward_a_track_it_is_predicted_to_touc
     """The crowd decision may accept a track walking into the rover later, never the rover
     moving toward one it is predicted to touch within its braking time and slack (the track's
     disc grown with the prediction's age)."""
-    from rovernav.control.dwa import ramp_rollout, rollout
+    from rovernav.control.dwa import ramp_rollout, ramp_step, rollout
     rng = np.random.default_rng(seed)
     grid = open_map(160)
     state = RobotState(20.0, 20.0, rng.uniform(-3, 3), rng.uniform(0.0, LIM.v_max), rng.uniform(-0.5, 0.5))
@@ -243,12 +243,22 @@ def test_in_a_crowd_the_rover_never_moves_toward_a_track_it_is_predicted_to_touc
     n_t = int(round(cfg.horizon_s / cfg.step_s))
     t = np.arange(n_t + 1) * cfg.step_s
     vt, wt = res.target
-    traj = ramp_rollout(state, vt, wt, n_t, cfg.step_s, LIM)
-    # the rover's velocity along the ramp (the first step's command, then on toward the target)
-    speed = np.diff(traj[:, :2], axis=0)
-    heading = np.column_stack([np.cos(traj[1:, 2]), np.sin(traj[1:, 2])])
-    v_along = (speed * heading).sum(axis=1) / cfg.step_s
-    commit = max(abs(vt), abs(state.v)) / LIM.dec_v + cfg.control_dt + cfg.commit_slack_s
+    # a window sample holds its arc from the start (braking time |v| / dec); a target beyond the
+    # window (its command is the ramp's first step, not the target) ramps toward it and brakes
+    # from the faster of the two
+    window = (res.v, res.w) == (vt, wt)
+    if window:
+        traj = rollout(state, np.array([vt]), np.array([wt]), t)[0]
+        v_at = np.full(n_t + 1, vt)
+    else:
+        traj = ramp_rollout(state, vt, wt, n_t, cfg.step_s, LIM)
+        v_at = np.empty(n_t + 1)
+        v, w = state.v, state.w
+        for i in range(1, n_t + 1):
+            v, w = ramp_step(v, w, vt, wt, LIM, cfg.step_s)
+            v_at[i] = v
+    heading = np.column_stack([np.cos(traj[:, 2]), np.sin(traj[:, 2])])
+    commit = (abs(vt) if window else max(abs(vt), abs(state.v))) / LIM.dec_v + cfg.control_dt + cfg.commit_slack_s
     R = obs.radius + LIM.radius + cfg.sigma_k * 0.05
     for i in range(1, n_t + 1):
         if t[i] > commit:
@@ -257,7 +267,7 @@ def test_in_a_crowd_the_rover_never_moves_toward_a_track_it_is_predicted_to_touc
         to = pred - traj[i, :2]
         d = np.hypot(to[:, 0], to[:, 1])
         touch = d <= R + cfg.contact_growth_mps * t[i]
-        toward = v_along[i - 1] * (to @ heading[i - 1]) > cfg.fault_cos * abs(v_along[i - 1]) * d + 1e-9
+        toward = v_at[i] * (to @ heading[i]) > cfg.fault_cos * abs(v_at[i]) * d + 1e-9
         assert not (touch & toward).any(), (i, t[i])
 
 

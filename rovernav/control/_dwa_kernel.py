@@ -212,35 +212,30 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 gd2 = g2
             upto = n if t <= commit[s] else n_stand     # obstacles a contact with rules out
             hit = False
-            if fault and upto > n_stand:
-                for j in range(n_stand):
-                    dx = x - bx[j] - bvx[j] * t
-                    dy = y - by[j] - bvy[j] * t
-                    d2 = dx * dx + dy * dy
-                    dmin2[j] = min(dmin2[j], d2)
-                    hit |= d2 <= bR2[j]
-                for j in range(n_stand, upto):
-                    dx = x - bx[j] - bvx[j] * t
-                    dy = y - by[j] - bvy[j] * t
-                    d2 = dx * dx + dy * dy
-                    dmin2[j] = min(dmin2[j], d2)
-                    rg = bR[j] + growth * t
-                    if d2 <= rg * rg:
-                        # the rover's own speed toward the track: it must not be the one that
-                        # drives into it; a track walking into a rover that moves away or
-                        # across is scored (by when), not ruled out
-                        vr = cv if rs else v
-                        if vr * (c * dx + sn * dy) < fault_cos * abs(vr) * math.sqrt(d2):
-                            hit = True
-                        elif t < first:
-                            first = t
-            else:
-                for j in range(upto):
-                    dx = x - bx[j] - bvx[j] * t
-                    dy = y - by[j] - bvy[j] * t
-                    d2 = dx * dx + dy * dy
-                    dmin2[j] = min(dmin2[j], d2)
-                    hit |= d2 <= bR2[j]
+            # with ``fault`` the moving ones within the commit time rule a sample out only where
+            # the rover moves toward them; the standing ones (and, without it, all) always do
+            hard = n_stand if (fault and upto > n_stand) else upto
+            for j in range(hard):
+                dx = x - bx[j] - bvx[j] * t
+                dy = y - by[j] - bvy[j] * t
+                d2 = dx * dx + dy * dy
+                dmin2[j] = min(dmin2[j], d2)
+                hit |= d2 <= bR2[j]
+            for j in range(hard, upto):
+                dx = x - bx[j] - bvx[j] * t
+                dy = y - by[j] - bvy[j] * t
+                d2 = dx * dx + dy * dy
+                dmin2[j] = min(dmin2[j], d2)
+                rg = bR[j] + growth * t
+                if d2 <= rg * rg:
+                    # the rover's own speed toward the track: it must not be the one that
+                    # drives into it; a track walking into a rover that moves away or
+                    # across is scored (by when), not ruled out
+                    vr = cv if rs else v
+                    if vr * (c * dx + sn * dy) < fault_cos * abs(vr) * math.sqrt(d2):
+                        hit = True
+                    elif t < first:
+                        first = t
             for j in range(upto, n):
                 dx = x - bx[j] - bvx[j] * t
                 dy = y - by[j] - bvy[j] * t
