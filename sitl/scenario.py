@@ -23,6 +23,7 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     steer_lag_s = 0.1                    # car: steering servo lag
     steer_ff = 0.75, steer_p = 0.2, steer_i = 0.05  # car: the turn-rate loop (ATC_STR_RAT_FF/_P, fitted I)
     brake_lag_s = 0.0                    # lag while slowing down (0: lag_s)
+    brake_lag_reverse_s = 0.0            # ... from reversing (0: brake_lag_s)
 
     [goal]
     xy = [27.0, 20.0]
@@ -86,6 +87,7 @@ class RoverSpec:
     pose_noise_m: float = 0.0
     yaw_noise_rad: float = 0.0
     brake_lag_s: float = 0.0          # lag while slowing down (0: lag_s); a car that coasts to a stop
+    brake_lag_reverse_s: float = 0.0  # lag while slowing down from reversing (0: brake_lag_s)
     steering: str = "skid"            # "skid" | "car"
     min_turn_radius_m: float = 0.9    # car only
     steer_lag_s: float = 0.1          # car only: steering servo lag

@@ -72,7 +72,8 @@ class Rover:
         # speed: the demand ramps at the acceleration limits, the vehicle follows with a lag (as
         # ArduPilot's speed controller: ATC_ACCEL_MAX on the demand, then the throttle loop)
         self.v_ref = self._ramp(self.v_ref, self.cmd_v, dt, s.acc_v, s.dec_v)
-        tau = s.brake_lag_s if s.brake_lag_s > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
+        brake = s.brake_lag_reverse_s if (s.brake_lag_reverse_s > 0 and self.v < 0) else s.brake_lag_s
+        tau = brake if brake > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
         self.v += (self.v_ref - self.v) * (1.0 - math.exp(-dt / tau))
         if s.steering == "car":
             # ArduPilot Rover's turn-rate controller for a car (AR_AttitudeControl): steering =
