@@ -190,3 +190,17 @@ def test_turn_response_learns_a_cars_shortfall_and_flags_a_mismatch():
         t += 0.02
     assert any("looks like a car" in w for w in skid_cfg.warnings())
     assert not TurnResponse(RobotLimits()).warnings()
+
+
+def test_stub_car_coasts_to_a_stop_with_its_own_lag_when_reversing():
+    """The firmware's car stops sooner from reverse than from forward (the probe: 0.32-0.36 m
+    from 0.5 m/s against about 0.45 m forward); the stub has a lag for each."""
+    def roll(v):
+        r = Rover(_spec(steering="car", v_min=-1.0, v_max=1.0, acc_v=1.0, dec_v=3.0, lag_s=0.4, brake_lag_s=0.8,
+                        brake_lag_reverse_s=0.65))     # probe_car.toml's constants
+        _drive(r, v, 0.0, 4.0)
+        x, y = r.x, r.y
+        _drive(r, 0.0, 0.0, 4.0)
+        return math.hypot(r.x - x, r.y - y)
+    fwd, rev = roll(0.5), roll(-0.5)
+    assert 0.38 < fwd < 0.46 and 0.3 < rev < 0.37
