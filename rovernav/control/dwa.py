@@ -305,9 +305,7 @@ def _with_targets(state: RobotState, limits: RobotLimits, cfg: DWAConfig, V, W, 
                   v_top: float):
     """The window's samples plus a coarse grid of velocity targets outside it (speeds from
     v_min to ``v_top``, yaw rates over +-w_max), flagged as ramps."""
-    dt = cfg.control_dt
-    w_lo = max(-limits.w_max, state.w - limits.dec_w * dt)
-    w_hi = min(limits.w_max, state.w + limits.acc_w * dt)
+    w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
     vt, wt = np.meshgrid(np.linspace(limits.v_min, max(v_top, limits.v_min), cfg.n_v_targets),
                          np.linspace(-limits.w_max, limits.w_max, cfg.n_w_targets), indexing="ij")
     vt, wt = vt.ravel(), wt.ravel()
@@ -378,15 +376,18 @@ def _path_clearance(path: np.ndarray, grid: OccupancyGrid) -> float:
     return float(grid.distance_field[row, col].min())
 
 
+def _w_band(state: RobotState, limits: RobotLimits, dt: float) -> tuple[float, float]:
+    """The yaw rates reachable within one period (eq. 5's window for w)."""
+    return max(-limits.w_max, state.w - limits.dec_w * dt), min(limits.w_max, state.w + limits.acc_w * dt)
+
+
 def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo: float, v_hi: float):
     """The (v, w) samples of the dynamic window: n_v speeds in [v_lo, v_hi] x n_w yaw rates in
     the reachable band around the present yaw rate (plus w = 0 where the band holds it). For a
     car each speed's band is cut to |w| <= |v| / R_min (Ackermann: constant-curvature arcs no
     tighter than the turning radius, no turn at v = 0); where the cut band is empty (the car
     slows down in a turn) the sample keeps the feasible rate nearest the present one."""
-    dt = cfg.control_dt
-    w_lo = max(-limits.w_max, state.w - limits.dec_w * dt)
-    w_hi = min(limits.w_max, state.w + limits.acc_w * dt)
+    w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
     vs = np.linspace(v_lo, v_hi, cfg.n_v)
     if not limits.is_car:
         ws = np.linspace(w_lo, w_hi, cfg.n_w)
