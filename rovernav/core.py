@@ -167,7 +167,7 @@ class NavCore:
         else at the request's pose."""
         res = self.plan_route(req)
         if res.path is not None:
-            res.drive = self.plan_drive(res.path, req.pose if pose is None else pose)
+            res.drive = self.plan_drive(res.path, req.pose if pose is None else pose, req.keep_out)
         return res
 
     def plan_route(self, req: PlanRequest) -> PlanResult:
@@ -177,8 +177,8 @@ class NavCore:
         except PlanningError as e:
             return PlanResult(req, error=str(e))
 
-    def plan_drive(self, path: np.ndarray, pose) -> DrivePath | None:
-        return self.ctl.drivable(path, tuple(pose[:3]), self.nav.local_grid) if self.limits.is_car else None
+    def plan_drive(self, path: np.ndarray, pose, keep_out=None) -> DrivePath | None:
+        return self.ctl.drivable(path, tuple(pose[:3]), self.nav.local_grid, keep_out) if self.limits.is_car else None
 
     def accept(self, res: PlanResult, t: float) -> list:
         """A plan's result; stale ones (a newer request or another goal) are ignored. Returns

@@ -16,6 +16,14 @@ Association: Mahalanobis gating (chi-square, 2 dof), global nearest neighbour wi
 the track holding that id. Tracks are tentative until M of their last N updates had a detection,
 coast (prediction only) while missed, and are deleted after ``max_coast_s`` without a detection
 (tentative tracks also when they can no longer reach M of N).
+
+Duplicates: a track whose velocity estimate runs off (a standing object's reads 0.25 m/s median at
+q = 1) can lose its object's detection to the gate; a second track is born on it, and the two then
+share the detections and both live on. Two tracks are merged when their discs overlap by more
+than half (centres closer than half the sum of the radii, which two solid objects cannot be) and
+their positions agree within the gate (Mahalanobis over the summed covariances). The older track
+(more updates) keeps its id, anchor and history; it takes the other's state where that one is
+the more certain.
 """
 
 from __future__ import annotations
@@ -99,6 +107,7 @@ class UpdateReport:
     associated: int = 0
     new_tracks: int = 0
     deleted: int = 0
+    merged: int = 0         # duplicate tracks absorbed (see the module doc)
     rejected: Counter = field(default_factory=Counter)
 
 
@@ -226,6 +235,7 @@ class Tracker:
                     continue
                 self._birth(t, z[j], R[j], zv[j], radius[j], sid[j])
                 rep.new_tracks += 1
+        rep.merged = self._merge()
         rep.deleted = self._prune(t)
         rep.accepted = n_det
         self.rejected.update(rep.rejected)
@@ -367,6 +377,45 @@ class Tracker:
         self.sensor_ids.append(sid)
         self._next_id += 1
 
+    def _merge(self) -> int:
+        """Absorb duplicate tracks (see the module doc); returns how many were removed."""
+        K = len(self.ids)
+        if K < 2:
+            return 0
+        p = self.x[:, :2]
+        d = p[:, None, :] - p[None, :, :]
+        dist2 = (d ** 2).sum(-1)
+        lim = 0.5 * (self.radius[:, None] + self.radius[None, :])
+        close = np.triu(dist2 < lim * lim, 1)
+        if not close.any():
+            return 0
+        drop = np.zeros(K, bool)
+        for i, j in zip(*np.nonzero(close)):
+            if drop[i] or drop[j] or None not in (self.sensor_ids[i], self.sensor_ids[j]):
+                continue            # two sensor ids are two objects
+            S = self.P[i, :2, :2] + self.P[j, :2, :2]
+            y = d[i, j]
+            if float(y @ np.linalg.solve(S, y)) > self._gate:
+                continue
+            keep, gone = (i, j) if (self.n_updates[i], -self.ids[i]) >= (self.n_updates[j], -self.ids[j]) else (j, i)
+            if np.trace(self.P[gone, :2, :2]) < np.trace(self.P[keep, :2, :2]):
+                self.x[keep], self.P[keep] = self.x[gone], self.P[gone]
+            self.t_seen[keep] = max(self.t_seen[keep], self.t_seen[gone])
+            self.hist[keep] |= self.hist[gone]
+            self.confirmed[keep] |= self.confirmed[gone]
+            if self.sensor_ids[keep] is None:
+                self.sensor_ids[keep] = self.sensor_ids[gone]
+            drop[gone] = True
+        if drop.any():
+            self._keep(~drop)
+        return int(drop.sum())
+
+    def _keep(self, keep: np.ndarray) -> None:
+        for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids",
+                     "anchor", "anchor_t"):
+            setattr(self, name, getattr(self, name)[keep])
+        self.sensor_ids = [s for s, k in zip(self.sensor_ids, keep) if k]
+
     def _prune(self, t: float) -> int:
         cfg = self.cfg
         hits = _popcount(self.hist, cfg.confirm_n)
@@ -375,8 +424,5 @@ class Tracker:
         keep = (t - self.t_seen <= cfg.max_coast_s) & (self.confirmed | can_confirm)
         n_del = int((~keep).sum())
         if n_del:
-            for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids",
-                         "anchor", "anchor_t"):
-                setattr(self, name, getattr(self, name)[keep])
-            self.sensor_ids = [s for s, k in zip(self.sensor_ids, keep) if k]
+            self._keep(keep)
         return n_del

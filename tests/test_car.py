@@ -204,3 +204,64 @@ def test_stub_car_coasts_to_a_stop_with_its_own_lag_when_reversing():
         return math.hypot(r.x - x, r.y - y)
     fwd, rev = roll(0.5), roll(-0.5)
     assert 0.38 < fwd < 0.46 and 0.3 < rev < 0.37
+
+
+def _parked_beside_the_goal():
+    """Where a stop-and-go car stood for 45 s before reporting "goal blocked" (stopgo seed 2,
+    moved to the origin): a mover parked 0.67 m ahead-right of the car (0.09 m between them),
+    the goal 1.4 m ahead, beyond it."""
+    from rovernav.control.local import LocalController
+    from rovernav.maps.grid import OccupancyGrid
+    grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25, (0.0, 0.0))
+    pose, parker, r_obj, goal = (4.20, 4.96, 0.67), (4.87, 4.89), 0.28, (5.32, 5.79)
+    ctl = LocalController(RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9))
+    disc = (*parker, r_obj + 2 * 0.075 + ctl.rc.parked_radius_m)     # as parked_discs gives it
+    return ctl, grid, pose, parker, r_obj, goal, disc
+
+
+def test_car_drivable_path_goes_around_a_parked_track():
+    """The Hybrid A* sees the parked tracks: the car backs off and swings around the mover to
+    the goal; without them its path drives into the mover's disc."""
+    ctl, grid, pose, parker, r_obj, goal, disc = _parked_beside_the_goal()
+    path = np.array([pose[:2], goal])
+    gap = lambda d: float((np.hypot(*(d.xy - parker).T) - r_obj - ctl.limits.radius).min())
+    blind = ctl.drivable(path, pose, grid)
+    assert blind is not None and gap(blind) < 0                     # through the mover
+    drive = ctl.drivable(path, pose, grid, keep_out=np.array([disc]))
+    assert drive is not None and drive.cusps >= 1 and (drive.direction < 0).any()
+    assert gap(drive) >= 0.09 - 0.03                                 # never nearer than it stood
+    assert math.hypot(*(drive.xy[-1] - goal)) <= 0.2
+
+
+def test_with_discs_keeps_the_fields_lower_bound():
+    from rovernav.planning.hybrid import _Field, with_discs
+    rng = np.random.default_rng(0)
+    df = np.full((40, 40), 3.0, np.float32)
+    discs = np.array([[4.0, 5.0, 0.7], [7.3, 2.2, 0.3]])
+    f = _Field(with_discs(df, (0.0, 0.0), 0.25, discs), (0.0, 0.0), 0.25)
+    x, y = rng.uniform(0.5, 9.5, 5000), rng.uniform(0.5, 9.5, 5000)
+    exact = np.min(np.hypot(x[:, None] - discs[:, 0], y[:, None] - discs[:, 1]) - discs[:, 2], axis=1)
+    lo = f.clearance(x, y)
+    assert (lo <= np.maximum(exact, 0.0) + 1e-6).all()
+    border = np.minimum.reduce([x, 10.0 - x, y, 10.0 - y])         # the map's edge counts too
+    assert (lo >= np.minimum.reduce([exact, np.full_like(x, 3.0), border]) - 0.36 - 1e-6).all()   # a cell's diagonal
+
+
+def test_car_reaches_a_goal_with_a_mover_parked_beside_it(tmp_path):
+    """stopgo seed 2: two movers park 1.0 and 1.4 m from the goal; the car stood 0.09 m from one
+    of them for 45 s and reported "goal blocked" before its drivable path saw parked tracks."""
+    from sitl.random_scenario import random_scenario
+    res = run(with_steering(random_scenario(2, tmp_path, family="stopgo"), "car"), SimConfig(record=False))
+    assert res.success, (res.reason, res.recoveries)
+    assert res.collisions == 0
+
+
+@pytest.mark.parametrize("seed", [8, 11])
+def test_car_drives_a_passage_with_no_room_for_the_full_margin(seed, tmp_path):
+    """narrow seeds 8 and 11: the Hybrid A* finds the passage only with a tighter margin (0.05
+    and 0 m beyond the radius); the corner-rounded polyline it fell back to wedged the car at an
+    angle in the passage's mouth (seed 8: gave up after 5 replans; 11: the time limit)."""
+    from sitl.random_scenario import random_scenario
+    res = run(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), SimConfig(record=False))
+    assert res.success, (res.reason, res.recoveries[-5:])
+    assert res.collisions == 0 and res.min_clearance_static > 0

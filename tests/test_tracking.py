@@ -136,3 +136,52 @@ def test_track_and_detection_caps():
     tr = Tracker(TrackerConfig(max_tracks=5, max_detections=8))
     rep = tr.update(0.0, [Detection(float(i), 0.0) for i in range(20)])
     assert len(tr) == 5 and rep.rejected["too_many"] == 12 + 3
+
+
+def test_a_standing_object_keeps_one_track():
+    """A standing object's velocity estimate jitters (0.25 m/s median at q = 1); when it runs
+    off, the detection falls outside the gate and a second track is born on the object. The two
+    are merged: at the end one track, and two confirmed at once only briefly."""
+    rng = np.random.default_rng(0)
+    tr = Tracker(TrackerConfig(meas_std_m=0.05))
+    births = merged = two = 0
+    for k in range(6000):                          # 10 min at 10 Hz, 5 % misses
+        dets = [] if rng.random() < 0.05 else [Detection(rng.normal(0, 0.05), rng.normal(0, 0.05), radius=0.3)]
+        rep = tr.update(k * 0.1, dets)
+        births += rep.new_tracks
+        merged += rep.merged
+        two += int(tr.confirmed.sum()) > 1
+    assert births > 1 and merged == births - 1     # every duplicate was absorbed
+    assert len(tr.ids) == 1 and tr.ids[0] == 1     # the first track kept its id
+    assert two <= 20                               # at most 2 s in all with a duplicate confirmed
+
+
+@pytest.mark.parametrize("gap", [0.56, 0.7])
+def test_objects_side_by_side_are_not_merged(gap):
+    """Two walkers shoulder to shoulder (discs touching or nearly) keep their two tracks and
+    ids throughout; a duplicate born on one of them (its velocity ran off) is absorbed into
+    that one's track, not the neighbour's."""
+    rng = np.random.default_rng(3)
+    tr = Tracker(TrackerConfig(meas_std_m=0.05))
+    ids = None
+    for k in range(600):
+        t = k * 0.1
+        truth = [(0.8 * t, y) for y in (0.0, gap)]
+        tr.update(t, [Detection(x + rng.normal(0, 0.05), y + rng.normal(0, 0.05), radius=0.28)
+                      for x, y in truth if rng.random() > 0.05])
+        if k < 20:
+            continue
+        out = tr.predict(t)
+        if ids is None:
+            ids = [int(out.ids[np.argmin(np.hypot(*(out.pos - p).T))]) for p in truth]
+            assert len(set(ids)) == 2
+        for p, i in zip(truth, ids):
+            assert i in out.ids.tolist()
+            assert math.hypot(*(out.pos[out.ids.tolist().index(i)] - p)) < 0.3
+
+
+def test_tracks_with_two_sensor_ids_are_never_merged():
+    tr = Tracker(TrackerConfig(meas_std_m=0.05))
+    for k in range(30):
+        tr.update(k * 0.1, [Detection(0.0, 0.0, radius=0.3, id="a"), Detection(0.05, 0.0, radius=0.3, id="b")])
+    assert sorted(tr.sensor_ids) == ["a", "b"]

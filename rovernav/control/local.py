@@ -34,7 +34,7 @@ from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState,
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
-from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar
+from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar, with_discs
 
 STATES = ("idle", "driving", "maneuver", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
 RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed")
@@ -86,6 +86,8 @@ class RecoveryConfig:
     hybrid: bool = True
     hybrid_radius_factor: float = 1.15   # planning radius / the car's minimum (steering lag)
     hybrid_margin_m: float = 0.15        # hard clearance of the planned footprint beyond the radius
+    # ... where nothing is found with it, these in turn (a passage just wider than the car)
+    hybrid_tight_margins_m: tuple = (0.05, 0.0)
     maneuver_lookahead_m: float = 0.6
     maneuver_horizon_s: float = 1.0      # admissibility horizon of a maneuver command
     cusp_tolerance_m: float = 0.15
@@ -165,20 +167,43 @@ class LocalController:
         return max(self.rc.lookahead_m, self.limits.v_max * self.dwa.horizon_s + 0.5)
 
     # -- path management --------------------------------------------------------------------
-    def drivable(self, path_xy: np.ndarray, pose, grid: OccupancyGrid) -> DrivePath | None:
+    def drivable(self, path_xy: np.ndarray, pose, grid: OccupancyGrid, keep_out=None) -> DrivePath | None:
         """Car only: a Hybrid A* path from ``pose`` (x, y, yaw) to the end of ``path_xy`` on the
         collision grid (pure; the service runs it off its event loop). None for a skid-steer
         rover, or when the search finds nothing (the caller then follows the polyline with its
-        corners rounded)."""
+        corners rounded).
+
+        ``keep_out``: the parked tracks (:meth:`parked_discs`) are obstacles of the search too,
+        at their own size and uncertainty (the parked radius, a margin for the route, left
+        out), each shrunk where it would take the goal's room: without them the search drove
+        the car straight up to a mover parked beside the goal, where the local planner then
+        stood, unable to turn away without the reverse leg the search never planned.
+
+        Where the search finds nothing with ``hybrid_margin_m``, it is tried once more with
+        each of ``hybrid_tight_margins_m`` in turn: a passage just wider than the car has no room
+        for the full margin, and the corner-rounded polyline it fell back to left the car wedged
+        at an angle in the passage's mouth (narrow seeds 8 and 11: 0.05 m and 0 m found them)."""
         if not (self.limits.is_car and self.rc.hybrid) or pose is None or grid is None:
             return None
         goal = np.asarray(path_xy, float).reshape(-1, 2)[-1]
-        cfg = HybridConfig(turn_radius=self.limits.min_turn_radius * self.rc.hybrid_radius_factor,
-                           clearance=self.limits.radius + self.rc.hybrid_margin_m, reverse=self.limits.v_min < 0,
-                           min_clearance=self.limits.radius - 0.1,
-                           goal_tolerance_m=min(0.2, 0.5 * self.dwa.goal_tolerance_m),
-                           cell_m=max(0.2, grid.resolution), step_m=max(0.3, 1.5 * grid.resolution))
-        return hybrid_astar(grid.distance_field, grid.origin, grid.resolution, pose, goal, cfg)
+        margins = [self.rc.hybrid_margin_m] + [m for m in self.rc.hybrid_tight_margins_m if m < self.rc.hybrid_margin_m]
+        for margin in margins:
+            df = grid.distance_field
+            clearance = self.limits.radius + margin
+            if keep_out is not None and len(keep_out):
+                discs = np.array(keep_out, float).reshape(-1, 3)
+                discs[:, 2] = np.minimum(discs[:, 2] - self.rc.parked_radius_m,
+                                         np.hypot(discs[:, 0] - goal[0], discs[:, 1] - goal[1]) - clearance - 0.05)
+                df = with_discs(df, grid.origin, grid.resolution, discs[discs[:, 2] > 0])
+            cfg = HybridConfig(turn_radius=self.limits.min_turn_radius * self.rc.hybrid_radius_factor,
+                               clearance=clearance, reverse=self.limits.v_min < 0,
+                               min_clearance=self.limits.radius - 0.1,
+                               goal_tolerance_m=min(0.2, 0.5 * self.dwa.goal_tolerance_m),
+                               cell_m=max(0.2, grid.resolution), step_m=max(0.3, 1.5 * grid.resolution))
+            drive = hybrid_astar(df, grid.origin, grid.resolution, pose, goal, cfg)
+            if drive is not None:
+                return drive
+        return None
 
     def set_path(self, path_xy: np.ndarray, t: float, *, replanned: bool = False,
                  grid: OccupancyGrid | None = None, pose=None, drive: DrivePath | None = None) -> None:
@@ -235,7 +260,9 @@ class LocalController:
     def path_clearance(self) -> float | None:
         """For a map update's blocked-path check: the clearance the followed path was planned
         with when it is a car's drivable path (None: the planning map's inflation applies)."""
-        return self.limits.radius + 0.5 * self.rc.hybrid_margin_m if self.drive is not None else None
+        if self.drive is None:
+            return None
+        return self.limits.radius + 0.5 * (self.drive.clearance_m - self.limits.radius)
 
     @property
     def goal_xy(self) -> tuple[float, float]:

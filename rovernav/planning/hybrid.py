@@ -79,6 +79,7 @@ class DrivePath:
     direction: np.ndarray     # (N,) int8
     expansions: int = 0
     shot: bool = False
+    clearance_m: float = 0.0  # the footprint's clearance it was planned with (centre to obstacle)
 
     @property
     def length_m(self) -> float:
@@ -177,6 +178,33 @@ def _heuristic(field: _Field, goal, cfg: HybridConfig):
     return dist, field.ox, field.oy, (H, W)
 
 
+def with_discs(distance_field: np.ndarray, origin, resolution: float, discs: np.ndarray) -> np.ndarray:
+    """``distance_field`` (metres, cell centre to the nearest occupied cell centre) with the
+    discs (x, y, radius) as obstacles too, on a copy. A disc's value is its centre distance minus
+    its radius plus a cell's half diagonal, so that :class:`_Field`'s lower bound (which takes
+    the half diagonal off) stays a lower bound for the disc as well."""
+    discs = np.asarray(discs, float).reshape(-1, 3)
+    if not len(discs):
+        return distance_field
+    df = np.array(distance_field, copy=True)
+    h, w = df.shape
+    res = float(resolution)
+    half = 0.5 * res * math.sqrt(2)
+    reach = float(df.max(initial=0.0))     # beyond the field's own cap nothing reads a value
+    for x, y, r in discs:
+        c0 = max(int(math.floor((x - r - reach - origin[0]) / res)), 0)
+        c1 = min(int(math.ceil((x + r + reach - origin[0]) / res)) + 1, w)
+        r0 = max(int(math.floor((y - r - reach - origin[1]) / res)), 0)
+        r1 = min(int(math.ceil((y + r + reach - origin[1]) / res)) + 1, h)
+        if c0 >= c1 or r0 >= r1:
+            continue
+        cx = origin[0] + (np.arange(c0, c1) + 0.5) * res
+        cy = origin[1] + (np.arange(r0, r1) + 0.5) * res
+        d = np.hypot(cx[None, :] - x, cy[:, None] - y) - r + half
+        np.minimum(df[r0:r1, c0:c1], np.maximum(d, 0.0).astype(df.dtype), out=df[r0:r1, c0:c1])
+    return df
+
+
 def hybrid_astar(distance_field: np.ndarray, origin, resolution: float, start, goal,
                  cfg: HybridConfig) -> DrivePath | None:
     """A drivable path from ``start`` (x, y, yaw) to within ``goal_tolerance_m`` of ``goal``
@@ -231,4 +259,4 @@ def hybrid_astar(distance_field: np.ndarray, origin, resolution: float, start, g
         dirs.extend([1] * len(sx_))
     dirs_a = np.array(dirs, np.int8)
     dirs_a[0] = dirs_a[1] if len(dirs_a) > 1 else 1
-    return DrivePath(np.column_stack([xs, ys]), np.array(yaws), dirs_a, int(exp), bool(shot))
+    return DrivePath(np.column_stack([xs, ys]), np.array(yaws), dirs_a, int(exp), bool(shot), cfg.clearance)

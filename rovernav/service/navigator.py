@@ -522,7 +522,8 @@ class Navigator:
         if res.path is not None and self.limits.is_car and self.pose is not None:
             # a car's drivable path starts at its pose now (it is held still while planning)
             p = self.pose
-            res.drive = await loop.run_in_executor(None, self.core.plan_drive, res.path, (p.x, p.y, p.yaw))
+            res.drive = await loop.run_in_executor(None, self.core.plan_drive, res.path, (p.x, p.y, p.yaw),
+                                                   req.keep_out)
             if res.drive is None:
                 self.counters["car_path_fallback"] += 1
         self._accept(res)
