@@ -265,3 +265,15 @@ def test_car_drives_a_passage_with_no_room_for_the_full_margin(seed, tmp_path):
     res = run(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), SimConfig(record=False))
     assert res.success, (res.reason, res.recoveries[-5:])
     assert res.collisions == 0 and res.min_clearance_static > 0
+
+
+def test_car_on_the_fallback_polyline_does_not_reenter_its_turn_every_period(tmp_path):
+    """narrow seed 11 without the Hybrid A*: a turn toward the path ended "facing the path"
+    while the carrot still lay inside the turning circle, so the next period began the turn
+    again (about ten times a second, each logged). Now it drives on and arrives."""
+    from sitl.random_scenario import random_scenario
+    res = run(with_steering(random_scenario(11, tmp_path, family="narrow"), "car"),
+              SimConfig(record=False, recovery_overrides=(("hybrid", False),)))
+    assert res.success, (res.reason, res.recoveries[-5:])
+    turns = [e for e in res.recoveries if e[1] == "three_point"]
+    assert len(turns) < 15, turns[:20]

@@ -149,6 +149,7 @@ class LocalController:
         self._leg_from: tuple[float, float] = (0.0, 0.0)
         self._legs = 0
         self._turns_done = 0                 # three-point turns since the last real progress
+        self._faced_at: tuple[float, float] | None = None   # where a turn toward the path last ended facing it
         self.drive: DrivePath | None = None  # car: the drivable path being followed
         self.segments: list = []             # its pieces between cusps: (points, direction)
         self._seg = 0
@@ -392,10 +393,18 @@ class LocalController:
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
                                                 (st.x, st.y), self.rc.nudge_clearance_m)
+        if self._faced_at is not None and \
+                math.hypot(st.x - self._faced_at[0], st.y - self._faced_at[1]) > 0.5 * self.limits.min_turn_radius:
+            self._faced_at = None
         if self.state == "driving" and self.limits.is_car and self.drive is None:
             # a car cannot reach a goal (or a carrot) inside its turning circle, or just behind
-            # it, by driving forward: it would orbit it. Turn toward it, three-point style
+            # it, by driving forward: it would orbit it. Turn toward it, three-point style (the
+            # path ahead not again until it has driven half a radius from where the last turn
+            # ended facing the path: the turn's aim and this carrot differ, and it re-entered the
+            # turn every period, logging each)
             for what, target in (("goal", goal), ("path ahead", carrot)):
+                if what == "path ahead" and self._faced_at is not None:
+                    continue
                 if self._goal_needs_turn(st, target):
                     self._leg, self._legs, self._stuck_kind = 0, 0, "goal_turn"
                     self._go(t, "three_point", f"{what} inside the turning circle: turning toward it", ev)
@@ -702,6 +711,7 @@ class LocalController:
             # round in a row goes on down the ladder instead
             self._turns_done += self._stuck_kind != "goal_turn"
             self._best_t = t
+            self._faced_at = (st.x, st.y)
             self._go(t, "driving", why, ev)
             res = dwa_step(st, fs.carrot, self.follower.goal, grid, self.limits, self.dwa, obstacles,
                            self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0))
