@@ -275,5 +275,29 @@ def test_car_on_the_fallback_polyline_does_not_reenter_its_turn_every_period(tmp
     res = run(with_steering(random_scenario(11, tmp_path, family="narrow"), "car"),
               SimConfig(record=False, recovery_overrides=(("hybrid", False),)))
     assert res.success, (res.reason, res.recoveries[-5:])
-    turns = [e for e in res.recoveries if e[1] == "three_point"]
-    assert len(turns) < 15, turns[:20]
+    t_ahead = [e[0] for e in res.recoveries if e[2].startswith("path ahead inside")]
+    assert len(t_ahead) < 10 and (np.diff(t_ahead) > 0.5).all(), t_ahead
+
+
+def test_turn_response_scales_with_the_speed_below_the_steering_base():
+    """Below 1 m/s ArduPilot's car steers in proportion to the demand, so its yaw rate goes with
+    the speed: learned at 0.18 m/s, the compensation holds a planned curvature at 0.12 m/s in
+    the same band (uncompensated the car drives about a third of it)."""
+    spec = _spec(steering="car", min_turn_radius_m=0.9, v_min=-1.0, v_max=2.0, w_max=2.0)
+
+    def curvature(tr, v, kappa=0.5):
+        car, t, sent, ks = Rover(spec), 0.0, (0.0, 0.0), []
+        for k in range(1500):
+            tr.observe(t, sent[0], sent[1], car.v, car.w)
+            sent = (v, tr.command(v, v * kappa))
+            car.command(*sent)
+            car.step(0.02)
+            t += 0.02
+            if k > 1000:
+                ks.append(car.w / car.v)
+        return float(np.mean(ks))
+    plain = TurnResponse(CAR, compensate=False)
+    assert curvature(plain, 0.12) < 0.4 * 0.5
+    tr = TurnResponse(CAR)
+    curvature(tr, 0.18)
+    assert curvature(tr, 0.12) == pytest.approx(0.5, rel=0.15)

@@ -10,6 +10,11 @@
   the lower speed. The monitor estimates achieved / sent per speed band (the sent rate seen
   through the response lag, only while the steering is not at full lock) and :meth:`command` scales the
   yaw rate sent so that the arc planned is the arc driven (at most ``max_boost`` times, never beyond w_max, never below the plan).
+  Below ``SCALE_BASE`` (1 m/s) the steering is proportional to the demand and the yaw rate to
+  the speed times the steering, so there the gain is proportional to the speed: it is learned
+  per band as gain / speed, and the band's value times the speed is the gain at that speed
+  (one band spans 4x in speed, 0.05-0.2 m/s: a band-wide gain boosted a creeping car's demand
+  by its band's mean, and in a passage just wider than the car it drifted into the wall).
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
   a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
@@ -23,6 +28,11 @@ from dataclasses import dataclass
 from rovernav.control.dwa import RobotLimits
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
+SCALE_BASE = 1.0     # m/s: ArduPilot's MOT_SPD_SCA_BASE default; below it the gain goes with the speed
+
+
+def _mid(b: int) -> float:
+    return 0.5 * (BANDS[b] + BANDS[b + 1]) if math.isfinite(BANDS[b + 1]) else BANDS[b]
 
 
 @dataclass
@@ -34,7 +44,7 @@ class _Held:
 
 class TurnResponse:
     def __init__(self, limits: RobotLimits, *, compensate: bool = True, settle_s: float = 0.6,
-                 alpha: float = 0.03, max_boost: float = 3.5, mismatch_s: float = 1.5,
+                 alpha: float = 0.03, max_boost: float = 10.0, mismatch_s: float = 1.5,
                  min_samples: int = 20) -> None:
         self.limits = limits
         self.compensate = compensate and limits.is_car
@@ -65,8 +75,12 @@ class TurnResponse:
         b = self._band(v)
         if not self.compensate or abs(v) < BANDS[0] or w == 0.0 or self.samples[b] < self.min_samples:
             return w
-        g = min(max(self.gain[b], 1.0 / self.max_boost), 1.0)
+        g = min(max(self._gain_at(b, abs(v)), 1.0 / self.max_boost), 1.0)
         return max(min(w / g, self.limits.w_max), -self.limits.w_max)
+
+    def _gain_at(self, b: int, speed: float) -> float:
+        """The learned gain of band ``b`` at ``speed`` (below SCALE_BASE it goes with the speed)."""
+        return self.gain[b] * speed if BANDS[b + 1] <= SCALE_BASE else self.gain[b]
 
     def observe(self, t: float, sent_v: float, sent_w: float, meas_v: float, meas_w: float) -> None:
         """One pose: ``sent_*`` is the command in effect (as sent), ``meas_*`` the measured motion."""
@@ -86,10 +100,12 @@ class TurnResponse:
                 and abs(meas_w) < 0.85 * abs(meas_v) / lim.min_turn_radius:
             r = min(max(meas_w / lw, 0.0), 1.5)
             b = self._band(meas_v)
+            if BANDS[b + 1] <= SCALE_BASE:
+                r /= abs(meas_v)                   # gain per m/s (see the module doc)
             if self.samples[b]:
                 self.gain[b] += self.alpha * (r - self.gain[b])
             else:
-                self.gain[b] = max(r, 1.0 / self.max_boost)
+                self.gain[b] = r
             self.samples[b] += 1
         # a turn in place asked for and not happening: a car
         if steady and abs(sent_v) < 0.02 and abs(sent_w) >= 0.3 and abs(meas_w) < 0.05 and abs(meas_v) < 0.05:
@@ -114,6 +130,7 @@ class TurnResponse:
     def status(self) -> dict:
         return {"steering": self.limits.steering,
                 "min_turn_radius_m": self.limits.min_turn_radius if self.limits.is_car else None,
-                "yaw_rate_gain": {f"{BANDS[i]:g}-{BANDS[i + 1]:g}": round(g, 3)
-                                  for i, g in enumerate(self.gain) if self.samples[i]},
+                # achieved / sent at each band's middle speed
+                "yaw_rate_gain": {f"{BANDS[i]:g}-{BANDS[i + 1]:g}": round(self._gain_at(i, _mid(i)), 3)
+                                  for i in range(len(self.gain)) if self.samples[i]},
                 "compensating": self.compensate}
