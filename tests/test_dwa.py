@@ -281,3 +281,52 @@ def test_a_rover_in_a_crowd_steps_out_of_a_walkers_way_instead_of_standing():
     res = dwa_step(state, (30.0, 20.0), (30.0, 20.0), grid, LIM, DWAConfig(mode="full"), obstacles(pos, vel, 0.25))
     assert res.crowd and res.reason == "ok"
     assert res.v > 0.05
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1), st.sampled_from(["classic", "paper", "full"]), st.booleans(), st.booleans())
+def test_score_kernel_equals_eq_16_17_in_numpy(seed, mode, bearing, with_path):
+    """The compiled eq. 16-17 (each critic normalized by its sum over the admissible samples,
+    weighted, summed, argmax) against the same in numpy, as dwa_step computed it before."""
+    from rovernav.control import _dwa_kernel as K
+    rng = np.random.default_rng(seed)
+    S = int(rng.integers(1, 400))
+    adm = rng.random(S) < rng.uniform(0.05, 1.0)
+    V = rng.uniform(-0.3, 1.0, S)
+    endx, endy, endyaw = rng.uniform(0, 10, S), rng.uniform(0, 10, S), rng.uniform(-4, 4, S)
+    goal_d, clear, dyn = rng.uniform(0, 5, S), rng.uniform(-0.1, 1.0, S), rng.uniform(-0.5, 6.0, S)
+    dyn[rng.random(S) < 0.2] = np.inf
+    cx, cy, d_ref, cap = 5.0, 6.0, float(rng.uniform(0, 5)), float(rng.uniform(0.02, 0.3))
+    cfg = DWAConfig(mode=mode)
+    path_term = rng.uniform(0.1, 1.0, S) if with_path else np.zeros(0)
+    w = np.array([cfg.heading, cfg.clearance, cfg.velocity, cfg.dynamic, cfg.path if with_path else 0.0])
+    normed = np.zeros(5)
+    best = K.score(adm, V, K.HEADING_BEARING if bearing else K.HEADING_PROGRESS, d_ref, cx, cy, endx, endy, endyaw,
+                   goal_d, clear, cap, dyn, cfg.dynamic_cap_m, cfg.dynamic_offset_m, path_term, w, -0.3,
+                   {"classic": K.MODE_CLASSIC, "paper": K.MODE_PAPER, "full": K.MODE_FULL}[mode], normed)
+    if bearing:
+        e = (np.arctan2(cy - endy, cx - endx) - endyaw + math.pi) % (2 * math.pi) - math.pi
+        heading = math.pi - np.abs(e)
+    else:
+        heading = np.maximum(d_ref - goal_d, 0.0)
+    terms = [heading, np.maximum(np.minimum(clear, cap), 0.0), V + 0.3]
+    if mode != "classic":
+        g = np.maximum(np.minimum(dyn, cfg.dynamic_cap_m), 0.0)
+        terms.append(g + cfg.dynamic_offset_m if mode == "full" else g)
+    else:
+        terms.append(np.zeros(S))
+    terms.append(path_term if with_path else np.zeros(S))
+    total = np.zeros(S)
+    ref = []
+    for k, f in enumerate(terms):
+        s = f[adm].sum()
+        nf = np.where(adm, f / s if s > 0 else 0.0, 0.0)
+        ref.append(nf)
+        total += w[k] * nf
+    total[~adm] = -np.inf
+    if not adm.any():
+        assert best == -1
+        return
+    assert total[best] == pytest.approx(total.max(), rel=1e-12, abs=1e-15)
+    for k in range(5):
+        assert normed[k] == pytest.approx(ref[k][best], rel=1e-9, abs=1e-15)

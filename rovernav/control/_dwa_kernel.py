@@ -60,6 +60,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     c0 = math.cos(yaw0)
     s0 = math.sin(yaw0)
     horizon = n_t * step
+    moving = 1.0 if mode == MODE_FULL else 0.0
     # per-obstacle inflated radius and how far it can move during the horizon
     R = np.empty(K)
     travel = np.zeros(K)
@@ -85,6 +86,22 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         stands[k] = mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0)
     order = np.argsort(~stands, kind="mergesort")      # standing first, each group in index order
     n_standing = int(stands.sum())
+    # the extension's segments (each moving obstacle's path over extend_s after the horizon), and
+    # their distance from the start less the disc: a sample whose end point is nearer to its start
+    # than this less the cap cannot score a gap below the cap against it (nor touch it)
+    ext_ax = np.empty(K)
+    ext_ay = np.empty(K)
+    ext_d0 = np.full(K, math.inf)
+    for k in range(K):
+        ext_ax[k] = opos[k, 0] + ovel[k, 0] * horizon
+        ext_ay[k] = opos[k, 1] + ovel[k, 1] * horizon
+        ddx = ovel[k, 0] * extend_s
+        ddy = ovel[k, 1] * extend_s
+        L2 = ddx * ddx + ddy * ddy
+        f = 0.0
+        if L2 > 1e-12:
+            f = min(max(((x0 - ext_ax[k]) * ddx + (y0 - ext_ay[k]) * ddy) / L2, 0.0), 1.0)
+        ext_d0[k] = math.hypot(x0 - ext_ax[k] - f * ddx, y0 - ext_ay[k] - f * ddy) - R[k]
     # per-sample compacted copies of the obstacles that can matter (reused buffers)
     bx = np.empty(K)
     by = np.empty(K)
@@ -93,7 +110,6 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     bR2 = np.empty(K)
     bR = np.empty(K)
     dmin2 = np.empty(K)
-    moving = 1.0 if mode == MODE_FULL else 0.0
     for s in range(S):
         v = V[s]
         w = W[s]
@@ -301,8 +317,10 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             for k in range(K):
                 if ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0:
                     continue          # parked: counted as static clearance above
-                ax = opos[k, 0] + ovel[k, 0] * horizon
-                ay = opos[k, 1] + ovel[k, 1] * horizon
+                if ext_d0[k] - reach_s > cap:
+                    continue          # beyond the cap from every end point this sample reaches
+                ax = ext_ax[k]
+                ay = ext_ay[k]
                 dx = ovel[k, 0] * extend_s
                 dy = ovel[k, 1] * extend_s
                 L2 = dx * dx + dy * dy
@@ -362,3 +380,61 @@ def polyline_distance(x, y, path, out):
                 best = d2
         out[i] = math.sqrt(best)
 
+
+
+HEADING_PROGRESS = 0   # progress toward a point: max(d_ref - closest approach, 0)
+HEADING_BEARING = 1    # pi - |bearing error| from the end pose to the carrot
+
+
+@njit(cache=True, nogil=True)
+def score(adm, V, heading_kind, d_ref, cx, cy, endx, endy, endyaw, goal_d, clear, cap, dyn, dyn_cap,
+          dyn_offset, path_d, weights, v_min, mode, normed):
+    """Eq. 16-17 over the admissible samples in one pass: each critic normalized by its sum over
+    them, weighted, summed; returns the best sample (-1: none admissible) and writes its
+    normalized critics to ``normed`` (heading, clearance, velocity, dynamic, path).
+    ``weights``: the five weights; ``path_d``: the path critic's values per sample (empty: no
+    path critic); ``mode``: MODE_PAPER scores the dynamic
+    gap as printed, MODE_FULL with ``dyn_offset`` added, MODE_CLASSIC not at all."""
+    S = V.shape[0]
+    f = np.zeros((5, S))
+    sums = np.zeros(5)
+    use = np.zeros(5, np.bool_)
+    use[0] = True
+    use[1] = True
+    use[2] = True
+    use[3] = mode != MODE_CLASSIC
+    use[4] = weights[4] > 0.0 and path_d.shape[0] == S
+    for s in range(S):
+        if not adm[s]:
+            continue
+        if heading_kind == HEADING_PROGRESS:
+            h = max(d_ref - goal_d[s], 0.0)
+        else:
+            e = math.atan2(cy - endy[s], cx - endx[s]) - endyaw[s]
+            e = (e + math.pi) % (2.0 * math.pi) - math.pi
+            h = math.pi - abs(e)
+        f[0, s] = h
+        f[1, s] = max(min(clear[s], cap), 0.0)
+        f[2, s] = V[s] - v_min
+        if use[3]:
+            g = max(min(dyn[s], dyn_cap), 0.0)
+            f[3, s] = g + dyn_offset if mode == MODE_FULL else g
+        if use[4]:
+            f[4, s] = path_d[s]
+        for k in range(5):
+            sums[k] += f[k, s]
+    best = -1
+    top = -math.inf
+    for s in range(S):
+        if not adm[s]:
+            continue
+        tot = 0.0
+        for k in range(5):
+            if use[k] and sums[k] > 0.0:
+                tot += weights[k] * (f[k, s] / sums[k])
+        if tot > top:
+            top = tot
+            best = s
+    for k in range(5):
+        normed[k] = f[k, best] / sums[k] if best >= 0 and use[k] and sums[k] > 0.0 else 0.0
+    return best

@@ -485,42 +485,29 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
         # that keep the path's clearance are not worse than standing outside it: without this the
         # clearance critic keeps the rover in front of every passage just wider than it
         cap = min(cap, max(_path_clearance(path, grid) - limits.radius, 0.02))
-    clearance = np.minimum(clear, cap)
-    dynamic = np.minimum(dyn, cfg.dynamic_cap_m)
 
     # heading: toward the carrot from each end point (pi - |error|: higher is better); on the
     # final approach (carrot at the goal, inside slow_radius) the progress made toward the goal
-    # (closest approach along the trajectory), which has no reversal when an arc passes the goal
-    if final:
-        heading = np.maximum(d_goal - goal_d, 0.0)
-    elif near:
-        heading = np.maximum(d_carrot - goal_d, 0.0)
-    else:
-        bearing = np.arctan2(carrot[1] - endy, carrot[0] - endx)
-        heading = math.pi - np.abs(wrap_angle(bearing - endyaw))
-    velocity = V - limits.v_min
-    terms = {"heading": (cfg.heading, heading), "clearance": (cfg.clearance, np.maximum(clearance, 0.0)),
-             "velocity": (cfg.velocity, velocity)}
-    if cfg.mode == "paper":
-        terms["dynamic"] = (cfg.dynamic, np.maximum(dynamic, 0.0))                 # eq. 18 as printed
-    elif cfg.mode == "full":
-        # offset: under eq. 16's sum normalization a term whose values are all near zero (an
-        # obstacle close to every sample) would otherwise outweigh every other term
-        terms["dynamic"] = (cfg.dynamic, np.maximum(dynamic, 0.0) + cfg.dynamic_offset_m)
+    # (closest approach along the trajectory), which has no reversal when an arc passes the goal.
+    # clearance capped (see above); velocity V - v_min; dynamic: the predicted gap capped, in full
+    # mode with an offset (under eq. 16's sum normalization a term whose values are all near zero,
+    # an obstacle close to every sample, would otherwise outweigh every other term; paper: eq. 18
+    # as printed); path: a smooth, never-zero shape of the end point's distance to the path (a
+    # term that is zero for most samples would outweigh the others). Eq. 16-17 in the kernel
+    names = ["heading", "clearance", "velocity"] + (["dynamic"] if cfg.mode in ("paper", "full") else [])
+    path_term = np.zeros(0)
     if cfg.path > 0 and path is not None and len(path) >= 2:
-        # a smooth, never-zero shape: with eq. 16's sum normalization a term that is zero for
-        # most samples would outweigh every other term
-        terms["path"] = (cfg.path, cfg.path_scale_m / (cfg.path_scale_m + _polyline_distance(endx, endy, path)))
-    total = np.zeros(len(V))
-    normed = {}
-    for name, (weight, f) in terms.items():
-        s = f[admissible].sum()
-        nf = np.where(admissible, f / s if s > 0 else 0.0, 0.0)       # eq. 16
-        normed[name] = nf
-        total += weight * nf                                           # eq. 17
-    total[~admissible] = -np.inf
-    best = int(np.argmax(total))
+        path_term = cfg.path_scale_m / (cfg.path_scale_m + _polyline_distance(endx, endy, path))
+        names.append("path")
+    normed = np.zeros(5)
+    best = _k.score(admissible, np.ascontiguousarray(V, float), _k.HEADING_PROGRESS if (final or near) else
+                    _k.HEADING_BEARING, d_goal if final else d_carrot, float(carrot[0]), float(carrot[1]),
+                    endx, endy, endyaw, goal_d, clear, float(cap), dyn, float(cfg.dynamic_cap_m),
+                    float(cfg.dynamic_offset_m), path_term,
+                    np.array([cfg.heading, cfg.clearance, cfg.velocity, cfg.dynamic, cfg.path], float),
+                    float(limits.v_min), _MODE[cfg.mode], normed)
+    slot = {"heading": 0, "clearance": 1, "velocity": 2, "dynamic": 3, "path": 4}
     traj = rollout(state, V[best:best + 1], W[best:best + 1], np.arange(n_t + 1) * cfg.step_s)[0]
     return DWAResult(float(V[best]), float(W[best]), "ok", traj,
-                     {k: float(v[best]) for k, v in normed.items()}, n_adm, len(V),
+                     {k: float(normed[slot[k]]) for k in names}, n_adm, len(V),
                      float(dyn[best]) if cfg.mode == "full" else math.inf, ev.end, admissible)
