@@ -411,18 +411,10 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
     return np.ascontiguousarray(V), np.ascontiguousarray(W)
 
 
-def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
-             grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
-             obstacles=None, path: np.ndarray | None = None, prefer=None) -> DWAResult:
-    """One DWA decision. ``obstacles``: an object with ``pos`` (K, 2), ``vel`` (K, 2),
-    ``radius`` (K,) and ``pos_cov`` (K, 2, 2) at the current time (e.g. ``Tracker.predict``)."""
-    stop = np.array([[state.x, state.y, state.yaw]])
+def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obstacles=None) -> float:
+    """The highest speed the window may reach this period: the goal slow-down (eq. 4 and 5 with
+    the approach cap) and, in full mode, the speed and separation limit toward each track."""
     d_goal = math.hypot(goal[0] - state.x, goal[1] - state.y)
-    if d_goal <= cfg.goal_tolerance_m:
-        return DWAResult(0.0, 0.0, "arrived", stop)
-    dt = cfg.control_dt
-    if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
-        raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
     # eq. 4 and 5; near the goal the top speed is what can still brake, at half the deceleration
     # limit (comfortable, and margin for the actuator lag), to the middle of the tolerance ring:
     # braking toward its outer edge left every stop on the edge, where any pose error or link
@@ -447,6 +439,22 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
         if ahead.any():
             caps = np.maximum(gaps[ahead], 0.0) / cfg.separation_time_s / cos_b[ahead]
             v_top = min(v_top, float(caps.min()) + 0.05)
+    return v_top
+
+
+def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
+             grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
+             obstacles=None, path: np.ndarray | None = None, prefer=None) -> DWAResult:
+    """One DWA decision. ``obstacles``: an object with ``pos`` (K, 2), ``vel`` (K, 2),
+    ``radius`` (K,) and ``pos_cov`` (K, 2, 2) at the current time (e.g. ``Tracker.predict``)."""
+    stop = np.array([[state.x, state.y, state.yaw]])
+    d_goal = math.hypot(goal[0] - state.x, goal[1] - state.y)
+    if d_goal <= cfg.goal_tolerance_m:
+        return DWAResult(0.0, 0.0, "arrived", stop)
+    dt = cfg.control_dt
+    if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
+        raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
+    v_top = top_speed(state, goal, limits, cfg, obstacles)
     v_lo = max(limits.v_min, state.v - limits.dec_v * dt)
     v_hi = min(v_top, state.v + limits.acc_v * dt)
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
