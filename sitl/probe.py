@@ -33,6 +33,10 @@ MASK = 1479            # use vx, vy, vz and yaw rate; ignore position, accelerat
 SEQUENCE = ((0.0, 0.6, 4.0), (1.0, 1.5, 6.0), (0.3, 1.5, 6.0), (-0.5, 0.0, 4.0), (1.0, 0.0, 6.0),
             (0.5, 0.4, 5.0), (-0.5, 0.4, 5.0), (-1.0, 1.0, 5.0))
 STOP_S = 3.0
+# ``--gain``: a car's yaw-rate response at walking speeds (what the service's yaw-rate
+# compensation models: below 1 m/s the gain, achieved / demanded, goes with the speed)
+GAIN_SEQUENCE = ((0.12, 0.3, 8.0), (0.2, 0.3, 8.0), (0.35, 0.3, 6.0), (0.5, 0.3, 6.0), (0.7, 0.3, 5.0),
+                 (0.2, 0.15, 8.0))
 
 
 @dataclass
@@ -132,17 +136,18 @@ def compare(a: list[StepFigures], b: list[StepFigures], figures=COMPARED) -> lis
     return rows
 
 
-def probe_firmware(steering: str, speedup: float = 5.0) -> list[StepFigures]:
+def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> list[StepFigures]:
     with Firmware(steering, speedup=speedup) as fw:
         gcs = GroundStation(fw.url(0))
         try:
             gcs.arm_guided()
-            return run_probe(gcs)
+            return run_probe(gcs, sequence)
         finally:
             gcs.close()
 
 
-def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None) -> list[StepFigures]:
+def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None,
+               sequence=SEQUENCE) -> list[StepFigures]:
     scenario = scenario or Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{steering}.toml"
     with socket.socket() as sk:
         sk.bind(("127.0.0.1", 0))
@@ -154,7 +159,7 @@ def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None
         gcs = GroundStation(f"tcp:127.0.0.1:{port}", timeout_s=30.0)
         try:
             gcs.arm_guided(timeout_s=30.0)
-            return run_probe(gcs)
+            return run_probe(gcs, sequence)
         finally:
             gcs.close()
     finally:
@@ -185,11 +190,21 @@ def main(argv=None) -> int:
     ap.add_argument("--steering", choices=("car", "skid", "both"), default="both")
     ap.add_argument("--speedup", type=float, default=5.0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--gain", action="store_true",
+                    help="a car's yaw-rate gain at walking speeds instead (yaw rate / demand / speed)")
     args = ap.parse_args(argv)
     if firmware_dir() is None:
         print("python -m sitl.probe: ardurover not found (../shared/ardupilot)", file=sys.stderr)
         return 2
     kinds = ("car", "skid") if args.steering == "both" else (args.steering,)
+    if args.gain:
+        print("car: command -> yaw rate rad/s, gain = yaw rate / demand, gain / speed (1/m): firmware | stub")
+        fw, st = probe_firmware("car", args.speedup, GAIN_SEQUENCE), probe_stub("car", args.speedup, sequence=GAIN_SEQUENCE)
+        for a, b in zip(fw, st):
+            print(f"  v {a.v_cmd:.2f} w {a.w_cmd:.2f}: " + " | ".join(
+                f"{f.yaw_rate:+.3f} {f.yaw_rate / f.w_cmd:.3f} {f.yaw_rate / f.w_cmd / max(abs(f.speed), 1e-3):.2f}"
+                for f in (a, b)))
+        return 0
     result, ok = {}, True
     for k in kinds:
         t0 = time.monotonic()

@@ -21,7 +21,7 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     steering = "skid"                    # "skid": turns in place; "car": kinematic bicycle (Ackermann)
     min_turn_radius_m = 0.9              # car: tightest turn (ArduPilot's TURN_RADIUS, 0.9 m by default)
     steer_lag_s = 0.1                    # car: steering servo lag
-    steer_ff = 0.75, steer_p = 0.2, steer_i = 0.05  # car: the turn-rate loop (ATC_STR_RAT_FF/_P, fitted I)
+    steer_ff = 0.75, steer_p = 0.2, steer_i = 0.025  # car: the turn-rate loop (ATC_STR_RAT_FF/_P, fitted I)
     brake_lag_s = 0.0                    # lag while slowing down (0: lag_s)
     brake_lag_reverse_s = 0.0            # ... from reversing (0: brake_lag_s)
 
@@ -93,7 +93,10 @@ class RoverSpec:
     steer_lag_s: float = 0.1          # car only: steering servo lag
     steer_ff: float = 0.75            # car only: ArduPilot's ATC_STR_RAT_FF (rover.parm), _P, _I
     steer_p: float = 0.2
-    steer_i: float = 0.05             # fitted on the firmware (its default gain 0.2 turns faster here)
+    # fitted on the firmware (its default gain 0.2 turns faster here): 0.05 fitted the probe's
+    # steps at 0.3-1 m/s, but at walking speeds turned 10-20 % more than the firmware
+    # (`python -m sitl.probe --gain`); 0.025 is within 7 % from 0.12 to 0.7 m/s and still fits them
+    steer_i: float = 0.025
 
     @property
     def is_car(self) -> bool:

@@ -256,15 +256,33 @@ def test_car_reaches_a_goal_with_a_mover_parked_beside_it(tmp_path):
     assert res.collisions == 0
 
 
-@pytest.mark.parametrize("seed", [8, 11])
-def test_car_drives_a_passage_with_no_room_for_the_full_margin(seed, tmp_path):
-    """narrow seeds 8 and 11: the Hybrid A* finds the passage only with a tighter margin (0.05
-    and 0 m beyond the radius); the corner-rounded polyline it fell back to wedged the car at an
-    angle in the passage's mouth (seed 8: gave up after 5 replans; 11: the time limit)."""
+def test_car_drives_a_passage_with_no_room_for_the_full_margin(tmp_path):
+    """narrow seed 8: the Hybrid A* finds the passage only with a tighter margin (0.05 m beyond
+    the radius); the corner-rounded polyline it fell back to wedged the car at an angle in the
+    passage's mouth, and it gave up after 5 replans."""
     from sitl.random_scenario import random_scenario
-    res = run(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), SimConfig(record=False))
+    res = run(with_steering(random_scenario(8, tmp_path, family="narrow"), "car"), SimConfig(record=False))
     assert res.success, (res.reason, res.recoveries[-5:])
     assert res.collisions == 0 and res.min_clearance_static > 0
+
+
+def test_car_drivable_path_retries_with_tighter_margins(tmp_path):
+    """A passage 0.2 m wider than the car (narrow seed 11's, 0.8 m for a 0.6 m car): nothing with
+    the full 0.15 m margin; found on the ladder, its clearance the margin it was planned with."""
+    from dataclasses import replace as rep
+    from rovernav.control.local import LocalController, RecoveryConfig
+    from rovernav.navmap import NavMap
+    from sitl.random_scenario import random_scenario
+    scn = random_scenario(11, tmp_path, family="narrow")
+    nav = NavMap(load_map(scn.map_file), 0.3)
+    path = nav.plan(scn.rover.start[:2], scn.goal)
+    lim = RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9)
+    pose = scn.rover.start
+    assert LocalController(lim, recovery=RecoveryConfig(hybrid_tight_margins_m=())).drivable(
+        path, pose, nav.local_grid) is None
+    drive = LocalController(lim).drivable(path, pose, nav.local_grid)
+    assert drive is not None and drive.clearance_m < 0.3 + 0.15
+    assert math.hypot(*(drive.xy[-1] - scn.goal)) <= 0.2
 
 
 def test_car_on_the_fallback_polyline_does_not_reenter_its_turn_every_period(tmp_path):

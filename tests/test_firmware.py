@@ -26,6 +26,21 @@ def test_stub_agrees_with_the_firmware_on_the_probe(frame):
         assert fw[0].yaw_rate == pytest.approx(0.6, rel=0.1)
 
 
+def test_the_firmware_cars_yaw_rate_gain_goes_with_the_speed_below_1_mps():
+    """What the service's yaw-rate compensation models (control/kinematics.py): below
+    MOT_SPD_SCA_BASE the car's achieved / demanded yaw rate is proportional to the speed; the
+    stub's within 20 % of it."""
+    import numpy as np
+    from sitl.probe import GAIN_SEQUENCE, probe_firmware, probe_stub
+    per_speed = {}
+    for name, res in (("firmware", probe_firmware("car", sequence=GAIN_SEQUENCE)),
+                      ("stub", probe_stub("car", sequence=GAIN_SEQUENCE))):
+        g = np.array([f.yaw_rate / f.w_cmd / abs(f.speed) for f in res])
+        assert g.max() / g.min() < 1.4, (name, g)      # the gain at 0.7 m/s is about 6x that at 0.12
+        per_speed[name] = g
+    assert np.allclose(per_speed["stub"], per_speed["firmware"], rtol=0.2), per_speed
+
+
 @pytest.mark.parametrize("frame", ["car", "skid"])
 def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     from rovernav.firmware import run_frame
