@@ -33,6 +33,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
@@ -134,6 +135,23 @@ def cv_matrices_batch(dt: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]
 def _propagate(x: np.ndarray, P: np.ndarray, dt: np.ndarray, q: float):
     F, Q = cv_matrices_batch(dt, q)
     return np.einsum("kij,kj->ki", F, x), F @ P @ F.transpose(0, 2, 1) + Q
+
+
+@njit(cache=True)
+def _overlapping(x, y, r):
+    """Index pairs i < j of discs whose centres are closer than half the sum of their radii."""
+    K = x.shape[0]
+    ii = []
+    jj = []
+    for i in range(K):
+        for j in range(i + 1, K):
+            lim = 0.5 * (r[i] + r[j])
+            dx = x[i] - x[j]
+            dy = y[i] - y[j]
+            if dx * dx + dy * dy < lim * lim:
+                ii.append(i)
+                jj.append(j)
+    return np.array(ii, np.int64), np.array(jj, np.int64)
 
 
 def _popcount(h: np.ndarray, nbits: int) -> np.ndarray:
@@ -382,21 +400,19 @@ class Tracker:
         K = len(self.ids)
         if K < 2:
             return 0
-        p = self.x[:, :2]
-        d = p[:, None, :] - p[None, :, :]
-        dist2 = (d ** 2).sum(-1)
-        lim = 0.5 * (self.radius[:, None] + self.radius[None, :])
-        close = np.triu(dist2 < lim * lim, 1)
-        if not close.any():
+        ii, jj = _overlapping(np.ascontiguousarray(self.x[:, 0]), np.ascontiguousarray(self.x[:, 1]),
+                              np.ascontiguousarray(self.radius, float))
+        if not len(ii):
             return 0
+        # the positions agree within the gate (2x2 Mahalanobis over the summed covariances)
+        S = self.P[ii, :2, :2] + self.P[jj, :2, :2]
+        y = self.x[ii, :2] - self.x[jj, :2]
+        a, b, c = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
+        m2 = (c * y[:, 0] ** 2 - 2 * b * y[:, 0] * y[:, 1] + a * y[:, 1] ** 2) / (a * c - b * b)
         drop = np.zeros(K, bool)
-        for i, j in zip(*np.nonzero(close)):
+        for i, j in zip(ii[m2 <= self._gate].tolist(), jj[m2 <= self._gate].tolist()):
             if drop[i] or drop[j] or None not in (self.sensor_ids[i], self.sensor_ids[j]):
                 continue            # two sensor ids are two objects
-            S = self.P[i, :2, :2] + self.P[j, :2, :2]
-            y = d[i, j]
-            if float(y @ np.linalg.solve(S, y)) > self._gate:
-                continue
             keep, gone = (i, j) if (self.n_updates[i], -self.ids[i]) >= (self.n_updates[j], -self.ids[j]) else (j, i)
             if np.trace(self.P[gone, :2, :2]) < np.trace(self.P[keep, :2, :2]):
                 self.x[keep], self.P[keep] = self.x[gone], self.P[gone]
