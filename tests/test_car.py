@@ -267,13 +267,12 @@ def test_car_drives_a_passage_with_no_room_for_the_full_margin(tmp_path):
 
 
 def test_car_drivable_path_retries_with_tighter_margins(tmp_path):
-    """A passage 0.2 m wider than the car (narrow seed 11's, 0.8 m for a 0.6 m car): nothing with
-    the full 0.15 m margin; found on the ladder, its clearance the margin it was planned with."""
-    from dataclasses import replace as rep
+    """narrow seed 8's passages: nothing with the full 0.15 m margin; found with 0.05 m, and the
+    path says the clearance it was planned with."""
     from rovernav.control.local import LocalController, RecoveryConfig
     from rovernav.navmap import NavMap
     from sitl.random_scenario import random_scenario
-    scn = random_scenario(11, tmp_path, family="narrow")
+    scn = random_scenario(8, tmp_path, family="narrow")
     nav = NavMap(load_map(scn.map_file), 0.3)
     path = nav.plan(scn.rover.start[:2], scn.goal)
     lim = RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9)
@@ -281,7 +280,7 @@ def test_car_drivable_path_retries_with_tighter_margins(tmp_path):
     assert LocalController(lim, recovery=RecoveryConfig(hybrid_tight_margins_m=())).drivable(
         path, pose, nav.local_grid) is None
     drive = LocalController(lim).drivable(path, pose, nav.local_grid)
-    assert drive is not None and drive.clearance_m < 0.3 + 0.15
+    assert drive is not None and drive.clearance_m == pytest.approx(0.3 + 0.05)
     assert math.hypot(*(drive.xy[-1] - scn.goal)) <= 0.2
 
 

@@ -87,7 +87,7 @@ class RecoveryConfig:
     hybrid_radius_factor: float = 1.15   # planning radius / the car's minimum (steering lag)
     hybrid_margin_m: float = 0.15        # hard clearance of the planned footprint beyond the radius
     # ... where nothing is found with it, these in turn (a passage just wider than the car)
-    hybrid_tight_margins_m: tuple = (0.05, 0.0)
+    hybrid_tight_margins_m: tuple = (0.05,)
     maneuver_lookahead_m: float = 0.6
     maneuver_horizon_s: float = 1.0      # admissibility horizon of a maneuver command
     cusp_tolerance_m: float = 0.15
@@ -183,7 +183,9 @@ class LocalController:
         Where the search finds nothing with ``hybrid_margin_m``, it is tried once more with
         each of ``hybrid_tight_margins_m`` in turn: a passage just wider than the car has no room
         for the full margin, and the corner-rounded polyline it fell back to left the car wedged
-        at an angle in the passage's mouth (narrow seeds 8 and 11: 0.05 m and 0 m found them)."""
+        at an angle in the passage's mouth (narrow seed 8: 0.05 m found it). Not 0 m: a path with
+        no margin leaves a lagging car nothing (with the ladder going to 0 m a busy CI run's
+        firmware car touched a shelf once; the cause was not established)."""
         if not (self.limits.is_car and self.rc.hybrid) or pose is None or grid is None:
             return None
         goal = np.asarray(path_xy, float).reshape(-1, 2)[-1]
