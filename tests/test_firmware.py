@@ -36,7 +36,7 @@ def test_the_firmware_cars_yaw_rate_gain_goes_with_the_speed_below_1_mps():
     for name, res in (("firmware", probe_firmware("car", sequence=GAIN_SEQUENCE)),
                       ("stub", probe_stub("car", sequence=GAIN_SEQUENCE))):
         g = np.array([f.yaw_rate / f.w_cmd / abs(f.speed) for f in res])
-        assert g.max() / g.min() < 1.4, (name, g)      # the gain at 0.7 m/s is about 6x that at 0.12
+        assert g.max() / g.min() < 1.4, (name, g)      # the gain at 0.7 m/s is about 5x that at 0.12
         per_speed[name] = g
     assert np.allclose(per_speed["stub"], per_speed["firmware"], rtol=0.2), per_speed
 

@@ -51,7 +51,6 @@ from types import SimpleNamespace
 import numpy as np
 
 from rovernav.control import _dwa_kernel as _k
-from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
