@@ -23,7 +23,7 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from sitl.ardupilot import Firmware, FirmwareError, GroundStation, firmware_dir
@@ -35,6 +35,9 @@ SEQUENCE = ((0.0, 0.6, 4.0), (1.0, 1.5, 6.0), (0.3, 1.5, 6.0), (-0.5, 0.0, 4.0),
 STOP_S = 3.0
 # ``--gain``: a car's yaw-rate response at walking speeds (what the service's yaw-rate
 # compensation models: below 1 m/s the gain, achieved / demanded, goes with the speed)
+# ``--speed-fit``: the speed loop's step response (starts, stops and changes while moving), to which
+# the stub's ``lag_s`` and ``speed_i`` are fitted
+SPEED_SEQUENCE = SEQUENCE + ((1.0, 0.0, 5.0, False), (0.4, 0.0, 5.0, False), (0.8, 0.0, 5.0))
 GAIN_SEQUENCE = ((0.12, 0.3, 8.0), (0.2, 0.3, 8.0), (0.35, 0.3, 6.0), (0.5, 0.3, 6.0), (0.7, 0.3, 5.0),
                  (0.2, 0.15, 8.0))
 
@@ -118,6 +121,48 @@ def run_probe(gcs: GroundStation, sequence=SEQUENCE, settle_s: float = 2.0) -> l
     return out
 
 
+def speed_trace(gcs: GroundStation, sequence=SPEED_SEQUENCE) -> list[tuple[float, float, float]]:
+    """(vehicle time s, commanded speed, forward speed) over the sequence; a step with a fourth
+    element False goes straight on to the next (a change of speed while moving), else a stop."""
+    gcs.stream(30, 20.0)
+    gcs.stream(32, 20.0)
+    _hold(gcs, 0.0, 0.0, 1.0, 0.0)
+    out = []
+    for v, w, dur, *stop in sequence:
+        legs = [(v, w, dur)] + ([(0.0, 0.0, STOP_S)] if not stop or stop[0] else [])
+        for lv, lw, ld in legs:
+            att, pos = _hold(gcs, lv, lw, ld, 0.0)
+            out += [(p[0], lv, f) for p, f in zip(pos, _forward(pos, att))]
+    out.sort()
+    return out
+
+
+def speed_rms(spec, trace, dt: float = 0.02) -> float:
+    """RMS error (m/s) of the stub's speed (``sitl.world.Rover`` on ``spec``) against a trace,
+    over the samples where a speed is commanded (the stops have constants of their own)."""
+    from sitl.world import Rover
+    r = Rover(spec)
+    t, err, n = trace[0][0], 0.0, 0
+    for tk, cmd, v in trace:
+        while t + dt <= tk:
+            r.command(cmd, 0.0)
+            r.step(dt)
+            t += dt
+        if cmd != 0.0:
+            err, n = err + (r.v - v) ** 2, n + 1
+    return math.sqrt(err / max(n, 1))
+
+
+def fit_speed_loop(spec, trace) -> tuple[float, float, float]:
+    """(lag_s, speed_i, RMS m/s) of the stub's speed loop fitted to a trace (least squares)."""
+
+    from scipy.optimize import minimize
+    cost = lambda q: speed_rms(replace(spec, lag_s=max(q[0], 0.02), speed_i=max(q[1], 0.0)), trace)  # noqa: E731
+    best = minimize(cost, [max(spec.lag_s, 0.1), max(spec.speed_i, 0.5)], method="Nelder-Mead",
+                    options={"xatol": 1e-3, "fatol": 1e-5, "maxiter": 400})
+    return max(best.x[0], 0.02), max(best.x[1], 0.0), float(best.fun)
+
+
 # a figure agrees when within REL of the larger magnitude, or within ABS (near zero a ratio says nothing)
 REL = 0.15
 ABS = {"speed": 0.05, "yaw_rate": 0.05, "distance_m": 0.1, "stop_m": 0.1}
@@ -192,6 +237,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--gain", action="store_true",
                     help="a car's yaw-rate gain at walking speeds instead (yaw rate / demand / speed)")
+    ap.add_argument("--speed-fit", action="store_true",
+                    help="fit the stub's speed loop (lag_s, speed_i) to the firmware's speed traces instead")
     args = ap.parse_args(argv)
     if firmware_dir() is None:
         print("python -m sitl.probe: ardurover not found (../shared/ardupilot)", file=sys.stderr)
@@ -204,6 +251,22 @@ def main(argv=None) -> int:
             print(f"  v {a.v_cmd:.2f} w {a.w_cmd:.2f}: " + " | ".join(
                 f"{f.yaw_rate:+.3f} {f.yaw_rate / f.w_cmd:.3f} {f.yaw_rate / f.w_cmd / max(abs(f.speed), 1e-3):.2f}"
                 for f in (a, b)))
+        return 0
+    if args.speed_fit:
+        from sitl.scenario import load_scenario
+        for k in kinds:
+            with Firmware(k, speedup=args.speedup) as fw:
+                gcs = GroundStation(fw.url(0))
+                try:
+                    gcs.arm_guided()
+                    trace = speed_trace(gcs)
+                finally:
+                    gcs.close()
+            spec = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{k}.toml").rover
+            lag, ki, rms = fit_speed_loop(spec, trace)
+            print(f"{k}: speed RMS with probe_{k}.toml's lag_s {spec.lag_s:g} s, speed_i {spec.speed_i:g} /s: "
+                  f"{speed_rms(spec, trace):.3f} m/s; without speed_i: {speed_rms(replace(spec, speed_i=0.0), trace):.3f}; "
+                  f"fitted: lag_s {lag:.2f} s, speed_i {ki:.2f} /s, {rms:.3f} m/s", flush=True)
         return 0
     result, ok = {}, True
     for k in kinds:

@@ -24,6 +24,7 @@ Coordinates are metres in the map frame (ENU, x east, y north), angles radians, 
     steer_ff = 0.75, steer_p = 0.2, steer_i = 0.025  # car: the turn-rate loop (ATC_STR_RAT_FF/_P, fitted I)
     brake_lag_s = 0.0                    # lag while slowing down (0: lag_s)
     brake_lag_reverse_s = 0.0            # ... from reversing (0: brake_lag_s)
+    speed_i = 0.0                        # integrator of the speed loop, 1/s (0: none; the firmware car overshoots)
 
     [goal]
     xy = [27.0, 20.0]
@@ -88,6 +89,10 @@ class RoverSpec:
     yaw_noise_rad: float = 0.0
     brake_lag_s: float = 0.0          # lag while slowing down (0: lag_s); a car that coasts to a stop
     brake_lag_reverse_s: float = 0.0  # lag while slowing down from reversing (0: brake_lag_s)
+    # integrator of the speed loop (1/s; 0: none, the speed follows the demand with lag_s). The
+    # firmware's throttle loop overshoots a step in speed by 30 % (car) / 8 % (skid) and settles
+    # over 2-3 s; an integrator on the speed error, added to the demand, reproduces that
+    speed_i: float = 0.0
     steering: str = "skid"            # "skid" | "car"
     min_turn_radius_m: float = 0.9    # car only
     steer_lag_s: float = 0.1          # car only: steering servo lag

@@ -47,6 +47,7 @@ class Rover:
         self.v = 0.0
         self.w = 0.0
         self.v_ref = 0.0          # speed demand after the acceleration limits (the actual speed lags it)
+        self.speed_int = 0.0      # integrator of the speed loop (spec.speed_i)
         self.steer = 0.0          # car: steering in [-1, 1] (full lock = 1 / min_turn_radius_m)
         self.steer_cmd = 0.0
         self.steer_i = 0.0        # car: integrator of the turn-rate controller
@@ -73,8 +74,17 @@ class Rover:
         # ArduPilot's speed controller: ATC_ACCEL_MAX on the demand, then the throttle loop)
         self.v_ref = self._ramp(self.v_ref, self.cmd_v, dt, s.acc_v, s.dec_v)
         brake = s.brake_lag_reverse_s if (s.brake_lag_reverse_s > 0 and self.v < 0) else s.brake_lag_s
-        tau = brake if brake > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
-        self.v += (self.v_ref - self.v) * (1.0 - math.exp(-dt / tau))
+        if s.speed_i > 0.0 and self.cmd_v != 0.0:
+            # the throttle loop's integrator: it winds up while the vehicle lags the demand, so a
+            # step in speed overshoots and settles (fitted on the firmware's speed traces)
+            err = self.v_ref - self.v
+            self.v += (self.v_ref + self.speed_int - self.v) * (1.0 - math.exp(-dt / s.lag_s))
+            self.speed_int += s.speed_i * err * dt
+        else:
+            # a stop (and every change of speed without the integrator): the demand, lagged
+            self.speed_int = 0.0
+            tau = brake if brake > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
+            self.v += (self.v_ref - self.v) * (1.0 - math.exp(-dt / tau))
         if s.steering == "car":
             # ArduPilot Rover's turn-rate controller for a car (AR_AttitudeControl): steering =
             # feed-forward + PI on the yaw-rate error (ATC_STR_RAT_FF, _P, _I; the integrator held

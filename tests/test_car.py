@@ -2,6 +2,7 @@
 Dubins approaches, the three-point turn, the turn-response monitor, and closed-loop runs."""
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -196,14 +197,30 @@ def test_stub_car_coasts_to_a_stop_with_its_own_lag_when_reversing():
     """The firmware's car stops sooner from reverse than from forward (the probe: 0.32-0.36 m
     from 0.5 m/s against about 0.45 m forward); the stub has a lag for each."""
     def roll(v):
-        r = Rover(_spec(steering="car", v_min=-1.0, v_max=1.0, acc_v=1.0, dec_v=3.0, lag_s=0.4, brake_lag_s=0.8,
-                        brake_lag_reverse_s=0.65))     # probe_car.toml's constants
+        r = Rover(load_scenario(SCN / "probe_car.toml").rover)     # the firmware-calibrated car
         _drive(r, v, 0.0, 4.0)
         x, y = r.x, r.y
         _drive(r, 0.0, 0.0, 4.0)
         return math.hypot(r.x - x, r.y - y)
     fwd, rev = roll(0.5), roll(-0.5)
     assert 0.38 < fwd < 0.46 and 0.3 < rev < 0.37
+
+
+@pytest.mark.parametrize("frame, peak", [("car", (1.22, 1.38)), ("skid", (1.04, 1.12))])
+def test_stub_overshoots_a_step_in_speed_as_the_firmware_does(frame, peak):
+    """ardurover's throttle loop overshoots a step to 1 m/s by 30 % (car, peak at about 2 s) or
+    8 % (skid) and settles over 2-3 s (its speed traces, fitted by the probe scenarios'
+    ``speed_i``); the stub's rover does the same, and without ``speed_i`` it does not."""
+    spec = load_scenario(SCN / f"probe_{frame}.toml").rover
+    for s, lo_hi in ((spec, peak), (replace(spec, speed_i=0.0), (0.98, 1.01))):
+        r = Rover(s)
+        r.command(1.0, 0.0)
+        trace = []
+        for _ in range(300):
+            r.step(0.02)
+            trace.append(r.v)
+        assert lo_hi[0] <= max(trace) <= lo_hi[1]
+        assert abs(trace[-1] - 1.0) < 0.05                    # settled after 6 s
 
 
 def _parked_beside_the_goal():
