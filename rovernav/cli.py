@@ -127,6 +127,9 @@ def cmd_sim(args) -> int:
     if args.steering:
         from sitl.scenario import with_steering
         scn = with_steering(scn, args.steering)
+    if args.dynamics != "scenario":
+        from sitl.scenario import with_dynamics
+        scn = with_dynamics(scn, args.dynamics)
     if args.sensor:
         from sitl.scenario import with_sensor
         scn = with_sensor(scn, args.sensor)
@@ -182,6 +185,10 @@ def cmd_sim(args) -> int:
     return 0
 
 
+DYNAMICS_HELP = ("the rover's response: the scenario's, or the one fitted on the real ArduPilot Rover firmware "
+                 "(python -m sitl.probe: a lagging speed loop that overshoots 30 %% on the car, coasting stops), "
+                 "keeping the scenario's limits")
+
 def cmd_suite(args) -> int:
     from rovernav.suite import ABLATION, FREEZE, format_table, run_suite
     from sitl.random_scenario import FAMILIES
@@ -194,7 +201,8 @@ def cmd_suite(args) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     steering = ("skid", "car") if args.steering == "both" else (args.steering,)
     rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress,
-                     steering=steering, families=families, sensors=tuple(args.sensor.split(",")))
+                     steering=steering, families=families, sensors=tuple(args.sensor.split(",")),
+                     dynamics=args.dynamics)
     if args.json:
         for r in rows:
             print(json.dumps(r, default=_jsonable))
@@ -249,6 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--sensor", choices=("scan", "detections"), default=None,
                    help="perception input, overriding the scenario's [sensor] kind: a ray-cast 2D lidar "
                         "scan, or labelled detections")
+    m.add_argument("--dynamics", choices=("scenario", "firmware"), default="scenario", help=DYNAMICS_HELP)
     m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
     m.add_argument("--trace", metavar="OUT.jsonl",
                    help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
@@ -273,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
     u.add_argument("--sensor", default="detections", metavar="scan|detections[,...]",
                    help="perception input: ray-cast 2D lidar scans or labelled detections (both: a row each)")
+    u.add_argument("--dynamics", choices=("scenario", "firmware"), default="scenario", help=DYNAMICS_HELP)
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)

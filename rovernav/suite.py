@@ -37,29 +37,32 @@ class Job:
     overrides: tuple = ()
     label: str = ""
     sensor: str = "detections"
+    dynamics: str = "scenario"
 
 
 def _one(job: Job) -> dict:
     from sitl.random_scenario import free_space, random_scenario
-    from sitl.scenario import with_sensor, with_steering
+    from sitl.scenario import with_dynamics, with_sensor, with_steering
     scn = with_sensor(with_steering(random_scenario(job.seed, job.tmp, family=job.family), job.steering), job.sensor)
+    scn = with_dynamics(scn, job.dynamics)
     cfg = SimConfig(planner=job.planner, dwa_mode=job.dwa, record=False, recovery_overrides=job.overrides)
     s = run(scn, cfg).summary()
     free = run(free_space(scn), cfg).summary()
     s.update(seed=job.seed, steering=job.steering, family=job.family, config=job.label, sensor=job.sensor,
+             dynamics=job.dynamics,
              time_free_s=free["time_s"] if free["success"] else None)
     return s
 
 
 def aggregate(label: str, planner: str, dwa: str, runs: list[dict], steering: str = "skid",
-              family: str = "yard", sensor: str = "detections") -> dict:
+              family: str = "yard", sensor: str = "detections", dynamics: str = "scenario") -> dict:
     n = len(runs)
     ok = [r for r in runs if r["success"]]
     mean = lambda xs: round(sum(xs) / len(xs), 3) if xs else None  # noqa: E731
     ratios = [r["time_s"] / r["time_free_s"] for r in ok if r.get("time_free_s")]
     return {
         "config": label, "planner": planner, "dwa": dwa, "steering": steering, "family": family, "sensor": sensor,
-        "runs": n,
+        "dynamics": dynamics, "runs": n,
         "success_rate": round(len(ok) / n, 4) if n else None,
         "collisions_moving": sum(r["collisions_moving"] for r in runs),
         "collisions_stopped": sum(r["collisions_stopped"] for r in runs),
@@ -81,12 +84,14 @@ def aggregate(label: str, planner: str, dwa: str, runs: list[dict], steering: st
 
 
 def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progress: bool = True,
-              steering=("skid",), families=("yard",), sensors=("detections",)) -> list[dict]:
+              steering=("skid",), families=("yard",), sensors=("detections",),
+              dynamics: str = "scenario") -> list[dict]:
     """Every configuration on the same seeds, per family and per vehicle kind in ``steering``
-    (the same worlds and obstacles for a car and a skid-steer rover)."""
+    (the same worlds and obstacles for a car and a skid-steer rover); ``dynamics`` "firmware"
+    gives every rover the response fitted on the firmware (``sitl.scenario.with_dynamics``)."""
     jobs = jobs or max(1, min(os.cpu_count() or 1, 4))
     with tempfile.TemporaryDirectory(prefix="rovernav-suite-") as tmp:
-        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0], sn) for f in families for sn in sensors for k in steering
+        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0], sn, dynamics) for f in families for sn in sensors for k in steering
                 for c in configs for s in seeds]
         results: list[dict] = []
         bar = None
@@ -111,8 +116,13 @@ def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progr
                 for label, p, d, _ in configs:
                     runs = [r for r in results if r["config"] == label and r["steering"] == k and r["family"] == f
                             and r["sensor"] == sn]
-                    out.append(aggregate(label, p, d, runs, k, f, sn))
+                    out.append(aggregate(label, p, d, runs, k, f, sn, dynamics))
     return out
+
+
+def _vehicle(r: dict) -> str:
+    """The vehicle column: the steering, "+fw" with the firmware's fitted response."""
+    return r.get("steering", "skid") + ("+fw" if r.get("dynamics") == "firmware" else "")
 
 
 def format_table(rows: list[dict]) -> str:
@@ -122,7 +132,7 @@ def format_table(rows: list[dict]) -> str:
     lines = [hdr, "-" * len(hdr)]
     for r in rows:
         f = lambda v, fmt: (fmt % v) if v is not None else "-"  # noqa: E731
-        lines.append(f"{r.get('family', 'yard'):9s} {r['config']:31s} {r.get('steering', 'skid'):>7s} {r['runs']:5d} "
+        lines.append(f"{r.get('family', 'yard'):9s} {r['config']:31s} {_vehicle(r):>7s} {r['runs']:5d} "
                      f"{f(100 * r['success_rate'], '%7.1f%%'):>8s} {r['collisions_moving']:6d} "
                      f"{r['collisions_stopped']:7d} {r['collisions_static']:6d} {r['collisions_in_motion']:9d} "
                      f"{r['plan_failures']:7d} {f(r['mean_time_s'], '%.1f'):>11s} {f(r['mean_time_ratio'], '%.2f'):>8s} "

@@ -435,6 +435,27 @@ def with_steering(scn: Scenario, steering: str) -> Scenario:
     return replace(scn, rover=replace(scn.rover, steering=steering))
 
 
+# ``with_dynamics``: "scenario" keeps the scenario's vehicle response; "firmware" gives its rover
+# the response fitted on the real ArduPilot Rover firmware (configs/scenarios/probe_<steering>.toml:
+# the speed loop's lag, overshoot and coasting stops, the steering loop), keeping the scenario's
+# limits (speeds, accelerations, radius, turning circle), which are also what the navigator is told
+DYNAMICS = ("scenario", "firmware")
+RESPONSE_FIELDS = ("lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff", "steer_p",
+                   "steer_i")
+
+
+def with_dynamics(scn: Scenario, kind: str) -> Scenario:
+    """The scenario with its rover's response ("scenario": unchanged) or the firmware's."""
+    if kind not in DYNAMICS:
+        raise ScenarioError(scn.path or "<scenario>", "dynamics", f"must be one of {', '.join(DYNAMICS)}")
+    if kind == "scenario":
+        return scn
+    from dataclasses import replace
+    fitted = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+                           / f"probe_{scn.rover.steering}.toml").rover
+    return replace(scn, rover=replace(scn.rover, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS}))
+
+
 def load_scenario(path: str | os.PathLike) -> Scenario:
     p = Path(path)
     if not p.is_file():

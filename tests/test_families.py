@@ -134,6 +134,25 @@ def test_suite_reports_families_and_free_space_time():
             assert k in r
 
 
+def test_firmware_dynamics_give_the_fitted_response_and_keep_the_limits(tmp_path):
+    """``--dynamics firmware``: the rover responds as the probe fitted the firmware (the car's
+    speed loop overshoots), while its limits (what the navigator is told) stay the world's."""
+    from rovernav.suite import ABLATION, format_table, run_suite
+    from sitl.scenario import ScenarioError, load_scenario, with_dynamics, with_steering
+    scn = with_steering(random_scenario(3, tmp_path, family="noreverse"), "car")
+    fw = with_dynamics(scn, "firmware")
+    probe = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "probe_car.toml").rover
+    assert (fw.rover.speed_i, fw.rover.lag_s, fw.rover.brake_lag_s) == (probe.speed_i, probe.lag_s, probe.brake_lag_s)
+    for k in ("v_min", "v_max", "acc_v", "dec_v", "w_max", "radius_m", "min_turn_radius_m", "start"):
+        assert getattr(fw.rover, k) == getattr(scn.rover, k)
+    assert with_dynamics(scn, "scenario") is scn
+    with pytest.raises(ScenarioError, match="dynamics"):
+        with_dynamics(scn, "fast")
+    rows = run_suite([0], [ABLATION[-1]], jobs=1, progress=False, steering=("car",), dynamics="firmware")
+    assert rows[0]["dynamics"] == "firmware" and rows[0]["runs"] == 1
+    assert "car+fw" in format_table(rows)
+
+
 def test_the_crowd_scenario_file_loads_and_its_errors_name_the_key(tmp_path):
     from sitl.scenario import ScenarioError, load_scenario
     scn = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "crowd.toml")
