@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import TurnResponse
+from rovernav.control.kinematics import StopResponse, TurnResponse, braking_cap
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.navmap import NavMap
@@ -97,6 +97,8 @@ class NavCore:
         self.nav = NavMap(grid, cfg.limits.radius, cfg.plan_margin_m, cfg.planner)
         self.ctl = LocalController(cfg.limits, cfg.dwa, cfg.recovery)
         self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
+        self.stops = StopResponse(cfg.limits)
+        self._cap = (cfg.limits.v_max, cfg.limits.v_min)   # the top speeds after the braking cap
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -314,6 +316,7 @@ class NavCore:
         # obstacle close by must not wait three scans for its confirmation
         tracks = self.tracker.predict(t_ctl, near=(x, y, self.cfg.near_tentative_m) if self.cfg.near_tentative_m > 0 else None)
         self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
+        self.stops.observe(self._sent[0], st.v, st.x, st.y)
         self._speed_rule(t, ev)
         ctl = self.ctl
         cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w), self.nav.local_grid,
@@ -357,8 +360,20 @@ class NavCore:
             self._slow = silent
             ev.append((t, "speed", f"no obstacle detections for {c.perception_timeout_s} s: speed limited "
                                    f"to {c.safe_speed} m/s" if silent else "obstacle detections again"))
-        self.ctl.limits = replace(self.limits, v_max=max(c.safe_speed, 0.01),
-                                  v_min=max(self.limits.v_min, -c.safe_speed)) if silent else self.limits
+        # a vehicle that rolls further after a stop than the controller's margins absorb (its
+        # configured stop lag) is held to the speed whose stop is as long as the one they were
+        # validated with. The measured lag (self.stops) is reported and warned about, not acted
+        # on: on 50 seeds per family the cap gained 8-10 points on yard and edge and lost 14 on
+        # narrow with the firmware's response (README), not a case for doing it unasked
+        lim, lag = self.limits, self.limits.stop_lag_s
+        cap = (braking_cap(lim.v_max, lim.dec_v, lag), -braking_cap(-lim.v_min, lim.dec_v, lag))
+        if cap != self._cap:
+            self._cap = cap
+            ev.append((t, "controller", f"braking: the vehicle's stop lag is {lag:.2f} s, top speed "
+                                        f"{cap[0]:.2f} m/s forward, {-cap[1]:.2f} m/s reverse"))
+        base = replace(lim, v_max=cap[0], v_min=cap[1]) if cap != (lim.v_max, lim.v_min) else lim
+        self.ctl.limits = replace(base, v_max=max(min(c.safe_speed, base.v_max), 0.01),
+                                  v_min=max(base.v_min, -c.safe_speed)) if silent else base
 
     @property
     def speed_limited(self) -> bool:

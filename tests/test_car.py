@@ -335,3 +335,54 @@ def test_turn_response_scales_with_the_speed_below_the_steering_base():
     tr = TurnResponse(CAR)
     curvature(tr, 0.18)
     assert curvature(tr, 0.12) == pytest.approx(0.5, rel=0.15)
+
+
+def test_braking_cap_holds_the_stopping_distance():
+    from rovernav.control.kinematics import STOP_REF_S, braking_cap
+    assert braking_cap(1.0, 1.5, 0.1) == 1.0 and braking_cap(1.0, 1.5, STOP_REF_S) == 1.0
+    cap = braking_cap(1.0, 1.5, 0.8)
+    assert 0.65 < cap < 0.75
+    stop = lambda v, lag: v * v / 3.0 + v * lag               # noqa: E731
+    assert stop(cap, 0.8) == pytest.approx(stop(1.0, STOP_REF_S))
+    assert braking_cap(0.3, 1.5, 0.8) < 0.3 and braking_cap(1.0, 1.5, 2.0) < cap
+
+
+@pytest.mark.parametrize("frame, lo, hi", [("car", 0.55, 0.9), ("skid", 0.1, 0.4)])
+def test_stop_response_measures_the_stub_firmware_vehicles_stop_lag(frame, lo, hi):
+    """The firmware's car coasts to a stop (the probe: about 0.9 s x v); the monitor measures
+    its stop lag from the stops it sees, and a stop that is not held says nothing."""
+    from rovernav.control.kinematics import StopResponse
+    spec = load_scenario(SCN / f"probe_{frame}.toml").rover
+    r = Rover(spec)
+    mon = StopResponse(RobotLimits(dec_v=min(spec.dec_v, 1.5), steering=frame))
+    sent = 0.0
+    for v_run, hold in ((1.0, 4.0), (0.6, 4.0), (0.8, 0.3), (0.8, 4.0)):
+        for cmd, secs in ((v_run, hold), (0.0, 3.0 if hold > 1 else 0.2)):
+            r.command(cmd, 0.0)
+            for _ in range(int(secs / 0.02)):
+                r.step(0.02)
+                mon.observe(sent, r.v, r.x, r.y)
+                sent = cmd
+    assert mon.stops >= 2
+    assert lo <= mon.stop_lag_s <= hi
+    assert "stop lag" in " ".join(mon.warnings()) or frame == "skid"
+    assert bool(mon.warnings()) == (frame == "car")
+    assert mon.status()["stops_measured"] == mon.stops
+
+
+def test_core_caps_the_top_speed_of_a_vehicle_that_stops_late():
+    from rovernav.control.kinematics import braking_cap
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps.grid import OccupancyGrid
+    grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25, (0.0, 0.0))
+    lim = RobotLimits(steering="car", v_min=-0.5, stop_lag_s=0.8)
+    core = NavCore(grid, CoreConfig(limits=lim))
+    req = core.set_goal(0.0, (8.0, 5.0), (2.0, 5.0, 0.0))
+    core.accept(core.plan(req), 0.0)
+    core.observe(0.1, [], np.zeros((0, 2)), t_now=0.1)
+    out = core.step(0.1, RobotState(2.0, 5.0, 0.0, 0.0, 0.0))
+    assert core.state == "driving"
+    assert core.ctl.limits.v_max == pytest.approx(braking_cap(1.0, 1.5, 0.8))
+    assert core.ctl.limits.v_min == pytest.approx(-braking_cap(0.5, 1.5, 0.8))
+    assert any("stop lag is 0.80 s" in e[2] for e in out.events)
+    assert out.v <= core.ctl.limits.v_max + 1e-9

@@ -70,10 +70,16 @@ class RobotLimits:
     radius: float = 0.3       # m
     steering: str = "skid"    # "skid": turns in place; "car": |w| <= |v| / min_turn_radius
     min_turn_radius: float = 0.9   # m, car only
+    # s: how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s of speed (its speed
+    # loop's lag; ArduPilot's car: about 0.8 s, measured by ``python -m sitl.probe``); above
+    # STOP_REF_S the top speed is capped (``kinematics.braking_cap``). 0: it brakes at dec_v
+    stop_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.v_min <= 0 < self.v_max:
             raise ValueError("need v_min <= 0 < v_max")
+        if not (math.isfinite(self.stop_lag_s) and self.stop_lag_s >= 0):
+            raise ValueError("stop_lag_s must be >= 0")
         for k in ("w_max", "acc_v", "dec_v", "acc_w", "dec_w", "radius"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"{k} must be > 0")

@@ -15,6 +15,13 @@
   per band as gain / speed, and the band's value times the speed is the gain at that speed
   (one band spans 4x in speed, 0.05-0.2 m/s: a band-wide gain boosted a creeping car's demand
   by its band's mean, and in a passage just wider than the car it drifted into the wall).
+- **Stopping (every vehicle).** :class:`StopResponse` measures how far the vehicle rolls after
+  a stop command, beyond what its deceleration limit gives: the firmware's car coasts about
+  0.8 s x v, against v / (2 dec_v) modelled, so the DWA, which re-decides every period on the
+  arcs it predicts, stopped 0.3-0.4 m later than it planned and walked movers into it.
+  :func:`braking_cap` turns the configured stop lag (``limits.stop_lag_s``) into a top speed
+  whose real stopping distance is what the controller was validated with (``STOP_REF_S``); a
+  measured lag beyond it is reported (:meth:`StopResponse.warnings`), not acted on.
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
   a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
@@ -28,6 +35,11 @@ from dataclasses import dataclass
 from rovernav.control.dwa import RobotLimits
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
+# s: the stop lag the controller's margins absorb (chosen on our own worlds, not derived): a stub
+# rover with a 0.1 s lag keeps its figures, and with the firmware car's response (0.8 s) edge
+# arrived in 30 of 30 worlds capped at 0.7 m/s (what this gives with dec_v 1.5), 25 of 30
+# uncapped and 28 of 30 at 0.55 m/s (time limits); on 50 seeds per family the cap is mixed (README)
+STOP_REF_S = 0.4
 SCALE_BASE = 1.0     # m/s: ArduPilot's MOT_SPD_SCA_BASE default; below it the gain goes with the speed
 
 
@@ -134,3 +146,79 @@ class TurnResponse:
                 "yaw_rate_gain": {f"{BANDS[i]:g}-{BANDS[i + 1]:g}": round(self._gain_at(i, _mid(i)), 3)
                                   for i in range(len(self.gain)) if self.samples[i]},
                 "compensating": self.compensate}
+
+
+def braking_cap(v_ref: float, dec_v: float, stop_lag_s: float, ref_lag_s: float = STOP_REF_S) -> float:
+    """The highest speed (<= v_ref) whose stopping distance with the vehicle's stop lag,
+    v^2 / (2 dec_v) + v stop_lag_s, is no more than v_ref's with ``ref_lag_s``."""
+    if stop_lag_s <= ref_lag_s or v_ref <= 0:
+        return v_ref
+    budget = v_ref * v_ref / (2 * dec_v) + v_ref * ref_lag_s
+    a = 1.0 / (2 * dec_v)
+    return min(v_ref, (-stop_lag_s + math.sqrt(stop_lag_s ** 2 + 4 * a * budget)) / (2 * a))
+
+
+class StopResponse:
+    """The vehicle's stop lag, measured: after each stop command sent from ``min_speed`` or
+    more, the distance rolled until it stands; (distance - v0^2 / (2 dec_v)) / v0 is that stop's
+    lag. :attr:`stop_lag_s` is the largest of the last ``keep`` stops (a vehicle that stops late
+    once may do it again; None before any). A stop that is not held (a new command before the
+    vehicle stands) is not counted."""
+
+    def __init__(self, limits: RobotLimits, *, min_speed: float = 0.3, stand_speed: float = 0.03,
+                 keep: int = 5, warn_margin_s: float = 0.15) -> None:
+        self.limits = limits
+        self.min_speed = min_speed
+        self.stand_speed = stand_speed
+        self.keep = keep
+        self.warn_margin_s = warn_margin_s
+        self.lags: list[float] = []
+        self.stops = 0
+        self.last: tuple[float, float, float] | None = None   # (v0, distance, lag) of the last stop
+        self._stop: list | None = None    # [v0, x, y, distance] while a stop is measured
+        self._prev_sent = 0.0
+
+    @property
+    def stop_lag_s(self) -> float | None:
+        return max(self.lags) if self.lags else None
+
+    def observe(self, sent_v: float, meas_v: float, x: float, y: float) -> bool:
+        """One pose (``sent_v``: the speed in effect). True when a stop was measured now."""
+        st, prev = self._stop, self._prev_sent
+        self._prev_sent = sent_v
+        if st is not None:
+            if sent_v != 0.0:
+                self._stop = None                         # not held: says nothing
+                return False
+            st[3] += math.hypot(x - st[1], y - st[2])
+            st[1], st[2] = x, y
+            if abs(meas_v) > self.stand_speed:
+                return False
+            v0, d = st[0], st[3]
+            lag = max(0.0, (d - v0 * v0 / (2 * self.limits.dec_v)) / v0)
+            self.lags = (self.lags + [lag])[-self.keep:]
+            self.stops += 1
+            self.last = (v0, d, lag)
+            self._stop = None
+            return True
+        if sent_v == 0.0 and prev != 0.0 and abs(meas_v) >= self.min_speed:
+            self._stop = [abs(meas_v), x, y, 0.0]
+        return False
+
+    def warnings(self) -> list[str]:
+        lim = self.limits
+        lag = self.stop_lag_s
+        if lag is None or lag <= max(lim.stop_lag_s, STOP_REF_S) + self.warn_margin_s - 1e-9:
+            return []
+        v0, d, _ = self.last
+        cap = braking_cap(lim.v_max, lim.dec_v, lag)
+        return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
+                f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
+                f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I), or set "
+                f"limits.stop_lag_s = {lag:.2f} (top speed {cap:.2f} m/s)"]
+
+    def status(self) -> dict:
+        lag = self.stop_lag_s
+        return {"stop_lag_s": None if lag is None else round(lag, 3), "stops_measured": self.stops,
+                "last_stop": None if self.last is None else
+                {"from_mps": round(self.last[0], 3), "distance_m": round(self.last[1], 3), "lag_s": round(self.last[2], 3)}}

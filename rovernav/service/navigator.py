@@ -45,7 +45,8 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
     lim = cfg.limits
     limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
                          dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m,
-                         steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m)
+                         steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m,
+                         stop_lag_s=lim.stop_lag_s)
     dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
                     goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
     return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
@@ -317,7 +318,7 @@ class Navigator:
                 "dropped": dict(self.rejected),
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
-                "controller": self.ctl.state, "kinematics": self.turn.status()}
+                "controller": self.ctl.state, "kinematics": self.turn.status() | self.core.stops.status()}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
@@ -352,6 +353,7 @@ class Navigator:
         if self.warn_state:
             w.append(self.warn_state)
         w.extend(self.turn.warnings())
+        w.extend(self.core.stops.warnings())
         return w
 
     def publish_status(self) -> None:
