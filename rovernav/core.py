@@ -364,7 +364,8 @@ class NavCore:
         # configured stop lag) is held to the speed whose stop is as long as the one they were
         # validated with. The measured lag (self.stops) is reported and warned about, not acted
         # on: on 50 seeds per family the cap gained 8-10 points on yard and edge and lost 14 on
-        # narrow with the firmware's response (README), not a case for doing it unasked
+        # narrow with the firmware's response (README), not a case for doing it unasked. The sim
+        # configures none (a default service)
         lim, lag = self.limits, self.limits.stop_lag_s
         cap = (braking_cap(lim.v_max, lim.dec_v, lag), -braking_cap(-lim.v_min, lim.dec_v, lag))
         if cap != self._cap:

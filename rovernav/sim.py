@@ -93,10 +93,7 @@ def limits_of(scn: Scenario) -> RobotLimits:
     r = scn.rover
     return RobotLimits(v_min=r.v_min, v_max=r.v_max, w_max=r.w_max, acc_v=r.acc_v, dec_v=r.dec_v,
                        acc_w=r.acc_w, dec_w=r.dec_w, radius=r.radius_m, steering=r.steering,
-                       min_turn_radius=r.min_turn_radius_m,
-                       # what an operator who measured the vehicle configures (limits.stop_lag_s):
-                       # the stub rover's coasting stop, or its lag where it brakes at dec_v
-                       stop_lag_s=max(r.brake_lag_s, r.brake_lag_reverse_s, r.lag_s))
+                       min_turn_radius=r.min_turn_radius_m)
 
 
 def _polyline_length(p: np.ndarray) -> float:

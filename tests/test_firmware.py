@@ -41,6 +41,40 @@ def test_the_firmware_cars_yaw_rate_gain_goes_with_the_speed_below_1_mps():
     assert np.allclose(per_speed["stub"], per_speed["firmware"], rtol=0.2), per_speed
 
 
+def test_the_firmware_cars_speed_loop_overshoots_and_coasts_as_the_stub_models_it():
+    """On ardurover (car): a speed step overshoots, which the stub's fitted ``speed_i`` models
+    (a re-fit on this trace lands near probe_car.toml's constants), and a stop coasts, which the
+    service's stop monitor measures: a stop lag of about 0.36 s beyond dec_v = 1 m/s^2 (the
+    generic stub rover: about 0.1)."""
+    from pathlib import Path
+
+    from rovernav.control import RobotLimits
+    from rovernav.control.kinematics import StopResponse
+    from sitl.ardupilot import Firmware, GroundStation
+    from sitl.probe import fit_speed_loop, speed_trace
+    from sitl.scenario import load_scenario
+    seq = ((1.0, 0.0, 5.0), (0.6, 0.0, 4.0))
+    with Firmware("car", speedup=5.0) as fw:
+        gcs = GroundStation(fw.url(0))
+        try:
+            gcs.arm_guided()
+            trace = speed_trace(gcs, seq)
+        finally:
+            gcs.close()
+    assert max(v for _, c, v in trace if c == 1.0) > 1.15           # 30 % over, the stub's model
+    spec = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "probe_car.toml").rover
+    lag, ki, rms = fit_speed_loop(spec, trace)
+    assert rms < 0.05 and lag == pytest.approx(spec.lag_s, rel=0.3) and ki == pytest.approx(spec.speed_i, rel=0.3)
+    mon = StopResponse(RobotLimits(dec_v=1.0, steering="car"))
+    x, sent, t_prev = 0.0, 0.0, trace[0][0]
+    for t, cmd, v in trace:
+        x += v * (t - t_prev)
+        t_prev = t
+        mon.observe(sent, v, x, 0.0)
+        sent = cmd
+    assert mon.stops == 2 and 0.2 < mon.stop_lag_s < 0.7, mon.status()
+
+
 @pytest.mark.parametrize("frame", ["car", "skid"])
 def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     from rovernav.firmware import run_frame

@@ -71,7 +71,7 @@ class RobotLimits:
     steering: str = "skid"    # "skid": turns in place; "car": |w| <= |v| / min_turn_radius
     min_turn_radius: float = 0.9   # m, car only
     # s: how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s of speed (its speed
-    # loop's lag; ArduPilot's car: about 0.8 s, measured by ``python -m sitl.probe``); above
+    # loop's lag; ArduPilot's car on rover.parm: 0.36 s beyond dec_v 1, tests/test_firmware.py); above
     # STOP_REF_S the top speed is capped (``kinematics.braking_cap``). 0: it brakes at dec_v
     stop_lag_s: float = 0.0
 

@@ -16,9 +16,10 @@
   (one band spans 4x in speed, 0.05-0.2 m/s: a band-wide gain boosted a creeping car's demand
   by its band's mean, and in a passage just wider than the car it drifted into the wall).
 - **Stopping (every vehicle).** :class:`StopResponse` measures how far the vehicle rolls after
-  a stop command, beyond what its deceleration limit gives: the firmware's car coasts about
-  0.8 s x v, against v / (2 dec_v) modelled, so the DWA, which re-decides every period on the
-  arcs it predicts, stopped 0.3-0.4 m later than it planned and walked movers into it.
+  a stop command, beyond what its deceleration limit gives (the firmware's car: 0.36 s x v
+  beyond v^2 / 2 at 1 m/s^2; the stub with its fitted response in the suite's worlds, which keep
+  their dec_v = 1.5: about 0.8 s), where the DWA, which re-decides every period on the arcs it
+  predicts, came to rest about 0.3 m later than it planned and met crossing movers.
   :func:`braking_cap` turns the configured stop lag (``limits.stop_lag_s``) into a top speed
   whose real stopping distance is what the controller was validated with (``STOP_REF_S``); a
   measured lag beyond it is reported (:meth:`StopResponse.warnings`), not acted on.
@@ -36,7 +37,7 @@ from rovernav.control.dwa import RobotLimits
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
 # s: the stop lag the controller's margins absorb (chosen on our own worlds, not derived): a stub
-# rover with a 0.1 s lag keeps its figures, and with the firmware car's response (0.8 s) edge
+# rover with a 0.1 s lag keeps its figures, and with the firmware car's response (0.8 s there) edge
 # arrived in 30 of 30 worlds capped at 0.7 m/s (what this gives with dec_v 1.5), 25 of 30
 # uncapped and 28 of 30 at 0.55 m/s (time limits); on 50 seeds per family the cap is mixed (README)
 STOP_REF_S = 0.4
