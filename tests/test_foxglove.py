@@ -8,6 +8,7 @@ import base64
 import json
 import struct
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 
@@ -59,15 +60,23 @@ def test_live_view_speaks_the_foxglove_protocol():
             await asyncio.sleep(0.3)
             th = threading.Thread(target=lambda: run(scn, SimConfig(record=False), view=view), daemon=True)
             th.start()
-            while th.is_alive() or len(got.get("/status", [])) < 2:
+            # read until the run has ended and its last messages are in: a 5 s gap while the run
+            # goes on is a busy machine, not the end (a CI run beside two CPU-bound processes
+            # stopped reading there, before the "arrived" status)
+            give_up = time.monotonic() + 600.0      # a bound on a hung run only, not a wait
+            while True:
                 try:
                     data = await asyncio.wait_for(ws.recv(), 5)
                 except asyncio.TimeoutError:
+                    if th.is_alive() and time.monotonic() < give_up:
+                        continue
                     break
                 if isinstance(data, bytes) and data[0] == 0x01:          # message data
                     sub, _log_time = struct.unpack_from("<IQ", data, 1)
                     topic = subs[sub]
                     got.setdefault(topic, []).append(decode[topic].FromString(data[13:]))
+                    if topic == "/status" and not th.is_alive() and "arrived" in got[topic][-1].message:
+                        break
             th.join(30)
 
     try:
