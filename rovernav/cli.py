@@ -189,6 +189,7 @@ DYNAMICS_HELP = ("the rover's response: the scenario's, or the one fitted on the
                  "(python -m sitl.probe: a lagging speed loop that overshoots 30 %% on the car, coasting stops), "
                  "keeping the scenario's limits")
 
+
 def cmd_suite(args) -> int:
     from rovernav.suite import ABLATION, FREEZE, format_table, run_suite
     from sitl.random_scenario import FAMILIES

@@ -98,7 +98,12 @@ class NavCore:
         self.ctl = LocalController(cfg.limits, cfg.dwa, cfg.recovery)
         self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
         self.stops = StopResponse(cfg.limits)
-        self._cap = (cfg.limits.v_max, cfg.limits.v_min)   # the top speeds after the braking cap
+        # the configured limits with the braking cap (kinematics.braking_cap) for a vehicle that
+        # coasts further after a stop than the controller's margins absorb
+        lim, lag = cfg.limits, cfg.limits.stop_lag_s
+        self._braked = replace(lim, v_max=braking_cap(lim.v_max, lim.dec_v, lag),
+                               v_min=-braking_cap(-lim.v_min, lim.dec_v, lag))
+        self._braking_told = self._braked == lim
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -366,13 +371,11 @@ class NavCore:
         # on: on 50 seeds per family the cap gained 8-10 points on yard and edge and lost 14 on
         # narrow with the firmware's response (README), not a case for doing it unasked. The sim
         # configures none (a default service)
-        lim, lag = self.limits, self.limits.stop_lag_s
-        cap = (braking_cap(lim.v_max, lim.dec_v, lag), -braking_cap(-lim.v_min, lim.dec_v, lag))
-        if cap != self._cap:
-            self._cap = cap
-            ev.append((t, "controller", f"braking: the vehicle's stop lag is {lag:.2f} s, top speed "
-                                        f"{cap[0]:.2f} m/s forward, {-cap[1]:.2f} m/s reverse"))
-        base = replace(lim, v_max=cap[0], v_min=cap[1]) if cap != (lim.v_max, lim.v_min) else lim
+        base = self._braked
+        if not self._braking_told:
+            self._braking_told = True
+            ev.append((t, "controller", f"braking: the vehicle's stop lag is {base.stop_lag_s:.2f} s, top speed "
+                                        f"{base.v_max:.2f} m/s forward, {-base.v_min:.2f} m/s reverse"))
         self.ctl.limits = replace(base, v_max=max(min(c.safe_speed, base.v_max), 0.01),
                                   v_min=max(base.v_min, -c.safe_speed)) if silent else base
 

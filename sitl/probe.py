@@ -27,17 +27,18 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from sitl.ardupilot import Firmware, FirmwareError, GroundStation, firmware_dir
+from sitl.scenario import load_scenario, probe_scenario
 
 MASK = 1479            # use vx, vy, vz and yaw rate; ignore position, accelerations, yaw
 # (v m/s, w rad/s ENU, seconds of vehicle time): the issue's table, plus reversing in a turn
 SEQUENCE = ((0.0, 0.6, 4.0), (1.0, 1.5, 6.0), (0.3, 1.5, 6.0), (-0.5, 0.0, 4.0), (1.0, 0.0, 6.0),
             (0.5, 0.4, 5.0), (-0.5, 0.4, 5.0), (-1.0, 1.0, 5.0))
 STOP_S = 3.0
-# ``--gain``: a car's yaw-rate response at walking speeds (what the service's yaw-rate
-# compensation models: below 1 m/s the gain, achieved / demanded, goes with the speed)
 # ``--speed-fit``: the speed loop's step response (starts, stops and changes while moving), to which
 # the stub's ``lag_s`` and ``speed_i`` are fitted
 SPEED_SEQUENCE = SEQUENCE + ((1.0, 0.0, 5.0, False), (0.4, 0.0, 5.0, False), (0.8, 0.0, 5.0))
+# ``--gain``: a car's yaw-rate response at walking speeds (what the service's yaw-rate
+# compensation models: below 1 m/s the gain, achieved / demanded, goes with the speed)
 GAIN_SEQUENCE = ((0.12, 0.3, 8.0), (0.2, 0.3, 8.0), (0.35, 0.3, 6.0), (0.5, 0.3, 6.0), (0.7, 0.3, 5.0),
                  (0.2, 0.15, 8.0))
 
@@ -155,7 +156,6 @@ def speed_rms(spec, trace, dt: float = 0.02) -> float:
 
 def fit_speed_loop(spec, trace) -> tuple[float, float, float]:
     """(lag_s, speed_i, RMS m/s) of the stub's speed loop fitted to a trace (least squares)."""
-
     from scipy.optimize import minimize
     cost = lambda q: speed_rms(replace(spec, lag_s=max(q[0], 0.02), speed_i=max(q[1], 0.0)), trace)  # noqa: E731
     best = minimize(cost, [max(spec.lag_s, 0.1), max(spec.speed_i, 0.5)], method="Nelder-Mead",
@@ -193,7 +193,7 @@ def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> li
 
 def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None,
                sequence=SEQUENCE) -> list[StepFigures]:
-    scenario = scenario or Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{steering}.toml"
+    scenario = scenario or probe_scenario(steering)
     with socket.socket() as sk:
         sk.bind(("127.0.0.1", 0))
         port = sk.getsockname()[1]
@@ -253,7 +253,6 @@ def main(argv=None) -> int:
                 for f in (a, b)))
         return 0
     if args.speed_fit:
-        from sitl.scenario import load_scenario
         for k in kinds:
             with Firmware(k, speedup=args.speedup) as fw:
                 gcs = GroundStation(fw.url(0))
@@ -262,7 +261,7 @@ def main(argv=None) -> int:
                     trace = speed_trace(gcs)
                 finally:
                     gcs.close()
-            spec = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{k}.toml").rover
+            spec = load_scenario(probe_scenario(k)).rover
             lag, ki, rms = fit_speed_loop(spec, trace)
             print(f"{k}: speed RMS with probe_{k}.toml's lag_s {spec.lag_s:g} s, speed_i {spec.speed_i:g} /s: "
                   f"{speed_rms(spec, trace):.3f} m/s; without speed_i: {speed_rms(replace(spec, speed_i=0.0), trace):.3f}; "

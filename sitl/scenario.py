@@ -444,6 +444,11 @@ RESPONSE_FIELDS = ("lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "st
                    "steer_i")
 
 
+def probe_scenario(steering: str) -> Path:
+    """The probe's scenario for a frame: the stub's response fitted on the firmware."""
+    return Path(__file__).resolve().parents[1] / "configs" / "scenarios" / f"probe_{steering}.toml"
+
+
 def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     """The scenario with its rover's response ("scenario": unchanged) or the firmware's."""
     if kind not in DYNAMICS:
@@ -451,8 +456,7 @@ def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     if kind == "scenario":
         return scn
     from dataclasses import replace
-    fitted = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios"
-                           / f"probe_{scn.rover.steering}.toml").rover
+    fitted = load_scenario(probe_scenario(scn.rover.steering)).rover
     return replace(scn, rover=replace(scn.rover, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS}))
 
 

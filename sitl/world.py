@@ -73,7 +73,6 @@ class Rover:
         # speed: the demand ramps at the acceleration limits, the vehicle follows with a lag (as
         # ArduPilot's speed controller: ATC_ACCEL_MAX on the demand, then the throttle loop)
         self.v_ref = self._ramp(self.v_ref, self.cmd_v, dt, s.acc_v, s.dec_v)
-        brake = s.brake_lag_reverse_s if (s.brake_lag_reverse_s > 0 and self.v < 0) else s.brake_lag_s
         if s.speed_i > 0.0 and self.cmd_v != 0.0:
             # the throttle loop's integrator: it winds up while the vehicle lags the demand, so a
             # step in speed overshoots and settles (fitted on the firmware's speed traces)
@@ -83,6 +82,7 @@ class Rover:
         else:
             # a stop (and every change of speed without the integrator): the demand, lagged
             self.speed_int = 0.0
+            brake = s.brake_lag_reverse_s if (s.brake_lag_reverse_s > 0 and self.v < 0) else s.brake_lag_s
             tau = brake if brake > 0 and abs(self.v_ref) < abs(self.v) else s.lag_s
             self.v += (self.v_ref - self.v) * (1.0 - math.exp(-dt / tau))
         if s.steering == "car":
