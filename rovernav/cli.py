@@ -185,9 +185,11 @@ def cmd_sim(args) -> int:
     return 0
 
 
+DYNAMICS = ("scenario", "firmware", "firmware-unset")     # sitl.scenario.DYNAMICS (not imported at start)
 DYNAMICS_HELP = ("the rover's response: the scenario's, or the one fitted on the real ArduPilot Rover firmware "
                  "(python -m sitl.probe: a lagging speed loop that overshoots 30 %% on the car, coasting stops), "
-                 "keeping the scenario's limits")
+                 "keeping the scenario's limits; with 'firmware' the navigator is told the stop lag its monitor "
+                 "measures on that vehicle (limits.stop_lag_s), with 'firmware-unset' it is not")
 
 
 def cmd_suite(args) -> int:
@@ -258,7 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--sensor", choices=("scan", "detections"), default=None,
                    help="perception input, overriding the scenario's [sensor] kind: a ray-cast 2D lidar "
                         "scan, or labelled detections")
-    m.add_argument("--dynamics", choices=("scenario", "firmware"), default="scenario", help=DYNAMICS_HELP)
+    m.add_argument("--dynamics", choices=DYNAMICS, default="scenario", help=DYNAMICS_HELP)
     m.add_argument("--plot", metavar="DIR", help="write the Figure 6-8 analogues here")
     m.add_argument("--trace", metavar="OUT.jsonl",
                    help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
@@ -283,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
     u.add_argument("--sensor", default="detections", metavar="scan|detections[,...]",
                    help="perception input: ray-cast 2D lidar scans or labelled detections (both: a row each)")
-    u.add_argument("--dynamics", choices=("scenario", "firmware"), default="scenario", help=DYNAMICS_HELP)
+    u.add_argument("--dynamics", choices=DYNAMICS, default="scenario", help=DYNAMICS_HELP)
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import StopResponse, TurnResponse, braking_cap
+from rovernav.control.kinematics import StopResponse, TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
 from rovernav.navmap import NavMap
@@ -98,12 +98,7 @@ class NavCore:
         self.ctl = LocalController(cfg.limits, cfg.dwa, cfg.recovery)
         self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
         self.stops = StopResponse(cfg.limits)
-        # the configured limits with the braking cap (kinematics.braking_cap) for a vehicle that
-        # coasts further after a stop than the controller's margins absorb
-        lim, lag = cfg.limits, cfg.limits.stop_lag_s
-        self._braked = replace(lim, v_max=braking_cap(lim.v_max, lim.dec_v, lag),
-                               v_min=-braking_cap(-lim.v_min, lim.dec_v, lag))
-        self._braking_told = self._braked == lim
+        self._stop_lag_told = cfg.limits.stop_lag_s == 0
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -365,17 +360,14 @@ class NavCore:
             self._slow = silent
             ev.append((t, "speed", f"no obstacle detections for {c.perception_timeout_s} s: speed limited "
                                    f"to {c.safe_speed} m/s" if silent else "obstacle detections again"))
-        # a vehicle that rolls further after a stop than the controller's margins absorb (its
-        # configured stop lag) is held to the speed whose stop is as long as the one they were
-        # validated with. The measured lag (self.stops) is reported and warned about, not acted
-        # on: on 50 seeds per family the cap gained 8-10 points on yard and edge and lost 14 on
-        # narrow with the firmware's response (README), not a case for doing it unasked. The sim
-        # configures none (a default service)
-        base = self._braked
-        if not self._braking_told:
-            self._braking_told = True
-            ev.append((t, "controller", f"braking: the vehicle's stop lag is {base.stop_lag_s:.2f} s, top speed "
-                                        f"{base.v_max:.2f} m/s forward, {-base.v_min:.2f} m/s reverse"))
+        # a vehicle that rolls further after a stop (its configured stop lag): the local planner's
+        # rollouts and goal approach model it (told once). The measured lag (self.stops) is
+        # reported and warned about, never adopted unasked
+        base = self.limits
+        if not self._stop_lag_told:
+            self._stop_lag_told = True
+            ev.append((t, "controller", f"braking: the vehicle's stop lag is {base.stop_lag_s:.2f} s: every "
+                                        f"slow-down predicted {base.stop_lag_s:.2f} s behind its demand"))
         self.ctl.limits = replace(base, v_max=max(min(c.safe_speed, base.v_max), 0.01),
                                   v_min=max(base.v_min, -c.safe_speed)) if silent else base
 

@@ -91,9 +91,10 @@ class SimResult:
 
 def limits_of(scn: Scenario) -> RobotLimits:
     r = scn.rover
-    return RobotLimits(v_min=r.v_min, v_max=r.v_max, w_max=r.w_max, acc_v=r.acc_v, dec_v=r.dec_v,
+    return RobotLimits(v_min=r.v_min, v_max=r.v_max, w_max=r.w_max, acc_v=r.acc_v,
+                       dec_v=r.nav_dec_v or r.dec_v,
                        acc_w=r.acc_w, dec_w=r.dec_w, radius=r.radius_m, steering=r.steering,
-                       min_turn_radius=r.min_turn_radius_m)
+                       min_turn_radius=r.min_turn_radius_m, stop_lag_s=r.nav_stop_lag_s)
 
 
 def _polyline_length(p: np.ndarray) -> float:

@@ -121,8 +121,9 @@ def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progr
 
 
 def _vehicle(r: dict) -> str:
-    """The vehicle column: the steering, "+fw" with the firmware's fitted response."""
-    return r.get("steering", "skid") + ("+fw" if r.get("dynamics") == "firmware" else "")
+    """The vehicle column: the steering, "+fw" with the firmware's fitted response ("+fw0": and
+    the navigator not told its stop lag)."""
+    return r.get("steering", "skid") + {"firmware": "+fw", "firmware-unset": "+fw0"}.get(r.get("dynamics"), "")
 
 
 def format_table(rows: list[dict]) -> str:

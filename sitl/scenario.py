@@ -81,10 +81,17 @@ class RoverSpec:
     v_max: float = 1.0
     w_max: float = 1.5
     acc_v: float = 1.0
-    dec_v: float = 1.5
+    dec_v: float = 1.5                # the vehicle's demand ramp when slowing (ATC_DECEL_MAX)
     acc_w: float = 3.0
     dec_w: float = 3.0
     lag_s: float = 0.1
+    # the deceleration the navigator is told (0: dec_v). Apart from dec_v where the vehicle's
+    # response is the firmware's (``with_dynamics``): its stops are fitted as a fast ramp and a
+    # coasting lag, while the navigator keeps the world's limit
+    nav_dec_v: float = 0.0
+    # the stop lag the navigator is told (its limits.stop_lag_s; ``with_dynamics``: what its stop
+    # monitor measures on the fitted vehicle)
+    nav_stop_lag_s: float = 0.0
     pose_noise_m: float = 0.0
     yaw_noise_rad: float = 0.0
     brake_lag_s: float = 0.0          # lag while slowing down (0: lag_s); a car that coasts to a stop
@@ -439,8 +446,11 @@ def with_steering(scn: Scenario, steering: str) -> Scenario:
 # the response fitted on the real ArduPilot Rover firmware (configs/scenarios/probe_<steering>.toml:
 # the speed loop's lag, overshoot and coasting stops, the steering loop), keeping the scenario's
 # limits (speeds, accelerations, radius, turning circle), which are also what the navigator is told
-DYNAMICS = ("scenario", "firmware")
-RESPONSE_FIELDS = ("lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff", "steer_p",
+# "firmware": the response fitted on the firmware, the navigator configured with the stop lag its
+# monitor measures on it (as the service's warning tells an operator to); "firmware-unset": the
+# same vehicle, limits.stop_lag_s left unset
+DYNAMICS = ("scenario", "firmware", "firmware-unset")
+RESPONSE_FIELDS = ("dec_v", "lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff", "steer_p",
                    "steer_i")
 
 
@@ -450,14 +460,24 @@ def probe_scenario(steering: str) -> Path:
 
 
 def with_dynamics(scn: Scenario, kind: str) -> Scenario:
-    """The scenario with its rover's response ("scenario": unchanged) or the firmware's."""
+    """The scenario with its rover's response ("scenario": unchanged) or the firmware's: the
+    probe-fitted speed and steering loops and its stops (the demand ramp and the coasting lag
+    together, ``RESPONSE_FIELDS``). What the navigator is told stays the world's (its dec_v
+    becomes ``nav_dec_v``), and with "firmware" its stop lag is the one the service's stop monitor
+    measures on the vehicle (:func:`sitl.world.stop_lag`, up to the next 0.05 s)."""
     if kind not in DYNAMICS:
         raise ScenarioError(scn.path or "<scenario>", "dynamics", f"must be one of {', '.join(DYNAMICS)}")
     if kind == "scenario":
         return scn
     from dataclasses import replace
     fitted = load_scenario(probe_scenario(scn.rover.steering)).rover
-    return replace(scn, rover=replace(scn.rover, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS}))
+    r = scn.rover
+    rover = replace(r, nav_dec_v=r.nav_dec_v or r.dec_v, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS})
+    if kind == "firmware":
+        from sitl.world import stop_lag
+        lag = stop_lag(rover, rover.nav_dec_v)
+        rover = replace(rover, nav_stop_lag_s=math.ceil(lag / 0.05 - 1e-6) * 0.05)
+    return replace(scn, rover=rover)
 
 
 def load_scenario(path: str | os.PathLike) -> Scenario:

@@ -122,6 +122,31 @@ class Rover:
         return cur + min(max(dv, -lim), lim)
 
 
+def stop_lag(spec: RoverSpec, dec_v: float, speeds=(0.3, 0.5, 0.7, 1.0), dt: float = 0.02,
+             stand_speed: float = 0.03) -> float:
+    """The vehicle's stop lag as the service's stop monitor measures it against a navigator's
+    dec_v: the largest (distance - v^2 / (2 dec_v)) / v over stops from ``speeds`` (those the
+    vehicle reaches), straight ahead, the distance counted until it stands (|v| <= stand_speed,
+    the monitor's rule: the coast's last few centimetres below it are not counted)."""
+    from dataclasses import replace
+    worst = 0.0
+    for v0 in speeds:
+        if v0 > spec.v_max:
+            continue
+        r = Rover(replace(spec, start=(0.0, 0.0, 0.0)))
+        r.command(v0, 0.0)
+        for _ in range(int(round(10.0 / dt))):           # settled (the speed loop overshoots first)
+            r.step(dt)
+        x0, v = r.x, r.v
+        r.command(0.0, 0.0)
+        for _ in range(int(round(10.0 / dt))):
+            r.step(dt)
+            if abs(r.v) <= stand_speed:
+                break
+        worst = max(worst, (r.x - x0 - v * v / (2 * dec_v)) / v)
+    return worst
+
+
 class MovingObstacle:
     """A disc on a scripted path: waypoints with per-segment speeds (optionally looping) or a
     constant velocity; waits at its first point until ``start_delay_s``; stays at its last

@@ -337,16 +337,6 @@ def test_turn_response_scales_with_the_speed_below_the_steering_base():
     assert curvature(tr, 0.12) == pytest.approx(0.5, rel=0.15)
 
 
-def test_braking_cap_holds_the_stopping_distance():
-    from rovernav.control.kinematics import STOP_REF_S, braking_cap
-    assert braking_cap(1.0, 1.5, 0.1) == 1.0 and braking_cap(1.0, 1.5, STOP_REF_S) == 1.0
-    cap = braking_cap(1.0, 1.5, 0.8)
-    assert 0.65 < cap < 0.75
-    stop = lambda v, lag: v * v / 3.0 + v * lag               # noqa: E731
-    assert stop(cap, 0.8) == pytest.approx(stop(1.0, STOP_REF_S))
-    assert braking_cap(0.3, 1.5, 0.8) < 0.3 and braking_cap(1.0, 1.5, 2.0) < cap
-
-
 @pytest.mark.parametrize("frame, lo, hi", [("car", 0.55, 0.9), ("skid", 0.1, 0.4)])
 def test_stop_response_measures_the_stub_firmware_vehicles_stop_lag(frame, lo, hi):
     """The firmware's car coasts to a stop (the probe: about 0.9 s x v); the monitor measures
@@ -370,8 +360,9 @@ def test_stop_response_measures_the_stub_firmware_vehicles_stop_lag(frame, lo, h
     assert mon.status()["stops_measured"] == mon.stops
 
 
-def test_core_caps_the_top_speed_of_a_vehicle_that_stops_late():
-    from rovernav.control.kinematics import braking_cap
+def test_core_models_a_configured_stop_lag_and_says_so():
+    """limits.stop_lag_s reaches the local planner unchanged (no speed cap: its rollouts model
+    the coast) and the core tells it once."""
     from rovernav.core import CoreConfig, NavCore
     from rovernav.maps.grid import OccupancyGrid
     grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25, (0.0, 0.0))
@@ -382,7 +373,55 @@ def test_core_caps_the_top_speed_of_a_vehicle_that_stops_late():
     core.observe(0.1, [], np.zeros((0, 2)), t_now=0.1)
     out = core.step(0.1, RobotState(2.0, 5.0, 0.0, 0.0, 0.0))
     assert core.state == "driving"
-    assert core.ctl.limits.v_max == pytest.approx(braking_cap(1.0, 1.5, 0.8))
-    assert core.ctl.limits.v_min == pytest.approx(-braking_cap(0.5, 1.5, 0.8))
-    assert any("stop lag is 0.80 s" in e[2] for e in out.events)
-    assert out.v <= core.ctl.limits.v_max + 1e-9
+    assert core.ctl.limits == lim
+    assert [e for e in out.events if "stop lag is 0.80 s" in e[2]]
+    out = core.step(0.2, RobotState(2.0, 5.0, 0.0, 0.0, 0.0))
+    assert not [e for e in out.events if "stop lag" in e[2]]
+
+
+def test_a_car_that_stops_in_a_bend_steers_its_coast_clear_of_the_wall():
+    """A stop commanded with w = 0 straightens a car's wheels: with the firmware's coasting stop
+    it rolls about half a metre straight on. Stopping in a left bend with the outer wall ahead,
+    the controller's stop keeps turning, and the stub car with the firmware's fitted response,
+    stopped that way, ends clear of the wall, where the straight stop meets it."""
+    from rovernav.control.dwa import ramp_rollout
+    from rovernav.control.local import LocalController
+    from rovernav.maps.grid import OccupancyGrid
+    res = 0.05
+    occ = np.zeros((200, 200), bool)
+    occ[:, 118:124] = True                   # a wall across the way at x = 5.9-6.2 m ...
+    occ[120:, 100:] = False                  # ... open to the left beyond y = 6 m (the bend)
+    grid = OccupancyGrid(occ, res, (0.0, 0.0))
+    lim = RobotLimits(steering="car", v_min=-0.5, stop_lag_s=0.7)
+    st = RobotState(5.25, 5.7, 0.6, 0.6, 0.4)
+    ctl = LocalController(lim, DWAConfig(mode="full"))
+    w = ctl._stop_steer(st, grid, None)
+    assert w > 0.5                           # toward the open side
+
+    def clearance(traj):
+        col = (traj[:, 0] / res).astype(int)
+        row = (traj[:, 1] / res).astype(int)
+        return float(grid.distance_field[row, col].min()) - lim.radius
+    n = 40
+    assert clearance(ramp_rollout(st, 0.0, w, n, 0.1, lim)) > 0.05 > clearance(ramp_rollout(st, 0.0, 0.0, n, 0.1, lim))
+    # the stub car with the firmware's response: settled on the arc, arriving where st is, then
+    # stopped either way
+    spec = replace(load_scenario(SCN / "probe_car.toml").rover, start=(0.0, 0.0, 0.0))
+    r = Rover(spec)
+    _drive(r, 0.6, 0.4, 2.5)
+    yaw0 = st.yaw - r.yaw
+    c, s_ = math.cos(yaw0), math.sin(yaw0)
+    spec = replace(spec, start=(st.x - (c * r.x - s_ * r.y), st.y - (s_ * r.x + c * r.y), yaw0))
+    ends = {}
+    for name, w_stop in (("steered", w), ("straight", 0.0)):
+        r = Rover(spec)
+        _drive(r, 0.6, 0.4, 2.5)
+        assert math.hypot(r.x - st.x, r.y - st.y) < 1e-6
+        x, y = r.x, r.y
+        _drive(r, 0.0, w_stop, 4.0)
+        ends[name] = (x, y, r.x, r.y, r.v)
+        assert abs(r.v) < 0.02
+    roll = {k: math.hypot(e[2] - e[0], e[3] - e[1]) for k, e in ends.items()}
+    assert roll["straight"] > 0.35                       # it coasts
+    gap = {k: float(grid.distance_field[int(e[3] / res), int(e[2] / res)]) - lim.radius for k, e in ends.items()}
+    assert gap["straight"] < 0.0 < gap["steered"], (ends, gap)   # the straight stop ends in the wall

@@ -193,13 +193,14 @@ def test_a_carrot_within_reach_is_approached_not_stood_before():
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 10_000), st.sampled_from(["skid", "car"]))
-def test_ramp_rollouts_are_the_reference_ramps(seed, steering):
+@given(st.integers(0, 10_000), st.sampled_from(["skid", "car"]), st.sampled_from([0.0, 0.36, 0.8]))
+def test_ramp_rollouts_are_the_reference_ramps(seed, steering, stop_lag):
     """A target sample's compiled rollout ends where :func:`ramp_rollout` does: velocities
-    moving toward the target at the acceleration limits, a car's yaw rate held to |v| / R."""
+    moving toward the target at the acceleration limits, a car's yaw rate held to |v| / R, and
+    with a stop lag the speed lagging that demand."""
     from rovernav.control.dwa import evaluate_samples, ramp_rollout
     rng = np.random.default_rng(seed)
-    lim = RobotLimits(steering=steering)
+    lim = RobotLimits(steering=steering, stop_lag_s=stop_lag)
     grid = open_map(160)
     state = RobotState(20 + rng.normal(), 20 + rng.normal(), rng.uniform(-3, 3), rng.uniform(lim.v_min, lim.v_max),
                        rng.uniform(-lim.w_max, lim.w_max))
@@ -214,6 +215,44 @@ def test_ramp_rollouts_are_the_reference_ramps(seed, steering):
         ref = ramp_rollout(state, V[k], W[k], n_t, cfg.step_s, lim)[-1]
         assert np.allclose(ev.end[k, :2], ref[:2], atol=1e-9)
         assert abs(math.remainder(ev.end[k, 2] - ref[2], 2 * math.pi)) < 1e-9
+
+
+@pytest.mark.parametrize("steering", ["skid", "car"])
+def test_with_a_stop_lag_every_rollout_coasts_as_the_vehicle_does(steering):
+    """A vehicle that coasts after a stop (limits.stop_lag_s): the rollouts' stop rolls
+    v^2 / (2 dec_v) + v lag (within the steps' discretization), and the window's samples are
+    such ramps too (none holds a new speed from the start)."""
+    from rovernav.control.dwa import evaluate_samples, ramp_rollout
+    lag = 0.8
+    lim = RobotLimits(steering=steering, stop_lag_s=lag)
+    st_ = RobotState(10.0, 10.0, 0.0, 1.0, 0.0)
+    cfg = DWAConfig(mode="full")
+    n_t = int(round(cfg.horizon_s / cfg.step_s))
+    rolled = ramp_rollout(st_, 0.0, 0.0, 100, cfg.step_s, lim)[-1, 0] - st_.x      # until it stands
+    free = ramp_rollout(st_, 0.0, 0.0, 100, cfg.step_s, RobotLimits(steering=steering))[-1, 0] - st_.x
+    assert rolled - free == pytest.approx(lag * st_.v, abs=0.02)
+    assert free == pytest.approx(1.0 / (2 * lim.dec_v), abs=0.06)
+    # a held arc at the slowest speed of the window against the lagged ramp to it
+    grid = open_map(160)
+    v_lo = st_.v - lim.dec_v * cfg.control_dt
+    ev = evaluate_samples(st_, np.array([v_lo]), np.array([0.0]), (30.0, 10.0), grid, lim, cfg, None)
+    ev0 = evaluate_samples(st_, np.array([v_lo]), np.array([0.0]), (30.0, 10.0), grid,
+                           RobotLimits(steering=steering), cfg, None)
+    ref = ramp_rollout(st_, v_lo, 0.0, n_t, cfg.step_s, lim)[-1]
+    assert np.allclose(ev.end[0, :2], ref[:2], atol=1e-9)
+    assert ev.end[0, 0] > ev0.end[0, 0]              # the lagged speed stays above v_lo longer
+
+
+def test_with_a_stop_lag_the_goal_approach_slows_down_earlier():
+    from rovernav.control.dwa import top_speed
+    cfg = DWAConfig(mode="full")
+    st_ = RobotState(0.0, 0.0, 0.0, 1.0, 0.0)
+    for d in (0.5, 1.0, 1.2):
+        plain = top_speed(st_, (d, 0.0), RobotLimits(), cfg)
+        lagged = top_speed(st_, (d, 0.0), RobotLimits(stop_lag_s=0.6), cfg)
+        assert lagged < plain
+        v = lagged - 0.05                                  # the stop from it ends in the ring's middle
+        assert v * v / RobotLimits().dec_v + 0.6 * v == pytest.approx(d - 0.5 * cfg.goal_tolerance_m, abs=1e-9)
 
 
 def _crowd(rng, n, state, speed=1.0):

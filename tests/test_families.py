@@ -4,6 +4,7 @@ classification."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -136,15 +137,38 @@ def test_suite_reports_families_and_free_space_time():
 
 def test_firmware_dynamics_give_the_fitted_response_and_keep_the_limits(tmp_path):
     """``--dynamics firmware``: the rover responds as the probe fitted the firmware (the car's
-    speed loop overshoots), while its limits (what the navigator is told) stay the world's."""
+    speed loop overshoots, its stops are the fitted ramp and coasting lag), while its limits (what
+    the navigator is told) stay the world's, and the navigator is told the stop lag its monitor
+    measures on that vehicle ("firmware-unset": not)."""
+    from rovernav.control.kinematics import StopResponse
+    from rovernav.sim import limits_of
     from rovernav.suite import ABLATION, format_table, run_suite
     from sitl.scenario import ScenarioError, load_scenario, with_dynamics, with_steering
+    from sitl.world import Rover
     scn = with_steering(random_scenario(3, tmp_path, family="noreverse"), "car")
     fw = with_dynamics(scn, "firmware")
     probe = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "probe_car.toml").rover
-    assert (fw.rover.speed_i, fw.rover.lag_s, fw.rover.brake_lag_s) == (probe.speed_i, probe.lag_s, probe.brake_lag_s)
-    for k in ("v_min", "v_max", "acc_v", "dec_v", "w_max", "radius_m", "min_turn_radius_m", "start"):
+    assert (fw.rover.speed_i, fw.rover.lag_s, fw.rover.brake_lag_s, fw.rover.dec_v) == \
+        (probe.speed_i, probe.lag_s, probe.brake_lag_s, probe.dec_v)
+    for k in ("v_min", "v_max", "acc_v", "w_max", "radius_m", "min_turn_radius_m", "start"):
         assert getattr(fw.rover, k) == getattr(scn.rover, k)
+    lim, lim0 = limits_of(fw), limits_of(with_dynamics(scn, "firmware-unset"))
+    assert lim.dec_v == lim0.dec_v == limits_of(scn).dec_v == scn.rover.dec_v
+    assert lim0.stop_lag_s == 0.0 == limits_of(scn).stop_lag_s
+    # the told lag is what the service's stop monitor measures on the vehicle (at or below it
+    # by the rounding up to 0.05 s), on stops from the speeds the world's rover drives
+    mon = StopResponse(lim)
+    for v0 in (0.31, 0.5, min(0.7, lim.v_max)):
+        rover = Rover(replace(fw.rover, start=(0.0, 0.0, 0.0)))
+        rover.command(v0, 0.0)
+        for _ in range(500):
+            rover.step(0.02)
+            mon.observe(v0, rover.v, rover.x, rover.y)
+        for _ in range(500):
+            rover.command(0.0, 0.0)
+            mon.observe(0.0, rover.v, rover.x, rover.y)
+            rover.step(0.02)
+    assert mon.stops == 3 and 0.5 < mon.stop_lag_s and abs(lim.stop_lag_s - mon.stop_lag_s) < 0.07
     assert with_dynamics(scn, "scenario") is scn
     with pytest.raises(ScenarioError, match="dynamics"):
         with_dynamics(scn, "fast")

@@ -25,7 +25,7 @@ SQRT2 = 1.4142135623730951
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
-             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth):
+             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -49,7 +49,12 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     ``ramp`` (per sample): (V, W) is a target the rover reaches at its acceleration limits
     (``acc_v``/``dec_v``, ``acc_w``/``dec_w``) from its present (``v0``, ``w0``), each step an
     exact arc at the step's velocities (a car's yaw rate held to |v| / ``car_r``); otherwise the
-    arc is held from the start (the dynamic window's samples).
+    arc is held from the start (the dynamic window's samples). ``lag`` > 0 (s): in a ramp the
+    limited velocity is the speed demand, and while it slows down the vehicle's speed follows it
+    with that first-order lag (a car whose speed loop coasts: its stop from v rolls v lag further
+    than v^2 / (2 dec_v)); speeding up, the speed is the demand (the conservative side: lagging
+    there too made fast samples look slow, and in the narrow worlds the car sped up into bends it
+    could then not stop in).
     ``ttc`` (full mode): the first time a moving obstacle's inflated disc is predicted to reach
     the rover, over the horizon and the extension (+inf: never); the critic scores a later
     contact better than an earlier one.
@@ -60,6 +65,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     c0 = math.cos(yaw0)
     s0 = math.sin(yaw0)
     horizon = n_t * step
+    lag_a = step / (lag + step)     # a discrete first-order lag whose delay sums to exactly lag
     moving = 1.0 if mode == MODE_FULL else 0.0
     # per-obstacle inflated radius and how far it can move during the horizon
     R = np.empty(K)
@@ -124,6 +130,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         skip_to = 0
         step_len = vbound * step
         cv = v0
+        cr = v0           # the speed demand (= cv without a lag)
         cw = w0
         we = 0.0
         pw = 1e30
@@ -158,8 +165,12 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             t = i * step
             if i > 0 and rs:
                 # toward the target at the limits (speeding up: acc, slowing or reversing: dec)
-                m = (acc_v if (cv * v >= 0.0 and abs(v) > abs(cv)) else dec_v) * step
-                cv += min(max(v - cv, -m), m)
+                m = (acc_v if (cr * v >= 0.0 and abs(v) > abs(cr)) else dec_v) * step
+                cr += min(max(v - cr, -m), m)
+                if lag > 0.0 and abs(cr) < abs(cv) and cr * cv >= 0.0:
+                    cv += (cr - cv) * lag_a
+                else:
+                    cv = cr
                 m = (acc_w if (cw * w >= 0.0 and abs(w) > abs(cw)) else dec_w) * step
                 cw += min(max(w - cw, -m), m)
                 we = cw

@@ -71,8 +71,9 @@ class RobotLimits:
     steering: str = "skid"    # "skid": turns in place; "car": |w| <= |v| / min_turn_radius
     min_turn_radius: float = 0.9   # m, car only
     # s: how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s of speed (its speed
-    # loop's lag; ArduPilot's car on rover.parm: 0.36 s beyond dec_v 1, tests/test_firmware.py); above
-    # STOP_REF_S the top speed is capped (``kinematics.braking_cap``). 0: it brakes at dec_v
+    # loop's lag; ArduPilot's car on rover.parm: 0.36 s beyond dec_v 1, tests/test_firmware.py). The
+    # DWA's rollouts lag every slow-down by it (first order) and the goal approach slows earlier.
+    # 0: it brakes at dec_v
     stop_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -219,6 +220,12 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
     V = np.ascontiguousarray(V, float)
     W = np.ascontiguousarray(W, float)
     ramp = np.zeros(len(V), np.bool_) if ramp is None else np.ascontiguousarray(ramp, np.bool_)
+    # the arc length static clearance is compared over: the window's fastest held arc
+    clear_len = float(np.abs(V[~ramp]).max(initial=0.0)) * cfg.horizon_s
+    if limits.stop_lag_s > 0:
+        # a vehicle that coasts: no sample holds a lower speed from the start, every one is the
+        # demand's ramp with the vehicle's speed lagging it while it slows down
+        ramp = np.ones(len(V), np.bool_)
     n_t = int(round(cfg.horizon_s / cfg.step_s))
     S = len(V)
     obst = obstacles if obstacles is not None and len(obstacles.pos) else None
@@ -240,13 +247,14 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution), limits.radius,
                 opos, ovel, orad, osig, _MODE[cfg.mode], cfg.sigma_k,
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
-                float(np.abs(V[~ramp]).max(initial=0.0)) * cfg.horizon_s, float(goal[0]), float(goal[1]),
+                clear_len, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d,
                 _commit(np.where(ramp, np.maximum(np.abs(V), abs(state.v)), V), limits, cfg) if commit
                 else np.full(S, np.inf), float(cfg.clearance_cap_m), ttc,
                 commit, float(cfg.fault_cos),
                 ramp, float(state.v), float(state.w), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
-                limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps))
+                limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
+                float(limits.stop_lag_s))
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 
@@ -299,7 +307,7 @@ def crowd_step(state: RobotState, carrot, grid: OccupancyGrid, limits: RobotLimi
         if limits.is_car:
             w = min(max(w, -limits.w_limit(v)), limits.w_limit(v))
     else:
-        traj = rollout(state, Vx[k:k + 1], Wx[k:k + 1], np.arange(n_t + 1) * cfg.step_s)[0]
+        traj = sample_trajectory(state, float(Vx[k]), float(Wx[k]), n_t, cfg.step_s, limits)
         v, w = float(Vx[k]), float(Wx[k])
     return DWAResult(v, w, "ok", traj, {"urgency": float(urgency[k]), "deviation": float(deviation[k])},
                      int(ev.admissible.sum()), len(Vx), float(ev.dynamic[k]), ev.end, ev.admissible, crowd=True,
@@ -333,12 +341,17 @@ def ramp_step(v: float, w: float, v_t: float, w_t: float, limits: RobotLimits, d
 
 def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: float, limits: RobotLimits) -> np.ndarray:
     """(n_t + 1, 3) poses of a ramp toward (v_t, w_t): each step the velocities move toward the
-    target at the limits (:func:`ramp_step`), then an exact arc at them."""
+    target at the limits (:func:`ramp_step`), then an exact arc at them. With the limits'
+    ``stop_lag_s`` the ramped speed is the demand, and while slowing down the vehicle's speed
+    lags it (first order; speeding up it is taken at the demand, the conservative side)."""
     out = np.empty((n_t + 1, 3))
     x, y, yaw, v, w = state.x, state.y, state.yaw, state.v, state.w
     out[0] = x, y, yaw
+    vr = v
+    lag_a = step / (limits.stop_lag_s + step)        # as the kernel
     for i in range(1, n_t + 1):
-        v, w = ramp_step(v, w, v_t, w_t, limits, step)
+        vr, w = ramp_step(vr, w, v_t, w_t, limits, step)
+        v = v + (vr - v) * lag_a if (abs(vr) < abs(v) and vr * v >= 0.0) else vr
         we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
         if abs(we) < 1e-9:
             x += v * step * math.cos(yaw)
@@ -351,11 +364,19 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
     return out
 
 
+def sample_trajectory(state: RobotState, v: float, w: float, n_t: int, step: float, limits: RobotLimits) -> np.ndarray:
+    """The predicted poses of a window sample: its arc held from the start, or with a stop lag
+    the ramp the kernel rolled out for it."""
+    if limits.stop_lag_s > 0:
+        return ramp_rollout(state, v, w, n_t, step, limits)
+    return rollout(state, np.array([v]), np.array([w]), np.arange(n_t + 1) * step)[0]
+
+
 def _commit(V: np.ndarray, limits: RobotLimits, cfg: DWAConfig) -> np.ndarray:
     """Per sample: how long a predicted contact with a moving track rules it out."""
     if cfg.mode != "full" or not math.isfinite(cfg.commit_slack_s):
         return np.full(len(V), np.inf)
-    return np.abs(V) / limits.dec_v + cfg.control_dt + cfg.commit_slack_s
+    return np.abs(V) / limits.dec_v + limits.stop_lag_s + cfg.control_dt + cfg.commit_slack_s
 
 
 def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.ndarray:
@@ -424,8 +445,14 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     # limit (comfortable, and margin for the actuator lag), to the middle of the tolerance ring:
     # braking toward its outer edge left every stop on the edge, where any pose error or link
     # latency turns "arrived" into a miss
-    v_top = min(limits.v_max, math.sqrt(limits.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05) \
-        if d_goal < cfg.slow_radius_m else limits.v_max
+    # (v^2 / dec_v = d; with a stop lag, v^2 / dec_v + v stop_lag_s = d)
+    room = max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)
+    lag = limits.stop_lag_s
+    v_stop = 0.5 * limits.dec_v * (math.sqrt(lag * lag + 4.0 * room / limits.dec_v) - lag) if lag > 0 \
+        else math.sqrt(limits.dec_v * room)
+    # (the slow-down starts where v_max's stop needs it: a coasting vehicle needs more room)
+    slow = max(cfg.slow_radius_m, limits.v_max ** 2 / limits.dec_v + limits.v_max * lag + 0.5 * cfg.goal_tolerance_m)
+    v_top = min(limits.v_max, v_stop + 0.05) if d_goal < slow else limits.v_max
     if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
         # speed and separation monitoring: the rover never closes the present gap to a track
         # faster than in separation_time_s (predictions can be wrong: a pedestrian turns back).
@@ -520,7 +547,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
                     np.array([cfg.heading, cfg.clearance, cfg.velocity, cfg.dynamic, cfg.path], float),
                     float(limits.v_min), _MODE[cfg.mode], normed)
     slot = {"heading": 0, "clearance": 1, "velocity": 2, "dynamic": 3, "path": 4}
-    traj = rollout(state, V[best:best + 1], W[best:best + 1], np.arange(n_t + 1) * cfg.step_s)[0]
+    traj = sample_trajectory(state, float(V[best]), float(W[best]), n_t, cfg.step_s, limits)
     return DWAResult(float(V[best]), float(W[best]), "ok", traj,
                      {k: float(normed[slot[k]]) for k in names}, n_adm, len(V),
                      float(dyn[best]) if cfg.mode == "full" else math.inf, ev.end, admissible)

@@ -17,12 +17,12 @@
   by its band's mean, and in a passage just wider than the car it drifted into the wall).
 - **Stopping (every vehicle).** :class:`StopResponse` measures how far the vehicle rolls after
   a stop command, beyond what its deceleration limit gives (the firmware's car: 0.36 s x v
-  beyond v^2 / 2 at 1 m/s^2; the stub with its fitted response in the suite's worlds, which keep
-  their dec_v = 1.5: about 0.8 s), where the DWA, which re-decides every period on the arcs it
-  predicts, came to rest about 0.3 m later than it planned and met crossing movers.
-  :func:`braking_cap` turns the configured stop lag (``limits.stop_lag_s``) into a top speed
-  whose real stopping distance is what the controller was validated with (``STOP_REF_S``); a
-  measured lag beyond it is reported (:meth:`StopResponse.warnings`), not acted on.
+  beyond v^2 / 2 at 1 m/s^2; the stub with the firmware's fitted response against a navigator's
+  dec_v = 1.5: 0.6-0.75 s). Unmodelled, the DWA, which re-decides every period on the arcs it
+  predicts, came to rest about 0.3 m later than it planned and met crossing movers. The
+  configured stop lag (``limits.stop_lag_s``) is modelled by the DWA's rollouts (every slow-down
+  lags its demand by it) and the goal approach; a measured lag above both it and ``STOP_REF_S``
+  is reported (:meth:`StopResponse.warnings`) with the value to configure, not acted on.
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
   a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
@@ -36,10 +36,8 @@ from dataclasses import dataclass
 from rovernav.control.dwa import RobotLimits
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
-# s: the stop lag the controller's margins absorb (chosen on our own worlds, not derived): a stub
-# rover with a 0.1 s lag keeps its figures, and with the firmware car's response (0.8 s there) edge
-# arrived in 30 of 30 worlds capped at 0.7 m/s (what this gives with dec_v 1.5), 25 of 30
-# uncapped and 28 of 30 at 0.55 m/s (time limits); on 50 seeds per family the cap is mixed (README)
+# s: a measured stop lag up to this (plus the monitor's margin) is not warned about unconfigured
+# (the stub's generic rover, 0.1 s lag, and the firmware's skid, 0.23 s, stay below it)
 STOP_REF_S = 0.4
 SCALE_BASE = 1.0     # m/s: ArduPilot's MOT_SPD_SCA_BASE default; below it the gain goes with the speed
 
@@ -149,16 +147,6 @@ class TurnResponse:
                 "compensating": self.compensate}
 
 
-def braking_cap(v_ref: float, dec_v: float, stop_lag_s: float, ref_lag_s: float = STOP_REF_S) -> float:
-    """The highest speed (<= v_ref) whose stopping distance with the vehicle's stop lag,
-    v^2 / (2 dec_v) + v stop_lag_s, is no more than v_ref's with ``ref_lag_s``."""
-    if stop_lag_s <= ref_lag_s or v_ref <= 0:
-        return v_ref
-    budget = v_ref * v_ref / (2 * dec_v) + v_ref * ref_lag_s
-    a = 1.0 / (2 * dec_v)
-    return min(v_ref, (-stop_lag_s + math.sqrt(stop_lag_s ** 2 + 4 * a * budget)) / (2 * a))
-
-
 class StopResponse:
     """The vehicle's stop lag, measured: after each stop command sent from ``min_speed`` or
     more, the distance rolled until it stands; (distance - v0^2 / (2 dec_v)) / v0 is that stop's
@@ -212,11 +200,10 @@ class StopResponse:
         if lag is None or lag <= max(lim.stop_lag_s, STOP_REF_S) + self.warn_margin_s - 1e-9:
             return []
         v0, d, _ = self.last
-        cap = braking_cap(lim.v_max, lim.dec_v, lag)
         return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
                 f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
                 f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I), or set "
-                f"limits.stop_lag_s = {lag:.2f} (top speed {cap:.2f} m/s)"]
+                f"limits.stop_lag_s = {math.ceil(lag * 20) / 20:.2f} (the local planner then predicts the coast)"]
 
     def status(self) -> dict:
         lag = self.stop_lag_s

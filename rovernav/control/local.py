@@ -30,12 +30,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  evaluate_samples, rollout, window_samples)
+                                  evaluate_samples, ramp_rollout, sample_trajectory,
+                                  window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar, with_discs
 
+STOP_STEER_SPEED = 0.05   # m/s: a car's stop from above this steers (LocalController._stop_steer)
 STATES = ("idle", "driving", "maneuver", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
 RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed")
 
@@ -302,7 +304,34 @@ class LocalController:
         if self.rc.evade and self.dwa.mode == "full" and abs(cmd.v) < 0.05 and obstacles is not None \
                 and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
             cmd = self._evade(t, st, grid, obstacles, cmd)
+        if self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
+            w = self._stop_steer(st, grid, obstacles)
+            if w != 0.0:
+                cmd = replace(cmd, w=w)
         return cmd
+
+    def _stop_steer(self, st: RobotState, grid: OccupancyGrid, obstacles) -> float:
+        """The yaw rate a car stops with while it still rolls: a stop commanded with w = 0
+        straightens its wheels, and it rolls its braking distance (with the firmware's lagging
+        speed loop half a metre) straight on, out of a bend and into its wall (the narrow
+        worlds with the firmware's response). A skid-steer rover brakes straight, as before. Of the stops (v -> 0 at the
+        limits with the stop lag; yaw-rate targets over +-w_max, 0 and the present one), the
+        one whose least static clearance (distance field less the radius, every step) is the
+        largest; straight on unless another is clearer by a centimetre."""
+        lim, cfg = self.limits, self.dwa
+        n_t = int(round(cfg.horizon_s / cfg.step_s))
+        best_w, best = 0.0, -math.inf
+        straight = None
+        for w in np.union1d(np.linspace(-lim.w_max, lim.w_max, 9), [0.0, st.w]):
+            traj = ramp_rollout(st, 0.0, float(w), n_t, cfg.step_s, lim)
+            col = np.clip(((traj[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
+            row = np.clip(((traj[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
+            clear = float(grid.distance_field[row, col].min()) - lim.radius
+            if w == 0.0:
+                straight = clear
+            if clear > best:
+                best_w, best = float(w), clear
+        return best_w if best > straight + 0.01 else 0.0
 
     def _evade(self, t: float, st: RobotState, grid, obstacles, cmd: Command) -> Command:
         """Evade, don't freeze: a rover about to stand (a stop, a wait, a yield) where a track is
@@ -636,7 +665,7 @@ class LocalController:
             w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
             ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles)
             if ev_.admissible.all() and vf > 0.0:
-                traj = rollout(st, np.array([vf]), np.array([w]), np.arange(ev_.n_t + 1) * cfg.step_s)[0]
+                traj = sample_trajectory(st, vf, w, ev_.n_t, cfg.step_s, lim)
                 return DWAResult(vf, w_sent, "ok", traj, {}, 1, 1,
                                  float(ev_.dynamic[0]) if cfg.mode == "full" else math.inf)
         return dwa_step(st, carrot, goal, grid, lim, cfg, obstacles, ahead)

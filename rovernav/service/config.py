@@ -110,9 +110,9 @@ class LimitsConfig:
     acc_w: float = _f(3.0, min=0.01, max=50.0)
     dec_w: float = _f(3.0, min=0.01, max=50.0)
     # how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s (s): its speed loop's
-    # lag (ArduPilot Rover's car with rover.parm: 0.36 at dec_v 1). Above 0.4 s the top speed is capped.
-    # The service measures it on every stop (status kinematics.stop_lag_s) and warns when the
-    # vehicle stops later than configured
+    # lag (ArduPilot Rover's car with rover.parm: 0.36 at dec_v 1). The local planner's rollouts
+    # lag every slow-down by it. The service measures it on every stop (status
+    # kinematics.stop_lag_s) and warns, with the value to set, when the vehicle stops later
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
 
 
