@@ -85,9 +85,9 @@ class RoverSpec:
     acc_w: float = 3.0
     dec_w: float = 3.0
     lag_s: float = 0.1
-    # the deceleration the navigator is told (0: dec_v). Apart from dec_v where the vehicle's
-    # response is the firmware's (``with_dynamics``): its stops are fitted as a fast ramp and a
-    # coasting lag, while the navigator keeps the world's limit
+    # the deceleration the navigator is told (0: dec_v). It differs from dec_v where the vehicle
+    # responds as the firmware does (``with_dynamics``): its stops are fitted as a fast ramp and
+    # a coasting lag, while the navigator keeps the world's limit
     nav_dec_v: float = 0.0
     # the stop lag the navigator is told (its limits.stop_lag_s; ``with_dynamics``: what its stop
     # monitor measures on the fitted vehicle)
@@ -445,13 +445,12 @@ def with_steering(scn: Scenario, steering: str) -> Scenario:
 # ``with_dynamics``: "scenario" keeps the scenario's vehicle response; "firmware" gives its rover
 # the response fitted on the real ArduPilot Rover firmware (configs/scenarios/probe_<steering>.toml:
 # the speed loop's lag, overshoot and coasting stops, the steering loop), keeping the scenario's
-# limits (speeds, accelerations, radius, turning circle), which are also what the navigator is told
-# "firmware": the response fitted on the firmware, the navigator configured with the stop lag its
-# monitor measures on it (as the service's warning tells an operator to); "firmware-unset": the
-# same vehicle, limits.stop_lag_s left unset
+# limits (speeds, accelerations, radius, turning circle), which are also what the navigator is
+# told. "firmware": the navigator is also told the stop lag its monitor measures on that vehicle
+# (as the service's warning tells an operator to); "firmware-unset": limits.stop_lag_s left unset
 DYNAMICS = ("scenario", "firmware", "firmware-unset")
-RESPONSE_FIELDS = ("dec_v", "lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff", "steer_p",
-                   "steer_i")
+RESPONSE_FIELDS = ("dec_v", "lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff",
+                   "steer_p", "steer_i")
 
 
 def probe_scenario(steering: str) -> Path:
@@ -476,7 +475,7 @@ def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     if kind == "firmware":
         from sitl.world import stop_lag
         lag = stop_lag(rover, rover.nav_dec_v)
-        rover = replace(rover, nav_stop_lag_s=math.ceil(lag / 0.05 - 1e-6) * 0.05)
+        rover = replace(rover, nav_stop_lag_s=round(math.ceil(lag / 0.05 - 1e-6) * 0.05, 2))
     return replace(scn, rover=rover)
 
 

@@ -450,8 +450,9 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     lag = limits.stop_lag_s
     v_stop = 0.5 * limits.dec_v * (math.sqrt(lag * lag + 4.0 * room / limits.dec_v) - lag) if lag > 0 \
         else math.sqrt(limits.dec_v * room)
-    # (the slow-down starts where v_max's stop needs it: a coasting vehicle needs more room)
-    slow = max(cfg.slow_radius_m, limits.v_max ** 2 / limits.dec_v + limits.v_max * lag + 0.5 * cfg.goal_tolerance_m)
+    # (a coasting vehicle starts slowing down where v_max's lagged stop needs it)
+    slow = max(cfg.slow_radius_m, limits.v_max ** 2 / limits.dec_v + limits.v_max * lag + 0.5 * cfg.goal_tolerance_m) \
+        if lag > 0 else cfg.slow_radius_m
     v_top = min(limits.v_max, v_stop + 0.05) if d_goal < slow else limits.v_max
     if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
         # speed and separation monitoring: the rover never closes the present gap to a track

@@ -202,8 +202,9 @@ class StopResponse:
         v0, d, _ = self.last
         return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
                 f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
-                f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I), or set "
-                f"limits.stop_lag_s = {math.ceil(lag * 20) / 20:.2f} (the local planner then predicts the coast)"]
+                f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I); limits.stop_lag_s = "
+                f"{math.ceil(lag * 20) / 20:.2f} makes the local planner predict the coast (experimental: "
+                f"on ArduPilot's car it drove closer to walls)"]
 
     def status(self) -> dict:
         lag = self.stop_lag_s

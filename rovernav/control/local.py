@@ -30,8 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  evaluate_samples, ramp_rollout, sample_trajectory,
-                                  window_samples)
+                                  evaluate_samples, ramp_rollout, sample_trajectory, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -314,10 +313,10 @@ class LocalController:
         """The yaw rate a car stops with while it still rolls: a stop commanded with w = 0
         straightens its wheels, and it rolls its braking distance (with the firmware's lagging
         speed loop half a metre) straight on, out of a bend and into its wall (the narrow
-        worlds with the firmware's response). A skid-steer rover brakes straight, as before. Of the stops (v -> 0 at the
-        limits with the stop lag; yaw-rate targets over +-w_max, 0 and the present one), the
-        one whose least static clearance (distance field less the radius, every step) is the
-        largest; straight on unless another is clearer by a centimetre."""
+        worlds with the firmware's response). Of the stops (v -> 0 at the limits with the stop
+        lag; yaw-rate targets over +-w_max, 0 and the present one), the one whose least static
+        clearance (distance field less the radius, every step) is the largest; straight on
+        unless another is clearer by a centimetre. A skid-steer rover brakes straight."""
         lim, cfg = self.limits, self.dwa
         n_t = int(round(cfg.horizon_s / cfg.step_s))
         best_w, best = 0.0, -math.inf

@@ -111,8 +111,9 @@ class LimitsConfig:
     dec_w: float = _f(3.0, min=0.01, max=50.0)
     # how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s (s): its speed loop's
     # lag (ArduPilot Rover's car with rover.parm: 0.36 at dec_v 1). The local planner's rollouts
-    # lag every slow-down by it. The service measures it on every stop (status
-    # kinematics.stop_lag_s) and warns, with the value to set, when the vehicle stops later
+    # lag every slow-down by it. Experimental: on the firmware's car, 0.4 drove it closer to
+    # walls (README). The service measures it on every stop (status kinematics.stop_lag_s) and
+    # warns when the vehicle stops later than configured
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
 
 
