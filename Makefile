@@ -31,8 +31,7 @@ demo: $(STAMP)
 	$(BIN)/python -m rovernav.demo $(SCENARIO) --plot-dir $(OUT)/demo
 
 test: $(STAMP)
-	# one worker per CPU (pytest-xdist); a test file stays on one worker (its fixtures, its order)
-	$(BIN)/python -m pytest -q -n auto --dist loadfile
+	$(BIN)/python -m pytest -q
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
