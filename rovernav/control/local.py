@@ -43,6 +43,9 @@ RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed"
 
 @dataclass(frozen=True)
 class RecoveryConfig:
+    # a car's stop while it rolls steers its coast (_stop_steer). Off: on the real firmware the
+    # car's wall drive failed with it in 1 of 2 runs (CI), where the last landed round passed
+    stop_steer: bool = False
     stuck_after_s: float = 6.0
     min_progress_m: float = 0.25
     wait_s: float = 2.0
@@ -303,7 +306,7 @@ class LocalController:
         if self.rc.evade and self.dwa.mode == "full" and abs(cmd.v) < 0.05 and obstacles is not None \
                 and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
             cmd = self._evade(t, st, grid, obstacles, cmd)
-        if self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
+        if self.rc.stop_steer and self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
             w = self._stop_steer(st, grid, obstacles)
             if w != 0.0:
                 cmd = replace(cmd, w=w)
