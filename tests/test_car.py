@@ -395,7 +395,7 @@ def test_a_car_that_stops_in_a_bend_steers_its_coast_clear_of_the_wall():
     lim = RobotLimits(steering="car", v_min=-0.5, stop_lag_s=0.7)
     st = RobotState(5.25, 5.7, 0.6, 0.6, 0.4)
     ctl = LocalController(lim, DWAConfig(mode="full"))
-    w = ctl._stop_steer(st, grid, None)
+    w = ctl._stop_steer(st, grid)
     assert w > 0.5                           # toward the open side
 
     def clearance(traj):

@@ -307,12 +307,12 @@ class LocalController:
                 and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
             cmd = self._evade(t, st, grid, obstacles, cmd)
         if self.rc.stop_steer and self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
-            w = self._stop_steer(st, grid, obstacles)
+            w = self._stop_steer(st, grid)
             if w != 0.0:
                 cmd = replace(cmd, w=w)
         return cmd
 
-    def _stop_steer(self, st: RobotState, grid: OccupancyGrid, obstacles) -> float:
+    def _stop_steer(self, st: RobotState, grid: OccupancyGrid) -> float:
         """The yaw rate a car stops with while it still rolls: a stop commanded with w = 0
         straightens its wheels, and it rolls its braking distance (with the firmware's lagging
         speed loop half a metre) straight on, out of a bend and into its wall (the narrow
@@ -322,17 +322,10 @@ class LocalController:
         unless another is clearer by a centimetre. A skid-steer rover brakes straight."""
         lim, cfg = self.limits, self.dwa
         n_t = int(round(cfg.horizon_s / cfg.step_s))
-        best_w, best = 0.0, -math.inf
-        straight = None
-        for w in np.union1d(np.linspace(-lim.w_max, lim.w_max, 9), [0.0, st.w]):
-            traj = ramp_rollout(st, 0.0, float(w), n_t, cfg.step_s, lim)
-            col = np.clip(((traj[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
-            row = np.clip(((traj[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
-            clear = float(grid.distance_field[row, col].min()) - lim.radius
-            if w == 0.0:
-                straight = clear
-            if clear > best:
-                best_w, best = float(w), clear
+        clear = {float(w): _path_clearance(ramp_rollout(st, 0.0, float(w), n_t, cfg.step_s, lim)[:, :2], grid)
+                 for w in np.union1d(np.linspace(-lim.w_max, lim.w_max, 9), [0.0, st.w])}
+        best_w = max(clear, key=clear.get)
+        straight, best = clear[0.0], clear[best_w]
         return best_w if best > straight + 0.01 else 0.0
 
     def _evade(self, t: float, st: RobotState, grid, obstacles, cmd: Command) -> Command:
