@@ -37,6 +37,7 @@ from rovernav.planning.hybrid import DrivePath
 from rovernav.tracking import Detection, Tracker, TrackerConfig, UpdateReport
 
 POSE_HISTORY_S = 2.0        # poses kept to place a scan at its stamp
+STILL_V = 0.05              # m/s: a rover slower than this is at rest (the arrival judgement)
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,7 @@ class NavCore:
         self._last_replan = -math.inf
         self._map_replans = 0
         self._map_blocked = False
+        self._arriving = False
         self._last_obs_t: float | None = None
         self._slow = False
         self._sent = (0.0, 0.0)
@@ -143,6 +145,7 @@ class NavCore:
         self.paths = []
         self._map_replans = 0
         self._map_blocked = False
+        self._arriving = False
         self.pending = None
         self._set(t, "planning", "new goal")
         return self.request_plan(t, pose, "new goal", replanned=False) if pose is not None else None
@@ -330,6 +333,26 @@ class NavCore:
                 return self._out(0.0, 0.0, ev, cmd, tracks,
                                  self.request_plan(t, pose, f"local planner: {cmd.reason}", ctl.parked_discs()))
             return self._out(0.0, 0.0, ev, cmd, tracks)
+        if cmd.state == "arrived" and lat > 0.0:
+            # the controller judged the predicted pose: the rover is not there yet. Stop and
+            # judge where it is: within the ring (while still rolling, or at rest) it has
+            # arrived; at rest short of it, it drives on. (A mission moves on to its next
+            # waypoint at once: judged on the prediction, the rover turned away before it was
+            # ever within the ring)
+            gx, gy = ctl.goal_xy
+            d_meas = math.hypot(gx - st.x, gy - st.y)
+            if d_meas > ctl.dwa.goal_tolerance_m:
+                if abs(st.v) > STILL_V:
+                    if not self._arriving:
+                        self._arriving = True
+                        ev.append((t, "controller", f"arriving: the predicted pose is within the goal tolerance, "
+                                                    f"the rover {d_meas:.2f} m from the goal: stopping"))
+                    return self._out(0.0, 0.0, ev, cmd, tracks)
+                self._arriving = False
+                ctl.resume(t, f"came to rest {d_meas:.2f} m from the goal, outside its tolerance: on again")
+                ev.append((t, "controller", ctl.reason))
+                return self._out(0.0, 0.0, ev, cmd, tracks)
+        self._arriving = False
         if cmd.state in ("arrived", "failed"):
             self.goal = None
             self._set(t, cmd.state, cmd.reason if cmd.state == "failed" else "within goal tolerance")

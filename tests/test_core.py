@@ -107,3 +107,39 @@ def test_service_fed_a_sim_runs_inputs_sends_the_same_commands(name, steering, t
     assert compared > 100
     assert sum(1 for c in link.sent if c[0] != 0.0) > 50          # it drove, not only stood
     assert nav.counters["plans"] == len(sim.paths)
+
+
+def test_arrival_is_judged_where_the_rover_is_not_where_it_is_predicted():
+    """The service steps the core on a latency-predicted pose. The controller's "arrived" on
+    that prediction makes the core stop, not arrive: it arrives once the measured pose is within
+    the tolerance, and a rover that came to rest short of it drives on (a mission moved on to its
+    next waypoint at once, and the rover never came within the tolerance of the one reached)."""
+    import math
+
+    from rovernav.control import DWAConfig, RobotLimits, RobotState
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps import parse_text_grid
+    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join("." * 100 for _ in range(40)))
+    core = NavCore(grid, CoreConfig(limits=RobotLimits(radius=0.3), dwa=DWAConfig(goal_tolerance_m=0.5)))
+    goal = (8.0, 2.0)
+    core.accept(core.plan(core.set_goal(0.0, goal, (1.0, 2.0, 0.0))), 0.0)
+    core.observe(0.0, [])
+    # 0.7 m short, at 1 m/s: predicted 0.4 s ahead, the pose is 0.3 m short, inside the ring
+    t = 0.1
+    out = core.step(t, RobotState(goal[0] - 0.7, 2.0, 0.0, 1.0, 0.0), latency_s=0.4)
+    assert (out.v, out.w) == (0.0, 0.0) and core.state == "driving", (out, core.reason)
+    assert any("arriving" in e[2] for e in out.events), out.events
+    # still rolling, still outside: stopping
+    out = core.step(t + 0.1, RobotState(goal[0] - 0.6, 2.0, 0.0, 0.6, 0.0), latency_s=0.4)
+    assert (out.v, out.w) == (0.0, 0.0) and core.state == "driving"
+    # at rest 0.55 m short: on again (the controller drives the last bit)
+    core.observe(t + 0.2, [])
+    out = core.step(t + 0.2, RobotState(goal[0] - 0.55, 2.0, 0.0, 0.0, 0.0), latency_s=0.4)
+    assert core.state == "driving" and core.ctl.state == "driving", core.ctl.reason
+    assert "on again" in core.ctl.reason
+    out = core.step(t + 0.3, RobotState(goal[0] - 0.55, 2.0, 0.0, 0.0, 0.0), latency_s=0.4)
+    assert out.v > 0.0, out
+    # within the ring on the measured pose: arrived, rolling or not
+    out = core.step(t + 0.4, RobotState(goal[0] - 0.45, 2.0, 0.0, 0.2, 0.0), latency_s=0.4)
+    assert core.state == "arrived" and (out.v, out.w) == (0.0, 0.0), core.reason
+    assert math.dist(core.ctl.goal_xy, goal) < 0.2

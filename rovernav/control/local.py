@@ -293,6 +293,14 @@ class LocalController:
         """The caller could not provide a path (e.g. the replan found none): stop for good."""
         self._go(t, "failed", reason)
 
+    def resume(self, t: float, reason: str) -> None:
+        """Drive on after an arrival the rover did not make good: "arrived" is judged on the
+        pose the caller gives (latency-predicted in the service), and a rover that came to rest
+        short of the tolerance ring goes on along the same path, its approach timer still
+        running (so it ends "goal blocked" rather than creeping forever)."""
+        if self.state == "arrived":
+            self._go(t, "driving", reason)
+
     def _go(self, t: float, state: str, reason: str, events: list | None = None) -> None:
         if state != self.state or reason != self.reason:
             self.history.append((t, state, reason))
