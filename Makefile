@@ -31,7 +31,8 @@ demo: $(STAMP)
 	$(BIN)/python -m rovernav.demo $(SCENARIO) --plot-dir $(OUT)/demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	# one worker per CPU (pytest-xdist); a test file stays on one worker (its fixtures, its order)
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.planners
