@@ -28,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.control.dwa import creeping
 from rovernav.control.kinematics import StopResponse, TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
@@ -121,6 +122,17 @@ class NavCore:
         self._poses: list[tuple[float, float, float, float]] = []   # (t, x, y, yaw), oldest first
         self.scan_rejected: dict[str, int] = {}
         self.last_scan: ScanFrame | None = None
+
+    def set_limits(self, limits: RobotLimits) -> None:
+        """New vehicle limits (the autopilot's own, read at link-up), from the next step on: for
+        the local planner, the stop and turn monitors and a car's drivable paths (the global
+        plan depends only on the radius, which must not change)."""
+        if limits.radius != self.limits.radius or limits.steering != self.limits.steering:
+            raise ValueError("set_limits: the radius and the steering are fixed for a core")
+        self.limits = limits
+        self.ctl.limits = limits
+        self.stops.limits = limits
+        self.turn.limits = limits
 
     def _new_tracker(self, grid: OccupancyGrid) -> Tracker:
         tc = self.cfg.tracker
@@ -372,7 +384,12 @@ class NavCore:
             # recovery manoeuvre, which leaves the path on purpose)
             return self._out(0.0, 0.0, ev, cmd, tracks,
                              self.request_plan(t, pose, f"deviated {cmd.follow.cross_track_m:.1f} m from the path"))
-        return self._out(cmd.v, cmd.w, ev, cmd, tracks)
+        v = cmd.v
+        if v != 0.0 and creeping(v, st.v, ctl.limits, ctl.dwa.control_dt):
+            # a creep the vehicle does not hold (limits.min_speed; a recovery's or the car's own
+            # low-speed command): a stop instead
+            v = 0.0
+        return self._out(v, cmd.w, ev, cmd, tracks)
 
     def _speed_rule(self, t: float, ev: list) -> None:
         """Never drive fast on stale perception: with no observation for perception_timeout_s

@@ -196,7 +196,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
             # limits.stop_lag_s unset: configured with the car's measured 0.4 s, the car drove closer
             # to the walls here and ended drive 3 in a wall in 2 of 2 runs (README)
-            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, "dec_v": 1.0},
+            # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
+            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5},
             dwa={"goal_tolerance_m": TOLERANCE})
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],

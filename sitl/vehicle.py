@@ -59,6 +59,11 @@ PARAMS = {  # name: (default, MAV_PARAM_TYPE)
     "ARMING_CHECK": (1.0, mav.MAV_PARAM_TYPE_INT32),
     "WP_RADIUS": (2.0, mav.MAV_PARAM_TYPE_REAL32),
     "ATC_STR_RAT_MAX": (120.0, mav.MAV_PARAM_TYPE_REAL32),
+    "ATC_ACCEL_MAX": (1.0, mav.MAV_PARAM_TYPE_REAL32),     # the rover's demand ramps (its spec's
+    "ATC_DECEL_MAX": (0.0, mav.MAV_PARAM_TYPE_REAL32),     # acc_v and dec_v; 0: as ATC_ACCEL_MAX)
+    # 0: the stub holds every speed demand it is given (ArduPilot's 0.1 m/s is where its speed
+    # loop stops holding one; the stub does not model that)
+    "ATC_STOP_SPEED": (0.0, mav.MAV_PARAM_TYPE_REAL32),
     "TURN_RADIUS": (0.9, mav.MAV_PARAM_TYPE_REAL32),
 }
 
@@ -110,6 +115,9 @@ class ArduRover:
         spec = getattr(rover, "spec", None)
         if spec is not None and getattr(spec, "steering", "skid") == "car":
             self.params["TURN_RADIUS"] = float(spec.min_turn_radius_m)
+        if spec is not None and hasattr(spec, "acc_v"):
+            self.params["ATC_ACCEL_MAX"] = float(spec.acc_v)
+            self.params["ATC_DECEL_MAX"] = 0.0 if spec.dec_v == spec.acc_v else float(spec.dec_v)
         self.intervals = {m: (1.0 / r if r > 0 else 0.0) for m, r in STREAMS.items()}
         self._next = {m: 0.0 for m in STREAMS}
         self.target: GuidedTarget | None = None
@@ -363,9 +371,15 @@ class ArduRover:
         if name not in self.params or not math.isfinite(msg.param_value):
             return []
         v = float(msg.param_value)
-        if name in ("WP_SPEED", "CRUISE_SPEED", "GUID_TIMEOUT") and v < 0:
+        if name in ("WP_SPEED", "CRUISE_SPEED", "GUID_TIMEOUT", "ATC_ACCEL_MAX", "ATC_DECEL_MAX") and v < 0:
             return [self._param_msg(name)]             # refused: echo the unchanged value
         self.params[name] = v
+        spec = getattr(self.rover, "spec", None)
+        if name in ("ATC_ACCEL_MAX", "ATC_DECEL_MAX") and spec is not None and hasattr(spec, "acc_v"):
+            # the rover's demand ramps follow (0: no limit, as the firmware)
+            from dataclasses import replace
+            acc = self.params["ATC_ACCEL_MAX"] or 1e3
+            self.rover.spec = replace(spec, acc_v=acc, dec_v=self.params["ATC_DECEL_MAX"] or acc)
         return [self._param_msg(name)]
 
     def _on_mission_request_list(self, msg, t):

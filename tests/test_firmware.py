@@ -87,8 +87,13 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     # what the service said on stderr, in order (the journal's view under systemd)
     text = (tmp_path / "service.log").read_text()
     at = 0
-    for line in ("starting: vehicle", "vehicle link up", "goal accepted", "plan: ", "-> driving",
-                 "driving -> arrived: within goal tolerance"):
+    # the firmware's speed ramp and its stop speed, read from it at link-up: ArduPilot's
+    # ATC_ACCEL_MAX 1 m/s^2 for both ways, ATC_STOP_SPEED 0.1 m/s
+    assert "limits lowered to the autopilot's (ATC_ACCEL_MAX 1, ATC_DECEL_MAX 0, ATC_STR_RAT_MAX 120, " \
+           "ATC_STOP_SPEED 0.1): dec_v 1.5 -> 1 m/s^2" in text, text[:3000]
+    assert ("min_speed 0 -> 0.1 m/s" in text) == (frame == "car"), text[:3000]     # a car's creeps
+    for line in ("starting: vehicle", "vehicle link up",
+                 "goal accepted", "plan: ", "-> driving", "driving -> arrived: within goal tolerance"):
         i = text.find(line, at)
         assert i >= 0, (line, text[at:at + 2000])
         at = i

@@ -88,7 +88,8 @@ def latest(m, kind, timeout=2.0):
 def test_heartbeat_modes_and_commands(sitl):
     m = sitl
     hb = m.wait_heartbeat(timeout=5)
-    assert sitl.started_s < 3.0                        # process start incl. imports (the loop itself starts at once)
+    # (how fast the stub starts is not asserted here: a wall-clock bound fails on a busy machine,
+    # 3.16 s beside two xdist workers; sitl.started_s is kept for a reader of a failure)
     assert hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
     assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
     assert hb.custom_mode == 4 and not hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED

@@ -75,12 +75,20 @@ class RobotLimits:
     # DWA's rollouts lag every slow-down by it (first order) and the goal approach slows earlier.
     # 0: it brakes at dec_v
     stop_lag_s: float = 0.0
+    # m/s: the lowest speed the vehicle holds. A demand below it (other than 0) is not executed
+    # as asked: ArduPilot's speed loop runs its PI on it and cuts the throttle below
+    # ATC_STOP_SPEED only for a demand of 0, so its car, told +-0.01 m/s in turn with no net
+    # distance, moved 0.19 m in 20 s. The local planner never chooses such a creep: a sample
+    # below it becomes 0 unless it speeds the vehicle up (:func:`creeping`). 0: off
+    min_speed: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.v_min <= 0 < self.v_max:
             raise ValueError("need v_min <= 0 < v_max")
         if not (math.isfinite(self.stop_lag_s) and self.stop_lag_s >= 0):
             raise ValueError("stop_lag_s must be >= 0")
+        if not (math.isfinite(self.min_speed) and 0 <= self.min_speed < self.v_max):
+            raise ValueError("min_speed must be in [0, v_max)")
         for k in ("w_max", "acc_v", "dec_v", "acc_w", "dec_w", "radius"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"{k} must be > 0")
@@ -407,6 +415,21 @@ def _w_band(state: RobotState, limits: RobotLimits, dt: float) -> tuple[float, f
     return max(-limits.w_max, state.w - limits.dec_w * dt), min(limits.w_max, state.w + limits.acc_w * dt)
 
 
+def creeping(v, v_now: float, limits: RobotLimits, dt: float):
+    """Where a speed demand ``v`` (scalar or array) is a creep the vehicle does not hold: 0 < |v| <
+    ``limits.min_speed``, and not a speed-up through low speeds: one that changes the speed by
+    at least three quarters of the period's acceleration (``acc_v`` dt) in its own direction,
+    from rest, from a slow roll the other way (a car's cusp: the firmware's car coasted
+    backwards at 0.05-0.02 m/s for 3 s after a reverse leg), or on the way up. Dithering
+    between small demands either way (+0.01 after a roll at 0.02 m/s, -0.01 from it) stays a
+    creep."""
+    v = np.asarray(v, float)
+    if limits.min_speed <= 0:
+        return np.zeros(v.shape, bool)
+    up = (v - v_now) * np.sign(v) >= 0.75 * limits.acc_v * dt - 1e-12
+    return (np.abs(v) > 0) & (np.abs(v) < limits.min_speed) & ~up
+
+
 def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo: float, v_hi: float):
     """The (v, w) samples of the dynamic window: n_v speeds in [v_lo, v_hi] x n_w yaw rates in
     the reachable band around the present yaw rate (plus w = 0 where the band holds it). For a
@@ -415,6 +438,10 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
     slows down in a turn) the sample keeps the feasible rate nearest the present one."""
     w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
     vs = np.linspace(v_lo, v_hi, cfg.n_v)
+    crawl = creeping(vs, state.v, limits, cfg.control_dt)
+    if crawl.any():
+        # no creeps (limits.min_speed): they become stops (duplicates of a stop are harmless)
+        vs = np.unique(np.where(crawl, 0.0, vs))
     if not limits.is_car:
         ws = np.linspace(w_lo, w_hi, cfg.n_w)
         if w_lo < 0 < w_hi:

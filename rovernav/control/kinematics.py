@@ -211,3 +211,59 @@ class StopResponse:
         return {"stop_lag_s": None if lag is None else round(lag, 3), "stops_measured": self.stops,
                 "last_stop": None if self.last is None else
                 {"from_mps": round(self.last[0], 3), "distance_m": round(self.last[1], 3), "lag_s": round(self.last[2], 3)}}
+
+
+# ArduPilot Rover's own limits on what it does with a speed and yaw-rate demand (AR_AttitudeControl)
+AUTOPILOT_PARAMS = ("ATC_ACCEL_MAX", "ATC_DECEL_MAX", "ATC_STR_RAT_MAX", "ATC_STOP_SPEED")
+
+
+def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tuple[RobotLimits, list[str]]:
+    """The configured limits, lowered to what the autopilot itself enforces (ArduPilot Rover:
+    ATC_ACCEL_MAX ramps its speed demand, m/s^2, up and down alike unless ATC_DECEL_MAX > 0 sets
+    the way down; ATC_STR_RAT_MAX caps the turn rate, deg/s; 0: no limit; ATC_STOP_SPEED, m/s,
+    raises a car's ``min_speed``: below it the speed loop does not hold a demand). A vehicle whose
+    autopilot ramps its speed demand down at 1 m/s^2 cannot stop at the 1.5 m/s^2 a navigator
+    assumes: its every stop is half as long again as planned. Only lowered, never raised (the
+    vehicle may brake worse than its autopilot allows, not better). A speed that the lowered
+    deceleration cannot stop within ``horizon_s`` (the local planner's horizon) is lowered with
+    it. ``params``: name -> value, None (or absent) when not known. Returns the limits and a
+    note per change (empty: nothing changed)."""
+    def val(name):
+        v = params.get(name)
+        return float(v) if v is not None and math.isfinite(float(v)) and float(v) > 0 else None
+    acc, dec, rate = val("ATC_ACCEL_MAX"), val("ATC_DECEL_MAX"), val("ATC_STR_RAT_MAX")
+    dec_src = "ATC_DECEL_MAX"
+    if dec is None and params.get("ATC_DECEL_MAX") is not None:
+        dec, dec_src = acc, "ATC_ACCEL_MAX (ATC_DECEL_MAX 0: the same ramp)"
+    new, notes = {}, []
+    if acc is not None and acc < limits.acc_v - 1e-9:
+        new["acc_v"] = acc
+        notes.append(f"acc_v {limits.acc_v:g} -> {acc:g} m/s^2: the autopilot ramps its speed demand up at "
+                     f"ATC_ACCEL_MAX {acc:g} m/s^2")
+    if dec is not None and dec < limits.dec_v - 1e-9:
+        new["dec_v"] = dec
+        notes.append(f"dec_v {limits.dec_v:g} -> {dec:g} m/s^2: the autopilot ramps its speed demand down at "
+                     f"{dec_src} {dec:g} m/s^2, so the vehicle cannot stop sooner")
+    if rate is not None and math.radians(rate) < limits.w_max - 1e-9:
+        new["w_max"] = math.radians(rate)
+        notes.append(f"w_max {limits.w_max:g} -> {math.radians(rate):.3f} rad/s: ATC_STR_RAT_MAX {rate:g} deg/s")
+    stop = val("ATC_STOP_SPEED")
+    # (cars only: told +-0.01 m/s in turn, ArduPilot's car crept 0.19 m in 20 s, its skid 0.07 m;
+    # and a skid's slow turning arcs, all below 0.1 m/s, became stop-and-go there)
+    if stop is not None and limits.is_car and stop > limits.min_speed + 1e-9 and stop < limits.v_max:
+        new["min_speed"] = stop
+        notes.append(f"min_speed {limits.min_speed:g} -> {stop:g} m/s: the autopilot does not hold a speed demand "
+                     f"below ATC_STOP_SPEED {stop:g} m/s (a slower one is sent as a stop)")
+    d = new.get("dec_v", limits.dec_v)
+    top = 2.0 * d * horizon_s * 0.95           # stoppable within the horizon (dwa_step's rule), with margin
+    if "dec_v" in new and limits.v_max > top:
+        new["v_max"] = top
+        notes.append(f"v_max {limits.v_max:g} -> {top:.2f} m/s: dec_v {d:g} m/s^2 must stop it within the "
+                     f"local planner's {horizon_s:g} s horizon")
+    if "dec_v" in new and -limits.v_min > top:
+        new["v_min"] = -top
+        notes.append(f"v_min {limits.v_min:g} -> {-top:.2f} m/s: the same, reversing")
+    if not new:
+        return limits, []
+    from dataclasses import replace
+    return replace(limits, **new), notes

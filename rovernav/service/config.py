@@ -48,6 +48,11 @@ class VehicleConfig:
     # and steering loops' lag): the controller plans from the pose predicted that far ahead, on
     # top of the link latency (the firmware's car: about 0.4 s, see python -m sitl.probe)
     response_time_s: float = _f(0.0, min=0.0, max=2.0)
+    # read the autopilot's own speed ramps and turn-rate cap (ArduPilot: ATC_ACCEL_MAX,
+    # ATC_DECEL_MAX, ATC_STR_RAT_MAX) at every link-up and lower limits.acc_v, dec_v and w_max to
+    # them where they are lower (logged): the vehicle cannot brake harder than its autopilot lets
+    # it; and raise a car's limits.min_speed to its ATC_STOP_SPEED
+    autopilot_limits: bool = _f(True)
     allow_mode_change: bool = _f(False)
     allow_arm: bool = _f(False)
     # the autopilot's system id; 0: the first autopilot heard (then kept: a second autopilot that
@@ -115,6 +120,11 @@ class LimitsConfig:
     # walls (README). The service measures it on every stop (status kinematics.stop_lag_s) and
     # warns when the vehicle stops later than configured
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
+    # m/s: the lowest nonzero speed demand the local planner sends (a slower one is a stop, unless
+    # it is on the way up): ArduPilot's car does not hold a demand below ATC_STOP_SPEED (0.1 m/s),
+    # told +-0.01 m/s in turn it crept 0.19 m in 20 s. vehicle.autopilot_limits raises a car's
+    # to ATC_STOP_SPEED. 0: off
+    min_speed: float = _f(0.0, min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,8 @@ class MavlinkLink:
                  ned_origin=(0.0, 0.0), map_yaw: float = 0.0, on_pose=None, on_text=None, clock=time.monotonic,
                  pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
                  signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None,
-                 on_fence=None, fence_poll_s: float = 10.0, on_mission=None):
+                 on_fence=None, fence_poll_s: float = 10.0, on_mission=None, on_params=None,
+                 params: tuple = ()):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -76,6 +77,10 @@ class MavlinkLink:
         self.on_proximity = on_proximity          # (msg type, message): OBSTACLE_DISTANCE, DISTANCE_SENSOR
         self.on_fence = on_fence                  # (items | None, error | None): the fence, downloaded
         self.on_mission = on_mission              # (items | None, error | None): the mission, downloaded
+        self.on_params = on_params                # ({name: value or None}): ``params`` read from the autopilot
+        self.param_names = tuple(params)
+        self.params: dict = {}                    # name -> value, as the autopilot last said
+        self._param_ask: dict | None = None       # {"names": still unanswered, "at": asked, "tries": n}
         self._dl: dict | None = None              # the download in progress
         self._dl_queue: set = set()               # mission types asked for meanwhile
         self._fence_id: int | None = None         # MISSION_CURRENT.fence_id last seen
@@ -177,6 +182,7 @@ class MavlinkLink:
             if msg is not None:
                 self._handle(msg)
             self._fence_timeouts()
+            self._param_timeouts()
             if self.clock() - max(self.state.last_rx, opened_at) > self.heartbeat_timeout:
                 # nothing from the vehicle (peer gone, TCP EOF, port closed): reopen
                 self.state.connected = False
@@ -260,6 +266,7 @@ class MavlinkLink:
             if first:
                 self.request_streams()
                 self.request_fence()
+                self.request_params()
         elif t == "ATTITUDE":
             if all(map(math.isfinite, (msg.yaw, msg.yawspeed))) and abs(msg.yawspeed) < 100.0:
                 self._att = (msg.yaw, msg.yawspeed, msg.time_boot_ms / 1000.0)
@@ -285,6 +292,8 @@ class MavlinkLink:
             sent = self._ts_sent.pop(msg.ts1, None) if msg.tc1 != 0 else None
             if sent is not None:
                 self.rtt_samples = self.rtt_samples[-14:] + [now - sent]
+        elif t == "PARAM_VALUE":
+            self._param_value(msg)
         elif t == "GPS_GLOBAL_ORIGIN":
             st.ekf_origin = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
         elif t in ("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_CURRENT", "MISSION_ACK"):
@@ -293,6 +302,55 @@ class MavlinkLink:
             self.on_proximity(t, msg)
         elif t == "STATUSTEXT" and self.on_text:
             self.on_text(msg.text)
+
+    # -- parameters (PARAM_REQUEST_READ by name) ----------------------------------------------
+    PARAM_RETRY_S = 2.0
+    PARAM_TRIES = 4
+
+    def request_params(self) -> None:
+        """Read ``params`` from the autopilot (again at every new link: they may have changed);
+        ``on_params`` gets them all at once, the unanswered ones None after ``PARAM_TRIES``
+        requests ``PARAM_RETRY_S`` apart (a name the autopilot does not have is not answered)."""
+        if not self.param_names or self.on_params is None:
+            return
+        self._param_ask = {"names": set(self.param_names), "at": self.clock(), "tries": 1}
+        self.params = {}
+        self._ask_params(self.param_names)
+
+    def _ask_params(self, names) -> None:
+        for n in sorted(names):
+            self._send(lambda m, n=n: m.param_request_read_send(self.target[0], self.target[1], n.encode(), -1))
+
+    def _param_value(self, msg) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\x00")
+        if name not in self.param_names:
+            return
+        if not math.isfinite(msg.param_value):
+            self.state.counters["insane"] += 1
+            return
+        self.params[name] = float(msg.param_value)
+        ask = self._param_ask
+        if ask is not None:
+            ask["names"].discard(name)
+            if not ask["names"]:
+                self._params_done()
+
+    def _param_timeouts(self) -> None:
+        ask = self._param_ask
+        if ask is None or self.clock() - ask["at"] < self.PARAM_RETRY_S:
+            return
+        if ask["tries"] >= self.PARAM_TRIES:
+            self._params_done()
+            return
+        ask["tries"] += 1
+        ask["at"] = self.clock()
+        self._ask_params(ask["names"])
+
+    def _params_done(self) -> None:
+        self._param_ask = None
+        if self.on_params is not None:
+            self.on_params({n: self.params.get(n) for n in self.param_names})
 
     # -- the fence and the mission (mission protocol) -----------------------------------------
     def request_fence(self) -> None:

@@ -23,6 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
+from rovernav.control.kinematics import AUTOPILOT_PARAMS, autopilot_limits
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid, load_map
@@ -46,7 +47,7 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
     limits = RobotLimits(v_min=lim.v_min, v_max=lim.v_max, w_max=lim.w_max, acc_v=lim.acc_v,
                          dec_v=lim.dec_v, acc_w=lim.acc_w, dec_w=lim.dec_w, radius=cfg.map.robot_radius_m,
                          steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m,
-                         stop_lag_s=lim.stop_lag_s)
+                         stop_lag_s=lim.stop_lag_s, min_speed=lim.min_speed)
     dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
                     goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
     return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
@@ -82,6 +83,7 @@ class Navigator:
         self.notify = notify
         # no map file: a placeholder until the autopilot's fence gives the map (goals refused)
         self.map_ready = bool(cfg.map.file)
+        self.autopilot_params: dict = {}      # the autopilot's own limits, as read at link-up
         self._install_map(load_map(cfg.map.file) if cfg.map.file else
                           OccupancyGrid(np.ones((2, 2), bool), cfg.map.resolution_m, source="<no map yet>"))
         self.plan_inline = plan_inline
@@ -141,6 +143,8 @@ class Navigator:
                                     on_proximity=self._post_proximity if cfg.perception.proximity != "off" else None,
                                     on_fence=self._post_fence if cfg.map.fence else None,
                                     fence_poll_s=cfg.map.fence_poll_s, on_mission=self._post_mission,
+                                    on_params=self._post_params,
+                                    params=AUTOPILOT_PARAMS if cfg.vehicle.autopilot_limits else (),
                                     **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
@@ -151,6 +155,8 @@ class Navigator:
         """A (new) map: a new navigation core on it (the fence-made map arrives after start)."""
         self.grid = grid
         self.core = NavCore(grid, core_config(self.cfg))
+        if self.autopilot_params:
+            self.core.set_limits(autopilot_limits(self.core.limits, self.autopilot_params, self.core.cfg.dwa.horizon_s)[0])
         self.nav = self.core.nav
         self.limits = self.core.limits
         self.dwa = self.core.cfg.dwa
@@ -255,6 +261,33 @@ class Navigator:
             self._loop.call_soon_threadsafe(self.rejected.update, [f"{kind.lower()}_malformed"])
             return
         self._loop.call_soon_threadsafe(self._observe_scan, scan)
+
+    def _post_params(self, params: dict) -> None:
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._on_params, params)
+
+    def _on_params(self, params: dict) -> None:
+        """The autopilot's own limits (read at link-up): the configured ones lowered to them."""
+        self.autopilot_params = {k: v for k, v in params.items() if v is not None}
+        missing = [k for k, v in params.items() if v is None]
+        base = core_config(self.cfg).limits
+        limits, notes = autopilot_limits(base, self.autopilot_params, self.core.cfg.dwa.horizon_s)
+        said = ", ".join(f"{k} {v:g}" for k, v in self.autopilot_params.items()) or "none"
+        if missing:
+            log.warning("autopilot limits: no answer for %s (kept the configured limits for them)", ", ".join(missing),
+                        extra={"key": ("ap_params_missing", tuple(missing))})
+        if limits != self.core.limits:
+            self.core.set_limits(limits)
+            self.limits = limits
+        if notes:
+            log.warning("limits lowered to the autopilot's (%s): %s", said, "; ".join(notes),
+                        extra={"key": ("ap_limits", tuple(notes)),
+                               "fields": {"event": "autopilot_limits", "params": self.autopilot_params,
+                                          "acc_v": limits.acc_v, "dec_v": limits.dec_v, "w_max": limits.w_max,
+                                          "v_max": limits.v_max, "min_speed": limits.min_speed}})
+        else:
+            log.info("autopilot limits (%s): the configured limits are within them", said,
+                     extra={"key": ("ap_limits_ok", tuple(sorted(self.autopilot_params.items())))})
 
     def _post_fence(self, items, error) -> None:
         if self._loop is not None:
