@@ -181,6 +181,45 @@ def compare(a: list[StepFigures], b: list[StepFigures], figures=COMPARED) -> lis
     return rows
 
 
+# ``--creep``: what the firmware does with demands below ATC_STOP_SPEED: (name, speeds cycled
+# one per period of ``CREEP_PERIOD_S`` of vehicle time, seconds)
+CREEP_PERIOD_S = 0.05
+CREEP_SEQUENCE = (("zero", (0.0,), 20.0), ("+0.01, -0.01, 0, 0", (0.01, -0.01, 0.0, 0.0), 20.0),
+                  ("0.02", (0.02,), 10.0), ("zero after 0.02", (0.0,), 10.0))
+
+
+def creep_probe(gcs: GroundStation, sequence=CREEP_SEQUENCE) -> list[dict]:
+    """Each pattern held for its vehicle time, one after the other, on an armed vehicle in GUIDED
+    that stands: the distance it moved (LOCAL_POSITION_NED) against the distance the demands
+    sum to."""
+    gcs.stream(30, 20.0)
+    gcs.stream(32, 20.0)
+    _hold(gcs, 0.0, 0.0, 2.0, 0.0)
+    out = []
+    for name, speeds, dur in sequence:
+        pos, asked, k, t0, last = [], 0.0, 0, None, None
+        while True:
+            msg = gcs.recv(["LOCAL_POSITION_NED"], timeout=3.0)
+            if msg is None:
+                raise FirmwareError("the vehicle stopped streaming during the probe")
+            t = msg.time_boot_ms / 1000.0
+            if last is None or t - last >= CREEP_PERIOD_S:
+                v = speeds[k % len(speeds)]
+                k += 1
+                _send(gcs, v, 0.0)
+                asked += v * (CREEP_PERIOD_S if last is None else t - last)
+                last = t
+            t0 = t if t0 is None else t0
+            pos.append((msg.x, msg.y))
+            if t - t0 >= dur:
+                break
+        moved = sum(math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in zip(pos, pos[1:]))
+        out.append({"pattern": name, "seconds": dur, "moved_m": round(moved, 3),
+                    "net_m": round(math.hypot(pos[-1][0] - pos[0][0], pos[-1][1] - pos[0][1]), 3),
+                    "asked_m": round(asked, 3)})
+    return out
+
+
 def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> list[StepFigures]:
     with Firmware(steering, speedup=speedup) as fw:
         gcs = GroundStation(fw.url(0))
@@ -239,6 +278,8 @@ def main(argv=None) -> int:
                     help="a car's yaw-rate gain at walking speeds instead (yaw rate / demand / speed)")
     ap.add_argument("--speed-fit", action="store_true",
                     help="fit the stub's speed loop (lag_s, speed_i) to the firmware's speed traces instead")
+    ap.add_argument("--creep", action="store_true",
+                    help="what the firmware does with speed demands below ATC_STOP_SPEED (0.01-0.02 m/s) instead")
     args = ap.parse_args(argv)
     if firmware_dir() is None:
         print("python -m sitl.probe: ardurover not found (../shared/ardupilot)", file=sys.stderr)
@@ -251,6 +292,19 @@ def main(argv=None) -> int:
             print(f"  v {a.v_cmd:.2f} w {a.w_cmd:.2f}: " + " | ".join(
                 f"{f.yaw_rate:+.3f} {f.yaw_rate / f.w_cmd:.3f} {f.yaw_rate / f.w_cmd / max(abs(f.speed), 1e-3):.2f}"
                 for f in (a, b)))
+        return 0
+    if args.creep:
+        for k in kinds:
+            with Firmware(k, speedup=args.speedup) as fw:
+                gcs = GroundStation(fw.url(0))
+                try:
+                    gcs.arm_guided()
+                    rows = creep_probe(gcs)
+                finally:
+                    gcs.close()
+            for r in rows:
+                print(f"{k}: {r['pattern']:20s} {r['seconds']:4.0f} s: moved {r['moved_m']:.3f} m "
+                      f"(net {r['net_m']:.3f} m), the demands sum to {r['asked_m']:+.3f} m", flush=True)
         return 0
     if args.speed_fit:
         for k in kinds:
