@@ -220,14 +220,19 @@ def creep_probe(gcs: GroundStation, sequence=CREEP_SEQUENCE) -> list[dict]:
     return out
 
 
-def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> list[StepFigures]:
+def on_firmware(steering: str, speedup: float, fn):
+    """``fn(gcs)`` on a fresh ``ardurover`` of that frame, armed and in GUIDED."""
     with Firmware(steering, speedup=speedup) as fw:
         gcs = GroundStation(fw.url(0))
         try:
             gcs.arm_guided()
-            return run_probe(gcs, sequence)
+            return fn(gcs)
         finally:
             gcs.close()
+
+
+def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> list[StepFigures]:
+    return on_firmware(steering, speedup, lambda gcs: run_probe(gcs, sequence))
 
 
 def probe_stub(steering: str, speedup: float = 5.0, scenario: Path | None = None,
@@ -295,26 +300,13 @@ def main(argv=None) -> int:
         return 0
     if args.creep:
         for k in kinds:
-            with Firmware(k, speedup=args.speedup) as fw:
-                gcs = GroundStation(fw.url(0))
-                try:
-                    gcs.arm_guided()
-                    rows = creep_probe(gcs)
-                finally:
-                    gcs.close()
-            for r in rows:
+            for r in on_firmware(k, args.speedup, creep_probe):
                 print(f"{k}: {r['pattern']:20s} {r['seconds']:4.0f} s: moved {r['moved_m']:.3f} m "
                       f"(net {r['net_m']:.3f} m), the demands sum to {r['asked_m']:+.3f} m", flush=True)
         return 0
     if args.speed_fit:
         for k in kinds:
-            with Firmware(k, speedup=args.speedup) as fw:
-                gcs = GroundStation(fw.url(0))
-                try:
-                    gcs.arm_guided()
-                    trace = speed_trace(gcs)
-                finally:
-                    gcs.close()
+            trace = on_firmware(k, args.speedup, speed_trace)
             spec = load_scenario(probe_scenario(k)).rover
             lag, ki, rms = fit_speed_loop(spec, trace)
             print(f"{k}: speed RMS with probe_{k}.toml's lag_s {spec.lag_s:g} s, speed_i {spec.speed_i:g} /s: "
