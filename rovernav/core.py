@@ -408,8 +408,12 @@ class NavCore:
             self._stop_lag_told = True
             ev.append((t, "controller", f"braking: the vehicle's stop lag is {base.stop_lag_s:.2f} s: every "
                                         f"slow-down predicted {base.stop_lag_s:.2f} s behind its demand"))
-        self.ctl.limits = replace(base, v_max=max(min(c.safe_speed, base.v_max), 0.01),
-                                  v_min=max(base.v_min, -c.safe_speed)) if silent else base
+        if silent:
+            v_max = max(min(c.safe_speed, base.v_max), 0.01)
+            self.ctl.limits = replace(base, v_max=v_max, v_min=max(base.v_min, -c.safe_speed),
+                                      min_speed=min(base.min_speed, 0.5 * v_max))
+        else:
+            self.ctl.limits = base
 
     @property
     def speed_limited(self) -> bool:

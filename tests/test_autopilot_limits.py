@@ -59,6 +59,11 @@ def test_the_core_brakes_by_the_limits_it_is_given():
     assert top_speed(st, (8.0, 2.0), core.ctl.limits, core.ctl.dwa) < before
     with pytest.raises(ValueError, match="radius"):
         core.set_limits(replace(core.limits, radius=0.5))
+    # a min_speed at or above the speed limit for stale perception (safe_speed) stays below it
+    core.set_limits(replace(core.limits, min_speed=0.5, v_max=1.0))
+    core.accept(core.plan(core.set_goal(0.0, (8.0, 2.0), (1.0, 2.0, 0.0))), 0.0)
+    core.step(2.0, RobotState(1.0, 2.0, 0.0, 0.0, 0.0))           # no observation yet: safe_speed
+    assert core.speed_limited and core.ctl.limits.min_speed < core.ctl.limits.v_max == core.cfg.safe_speed
 
 
 def test_the_link_reads_the_autopilots_limits_over_mavlink():

@@ -44,6 +44,8 @@ def test_shipped_configs_load():
     ({"vehicle": {"response_time_s": -1.0}}, "vehicle.response_time_s", ">= 0.0"),
     ({"map": {"file": "", "fence": False}}, "map.file", "the autopilot's fence then gives the map"),
     ({"perception": {"proximity": "sonar"}}, "perception.proximity", "one of off, obstacle_distance"),
+    ({"limits": {"min_speed": 1.0, "v_max": 1.0}}, "limits.min_speed", "below v_max"),
+    ({"vehicle": {"autopilot_limits": "yes"}}, "vehicle.autopilot_limits", "true or false"),
 ])
 def test_bad_config_names_the_key(doc, key, why):
     doc.setdefault("map", {}).setdefault("file", MAP)

@@ -259,6 +259,8 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
     lim = cfg.limits
     if lim.dec_v * 3.0 < lim.v_max / 2:      # the DWA horizon (3 s) must cover the braking time
         raise ConfigError("limits.dec_v", f"too small to brake from v_max={lim.v_max} within the 3 s horizon", path)
+    if lim.min_speed >= lim.v_max:
+        raise ConfigError("limits.min_speed", f"must be below v_max={lim.v_max}", path)
     if cfg.vehicle.autopilot == "px4":
         import importlib.util
         if importlib.util.find_spec("mavsdk") is None:

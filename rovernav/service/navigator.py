@@ -262,6 +262,12 @@ class Navigator:
             return
         self._loop.call_soon_threadsafe(self._observe_scan, scan)
 
+    def _limits_status(self) -> dict:
+        lim = self.core.limits
+        return {"v_max": lim.v_max, "v_min": lim.v_min, "w_max": round(lim.w_max, 4), "acc_v": lim.acc_v,
+                "dec_v": lim.dec_v, "min_speed": lim.min_speed,
+                "autopilot": dict(self.autopilot_params) if self.autopilot_params else None}
+
     def _post_params(self, params: dict) -> None:
         if self._loop is not None:
             self._loop.call_soon_threadsafe(self._on_params, params)
@@ -351,7 +357,8 @@ class Navigator:
                 "dropped": dict(self.rejected),
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
-                "controller": self.ctl.state, "kinematics": self.turn.status() | self.core.stops.status()}
+                "controller": self.ctl.state, "kinematics": self.turn.status() | self.core.stops.status(),
+                "limits": self._limits_status()}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
