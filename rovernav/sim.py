@@ -94,7 +94,8 @@ def limits_of(scn: Scenario) -> RobotLimits:
     return RobotLimits(v_min=r.v_min, v_max=r.v_max, w_max=r.w_max, acc_v=r.acc_v,
                        dec_v=r.nav_dec_v or r.dec_v,
                        acc_w=r.acc_w, dec_w=r.dec_w, radius=r.radius_m, steering=r.steering,
-                       min_turn_radius=r.min_turn_radius_m, stop_lag_s=r.nav_stop_lag_s)
+                       min_turn_radius=r.min_turn_radius_m, stop_lag_s=r.nav_stop_lag_s,
+                       min_speed=r.nav_min_speed)
 
 
 def _polyline_length(p: np.ndarray) -> float:

@@ -92,6 +92,9 @@ class RoverSpec:
     # the stop lag the navigator is told (its limits.stop_lag_s; ``with_dynamics``: what its stop
     # monitor measures on the fitted vehicle)
     nav_stop_lag_s: float = 0.0
+    # the lowest nonzero speed demand the navigator sends (its limits.min_speed; the service raises
+    # a car's to ArduPilot's ATC_STOP_SPEED, 0.1 m/s). The stub itself holds every demand
+    nav_min_speed: float = 0.0
     pose_noise_m: float = 0.0
     yaw_noise_rad: float = 0.0
     brake_lag_s: float = 0.0          # lag while slowing down (0: lag_s); a car that coasts to a stop

@@ -115,7 +115,7 @@ def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
     # takes about 1.2 s) to the stall's end
     during = [r for r in rows if 18.0 + 1.0 + 1.5 <= r["t"] < 21.0]
     assert len(during) >= 5
-    assert all(abs(r["v"]) <= 0.3 + 0.05 for r in during)
+    assert all(abs(r["v"]) <= 0.3 + 0.05 for r in during), [(r["t"], round(r["v"], 3)) for r in during]
     assert rows[-1]["collisions_moving"] == 0
 
 
