@@ -452,6 +452,7 @@ def with_steering(scn: Scenario, steering: str) -> Scenario:
 # told. "firmware": the navigator is also told the stop lag its monitor measures on that vehicle
 # (as the service's warning tells an operator to); "firmware-unset": limits.stop_lag_s left unset
 DYNAMICS = ("scenario", "firmware", "firmware-unset")
+ARDUPILOT_STOP_SPEED = 0.1     # m/s, ATC_STOP_SPEED's default (what the service reads from ardurover)
 RESPONSE_FIELDS = ("dec_v", "lag_s", "speed_i", "brake_lag_s", "brake_lag_reverse_s", "steer_lag_s", "steer_ff",
                    "steer_p", "steer_i")
 
@@ -465,7 +466,8 @@ def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     """The scenario with its rover's response ("scenario": unchanged) or the firmware's: the
     probe-fitted speed and steering loops and its stops (the demand ramp and the coasting lag
     together, ``RESPONSE_FIELDS``). What the navigator is told stays the world's (its dec_v
-    becomes ``nav_dec_v``), and with "firmware" its stop lag is the one the service's stop monitor
+    becomes ``nav_dec_v``; a car's ``nav_min_speed`` is ArduPilot's ATC_STOP_SPEED, as the
+    service reads it), and with "firmware" its stop lag is the one the service's stop monitor
     measures on the vehicle (:func:`sitl.world.stop_lag`, up to the next 0.05 s)."""
     if kind not in DYNAMICS:
         raise ScenarioError(scn.path or "<scenario>", "dynamics", f"must be one of {', '.join(DYNAMICS)}")
@@ -475,6 +477,9 @@ def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     fitted = load_scenario(probe_scenario(scn.rover.steering)).rover
     r = scn.rover
     rover = replace(r, nav_dec_v=r.nav_dec_v or r.dec_v, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS})
+    if r.steering == "car":
+        # the service on ArduPilot's car raises its min_speed to ATC_STOP_SPEED (read at link-up)
+        rover = replace(rover, nav_min_speed=max(r.nav_min_speed, ARDUPILOT_STOP_SPEED))
     if kind == "firmware":
         from sitl.world import stop_lag
         lag = stop_lag(rover, rover.nav_dec_v)

@@ -155,6 +155,8 @@ def test_firmware_dynamics_give_the_fitted_response_and_keep_the_limits(tmp_path
     lim, lim0 = limits_of(fw), limits_of(with_dynamics(scn, "firmware-unset"))
     assert lim.dec_v == lim0.dec_v == limits_of(scn).dec_v == scn.rover.dec_v
     assert lim0.stop_lag_s == 0.0 == limits_of(scn).stop_lag_s
+    # a car's navigator sends no creep below ArduPilot's ATC_STOP_SPEED (the service reads it)
+    assert lim.min_speed == lim0.min_speed == 0.1 and limits_of(scn).min_speed == 0.0
     # the told lag is what the service's stop monitor measures on the vehicle (at or below it
     # by the rounding up to 0.05 s), on stops from the speeds the world's rover drives
     mon = StopResponse(lim)
