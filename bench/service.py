@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     sitl = None
     session = None
     try:
-        _wait_port(zport, 30, svc)
+        _wait_port(zport, svc)
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scenario(tmp, args.tracks)),
                                  "--mavlink", f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -64,7 +64,7 @@ def main(argv=None) -> int:
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg)],
                                stdout=open(work / "svc.log", "w"), stderr=subprocess.STDOUT)
         procs.append(svc)
-        _wait_port(zport, 60, svc)
+        _wait_port(zport, svc)
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(ROOT / "configs/scenarios/soak.toml"),
                                  "--mavlink", f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}",
                                  "--speedup", str(a.speedup), "--log", str(work / "truth.jsonl"), "--truth-hz", "0.2"],

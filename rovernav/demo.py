@@ -128,13 +128,13 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
         view = (["--foxglove", foxglove] if foxglove else []) + (["--record", record] if record else [])
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")] + view,
                                stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
-        _wait_port(zport, 30.0, svc)          # the service's Zenoh listener is the meeting point
+        _wait_port(zport, svc)          # the service's Zenoh listener is the meeting point
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn.path), "--mavlink",
                                  f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup",
                                  str(speedup), "--log", str(truth_log), "--truth-hz", "10"]
                                 + (["--sensor", sensor] if sensor else []),
                                 stdout=open(work / "sitl.log", "w"), stderr=subprocess.STDOUT, env=env)
-        _wait_port(zport, 20.0, svc)
+        _wait_port(zport, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
 
         # what the service said, as it said it: status, paths and setpoints (jsonl in the workdir)
@@ -214,7 +214,14 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
     return report
 
 
-def _wait_port(port: int, timeout: float, proc: subprocess.Popen) -> None:
+# s: how long a started process may take to listen. Generous on purpose (a bound, not a
+# wait: the caller goes on as soon as it listens): a fresh clone's first service compiles its
+# kernels (numba, cached afterwards), and beside another compiling test worker that took over
+# 30 s in a CI run
+START_TIMEOUT_S = 120.0
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout: float = START_TIMEOUT_S) -> None:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if proc.poll() is not None:

@@ -105,7 +105,7 @@ def run_faulted(workdir: str | Path, scenario: str, profile: Profile, goal=(26.0
                                 "--goal", f"{goal[0]},{goal[1]}"], stdout=open(work / "svc.log", "w"),
                                stderr=subprocess.STDOUT)
         procs.append(svc)
-        _wait_port(z, 30, svc)
+        _wait_port(z, svc)
         sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCENARIOS / f"{scenario}.toml"),
                                  "--mavlink", sitl_url, "--zenoh", f"tcp/127.0.0.1:{z}", "--speedup",
                                  str(profile.speedup), "--log", str(truth_log), "--truth-hz", "10", *profile.sitl],

@@ -202,7 +202,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
                                stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
-        _wait_port(zport, 60.0, svc)
+        _wait_port(zport, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
 
         status_log = open(work / "status.jsonl", "w")

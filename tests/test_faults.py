@@ -86,7 +86,7 @@ def test_detection_feed_stall_slows_to_the_safe_speed(tmp_path):
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml"),
                                 "--goal", "26,23"], stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
         procs.append(svc)
-        _wait_port(z, 30, svc)
+        _wait_port(z, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z}"])))
         sub = session.declare_subscriber("rovernav/rover1/status",
                                          lambda s: statuses.append(json.loads(s.payload.to_string())))
@@ -177,7 +177,7 @@ def test_service_killed_and_restarted_drives_on_to_the_goal(tmp_path):
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg), "--goal", "26,23"],
                                stdout=open(tmp_path / "svc1.log", "w"), stderr=subprocess.STDOUT)
         procs.append(svc)
-        _wait_port(zport, 30, svc)
+        _wait_port(zport, svc)
         procs.append(_start_sitl(tmp_path, mport, zport))
         end = time.monotonic() + 60
         while time.monotonic() < end and not any(r["v"] > 0.5 for r in _truth(tmp_path)):
@@ -195,7 +195,7 @@ def test_service_killed_and_restarted_drives_on_to_the_goal(tmp_path):
         svc2 = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg)],
                                 stdout=open(tmp_path / "svc2.log", "w"), stderr=subprocess.STDOUT)
         procs.append(svc2)
-        _wait_port(zport, 30, svc2)
+        _wait_port(zport, svc2)
         watch = StatusWatch(zport)
         assert watch.wait(lambda st: st.get("state") == "arrived", 90), watch.last()
         assert watch.last()["counters"].get("goal_resumed") == 1
@@ -241,7 +241,7 @@ def test_systemd_watchdog_pings_stop_only_when_the_service_stalls(tmp_path):
                                stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT,
                                env=dict(os.environ, NOTIFY_SOCKET=str(sock_path)))
         procs.append(svc)
-        _wait_port(zport, 30, svc)
+        _wait_port(zport, svc)
         sitl = _start_sitl(tmp_path, mport, zport)
         procs.append(sitl)
         end = time.monotonic() + 30

@@ -132,7 +132,7 @@ def test_garbage_on_the_mavlink_link_is_counted_and_never_steers(tmp_path):
     th = threading.Thread(target=rover.run, daemon=True)
     session = None
     try:
-        _wait_port(z, 30, svc)
+        _wait_port(z, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z}"])))
 
         def on(sample):

@@ -37,7 +37,7 @@ def test_a_mission_uploaded_to_the_stub_is_driven_in_order(tmp_path):
     try:
         procs.append(subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml")],
                                       stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT))
-        _wait_port(zport, 30, procs[0])
+        _wait_port(zport, procs[0])
         procs.append(subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(ROOT / "configs" / "scenarios" / "cross.toml"),
                                        "--mavlink", f"tcp:127.0.0.1:{m_svc}", "--mavlink", f"tcp:127.0.0.1:{m_gcs}",
                                        "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "4",

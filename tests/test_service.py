@@ -142,7 +142,7 @@ def stack(tmp_path):
     svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(tmp_path / "svc.toml")],
                            stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT, env=env)
     from rovernav.demo import _wait_port
-    _wait_port(zport, 30, svc)
+    _wait_port(zport, svc)
     sitl = subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(SCN / "cross.toml"), "--mavlink",
                              f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "4",
                              "--log", str(tmp_path / "truth.jsonl")],
@@ -321,7 +321,7 @@ def test_px4_offboard_end_to_end(tmp_path):
                             "--goal", "10,7"], stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
     got = []
     try:
-        _wait_port(zport, 30, svc)
+        _wait_port(zport, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{zport}"])))
         sub = session.declare_subscriber("rovernav/rover1/status", lambda s: got.append(json.loads(s.payload.to_string())))
         assert _wait(lambda: got and got[-1]["state"] == "arrived", 60), got[-1] if got else None

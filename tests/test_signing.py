@@ -90,7 +90,7 @@ def test_signed_sitl_and_service_drive_unsigned_and_wrong_keys_are_rejected(tmp_
         z1 = free_port()
         svc = _service(tmp_path, "wrong", mport, z1, wrong)
         procs.append(svc)
-        _wait_port(z1, 30, svc)
+        _wait_port(z1, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z1}"])))
         time.sleep(3.0)
         st = _status(session)
@@ -103,7 +103,7 @@ def test_signed_sitl_and_service_drive_unsigned_and_wrong_keys_are_rejected(tmp_
         z2 = free_port()
         svc = _service(tmp_path, "good", mport, z2, good)
         procs.append(svc)
-        _wait_port(z2, 30, svc)
+        _wait_port(z2, svc)
         session = zenoh.open(make_config(ZenohConfig(connect=[f"tcp/127.0.0.1:{z2}"])))
         t0, st = time.monotonic(), None
         while time.monotonic() - t0 < 30:

@@ -105,7 +105,7 @@ def test_only_an_operator_certificate_can_send_a_goal(tmp_path):
                            stdout=open(tmp_path / "svc.log", "w"), stderr=subprocess.STDOUT)
     sessions = []
     try:
-        _wait_port(port, 30, svc)
+        _wait_port(port, svc)
 
         def attempt(cert, x):
             s = zenoh.open(client_config(port, pki["ca"], cert))
