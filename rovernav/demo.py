@@ -158,7 +158,9 @@ def run_demo(scenario: str | Path, *, speedup: float = 4.0, config: str | Path |
         sub_path = session.declare_subscriber("rovernav/rover1/path", on_path)
         sub_cmd = session.declare_subscriber("rovernav/rover1/cmd", on_cmd)
         # the operator: send the goal once the service reports a vehicle, re-send until it plans
-        deadline = t_wall0 + (timeout_s or (scn.duration_s / speedup + 30.0))
+        # (from here: the service's start, its kernels compiled on a fresh clone, is not the run's;
+        # it took 43 s beside another compiling test worker)
+        deadline = time.monotonic() + (timeout_s or (scn.duration_s / speedup + 30.0))
         sent = 0.0
         last_print = 0.0
         result = None
