@@ -415,6 +415,12 @@ def _w_band(state: RobotState, limits: RobotLimits, dt: float) -> tuple[float, f
     return max(-limits.w_max, state.w - limits.dec_w * dt), min(limits.w_max, state.w + limits.acc_w * dt)
 
 
+def stoppable_speed(dec_v: float, horizon_s: float) -> float:
+    """The highest speed a braking at dec_v stops within horizon_s (the local planner's window
+    must hold its braking time, |v| / (2 dec_v), within its horizon: eq. 5's V_a)."""
+    return 2.0 * dec_v * horizon_s
+
+
 def creeping(v, v_now: float, limits: RobotLimits, dt: float):
     """Where a speed demand ``v`` (scalar or array) is a creep the vehicle does not hold: 0 < |v| <
     ``limits.min_speed``, and not a speed-up through low speeds: one that changes the speed by
@@ -512,7 +518,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     if d_goal <= cfg.goal_tolerance_m:
         return DWAResult(0.0, 0.0, "arrived", stop)
     dt = cfg.control_dt
-    if cfg.horizon_s < max(limits.v_max, -limits.v_min) / (2 * limits.dec_v):
+    if max(limits.v_max, -limits.v_min) > stoppable_speed(limits.dec_v, cfg.horizon_s):
         raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
     v_top = top_speed(state, goal, limits, cfg, obstacles)
     v_lo = max(limits.v_min, state.v - limits.dec_v * dt)

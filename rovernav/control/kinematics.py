@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rovernav.control.dwa import RobotLimits
+from rovernav.control.dwa import RobotLimits, stoppable_speed
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
 # s: a measured stop lag up to this (plus the monitor's margin) is not warned about unconfigured
@@ -255,7 +255,7 @@ def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tup
         notes.append(f"min_speed {limits.min_speed:g} -> {stop:g} m/s: the autopilot does not hold a speed demand "
                      f"below ATC_STOP_SPEED {stop:g} m/s (a slower one is sent as a stop)")
     d = new.get("dec_v", limits.dec_v)
-    top = 2.0 * d * horizon_s * 0.95           # stoppable within the horizon (dwa_step's rule), with margin
+    top = stoppable_speed(d, horizon_s) * 0.95     # dwa_step's rule, with a margin
     if "dec_v" in new and limits.v_max > top:
         new["v_max"] = top
         notes.append(f"v_max {limits.v_max:g} -> {top:.2f} m/s: dec_v {d:g} m/s^2 must stop it within the "

@@ -257,7 +257,8 @@ def parse_config(doc: dict, path: str | None = None, base: Path | None = None) -
     cfg = ServiceConfig(**built, source=path or "")
     # cross-field checks and file references
     lim = cfg.limits
-    if lim.dec_v * 3.0 < lim.v_max / 2:      # the DWA horizon (3 s) must cover the braking time
+    from rovernav.control.dwa import DWAConfig, stoppable_speed
+    if lim.v_max > stoppable_speed(lim.dec_v, DWAConfig().horizon_s):   # the DWA horizon must cover the braking time
         raise ConfigError("limits.dec_v", f"too small to brake from v_max={lim.v_max} within the 3 s horizon", path)
     if lim.min_speed >= lim.v_max:
         raise ConfigError("limits.min_speed", f"must be below v_max={lim.v_max}", path)
