@@ -101,6 +101,7 @@ class NavCore:
         self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
         self.stops = StopResponse(cfg.limits)
         self._stop_lag_told = cfg.limits.stop_lag_s == 0
+        self._sep_limits: RobotLimits | None = None    # the limits with the measured stop lag in the separation rule
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -130,7 +131,9 @@ class NavCore:
         if limits.radius != self.limits.radius or limits.steering != self.limits.steering:
             raise ValueError("set_limits: the radius and the steering are fixed for a core")
         self.limits = limits
-        self.ctl.limits = limits
+        if self._sep_limits is not None:
+            self._sep_limits = replace(limits, separation_lag_s=self._sep_limits.separation_lag_s)
+        self.ctl.limits = self._sep_limits or limits
         self.stops.limits = limits
         self.turn.limits = limits
 
@@ -319,6 +322,9 @@ class NavCore:
         self.t = t
         self.note_pose(t, st.x, st.y, st.yaw)
         ev: list = []
+        # how the vehicle stops is measured in every state (a replan or a hold sends stops too)
+        if self.stops.observe(self._sent[0], st.v, st.x, st.y):
+            self._stop_measured(t, ev)
         if self.state != "driving":
             return self._out(0.0, 0.0, ev)
         lat = max(latency_s, 0.0)
@@ -331,7 +337,6 @@ class NavCore:
         # obstacle close by must not wait three scans for its confirmation
         tracks = self.tracker.predict(t_ctl, near=(x, y, self.cfg.near_tentative_m) if self.cfg.near_tentative_m > 0 else None)
         self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
-        self.stops.observe(self._sent[0], st.v, st.x, st.y)
         self._speed_rule(t, ev)
         ctl = self.ctl
         cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w), self.nav.local_grid,
@@ -403,7 +408,7 @@ class NavCore:
         # a vehicle that rolls further after a stop (its configured stop lag): the local planner's
         # rollouts and goal approach model it (told once). The measured lag (self.stops) is
         # reported and warned about, never adopted unasked
-        base = self.limits
+        base = self._sep_limits or self.limits
         if not self._stop_lag_told:
             self._stop_lag_told = True
             ev.append((t, "controller", f"braking: the vehicle's stop lag is {base.stop_lag_s:.2f} s: every "
@@ -414,6 +419,23 @@ class NavCore:
                                       min_speed=min(base.min_speed, 0.5 * v_max))
         else:
             self.ctl.limits = base
+
+    def _stop_measured(self, t: float, ev: list) -> None:
+        """A stop was measured: the largest lag measured counts in the distance kept to tracks
+        (the separation rule only: it can only slow the rover down; the rollouts keep the
+        configured stop_lag_s, see StopResponse.warnings)."""
+        lag = self.stops.stop_lag_s or 0.0
+        if lag <= self.separation_lag_s + 0.05:
+            return
+        self._sep_limits = replace(self.limits, separation_lag_s=round(lag, 2))
+        ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s (configured "
+                                    f"{self.limits.stop_lag_s:g} s) now counts in the distance kept to tracks"))
+
+    @property
+    def separation_lag_s(self) -> float:
+        """The stop lag the separation rule counts: the configured one, or the measured one once
+        it is larger."""
+        return max(self.limits.stop_lag_s, self._sep_limits.separation_lag_s if self._sep_limits else 0.0)
 
     @property
     def speed_limited(self) -> bool:

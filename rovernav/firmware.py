@@ -43,6 +43,33 @@ DRIVES = (("north-east past a post", (8.5, 5.0)),
           ("around the shelves into the aisle", (15.3, -1.0)))
 ROBOT_RADIUS = 0.35
 TOLERANCE = 0.5
+SENSOR_RANGE_M = 8.0
+
+
+@dataclass(frozen=True)
+class Walker:
+    """A pedestrian for the firmware drives (map frame): from ``a`` to ``b`` and back, over and
+    over, at ``speed`` m/s from its drive's goal on; it never gives way. The perception node
+    reports it (position and id, no velocity) at 10 Hz while it is within SENSOR_RANGE_M."""
+    a: tuple
+    b: tuple
+    speed: float = 0.4
+    radius: float = 0.3
+
+    def at(self, t: float) -> tuple[float, float]:
+        """Where it is ``t`` vehicle seconds after the goal."""
+        (ax, ay), (bx, by) = self.a, self.b
+        L = math.hypot(bx - ax, by - ay)
+        s = (max(t, 0.0) * self.speed) % (2.0 * L)
+        f = s / L if s <= L else 2.0 - s / L
+        return ax + f * (bx - ax), ay + f * (by - ay)
+
+
+# the first drive with a person walking ahead of the rover on its route, who turns back (the
+# rover starts 1.4 m behind them): the case where a car that coasts to a stop drove into the
+# pedestrian in the suite until the separation rule counted its stop
+WALKER_DRIVES = ((DRIVES[0][0] + ", a walker ahead turning back", DRIVES[0][1]),)
+WALKERS = (Walker((1.2, 0.68), (3.4, 1.92)),)
 
 
 @dataclass
@@ -60,10 +87,14 @@ class Drive:
     plans: int = 0
     fence_violations: int = 0          # positions driven outside an inclusion or inside an exclusion fence
     recoveries: list = field(default_factory=list)
+    walker_contacts_moving: int = 0    # the rover drove into a walker (its speed toward them > 0.05 m/s)
+    walker_contacts_stopped: int = 0   # a walker walked into the standing (or retreating) rover
+    min_walker_gap_m: float | None = None
 
     @property
     def ok(self) -> bool:
-        return self.arrived and self.min_wall_clearance_m > 0.0 and self.final_error_m <= TOLERANCE + 0.1
+        return self.arrived and self.min_wall_clearance_m > 0.0 and self.final_error_m <= TOLERANCE + 0.1 \
+            and self.walker_contacts_moving == 0
 
 
 class WallJudge:
@@ -150,13 +181,15 @@ class _Station(threading.Thread):
 
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
-              vehicle: dict | None = None, fence=(), mission: bool = False) -> list[Drive]:
+              vehicle: dict | None = None, fence=(), mission: bool = False, walkers=()) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
     ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
     frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
     the service must read it from the autopilot and drive around it. ``mission``: the drives'
     goals are uploaded as a mission of NAV_WAYPOINTs instead, and the service is asked (Zenoh
-    command) to follow it: each drive is then judged as the service drives to that waypoint."""
+    command) to follow it: each drive is then judged as the service drives to that waypoint.
+    ``walkers``: :class:`Walker` s on every drive, their clock starting at its goal, judged
+    against the firmware's positions (contacts while the rover moved toward them, and not)."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -230,12 +263,21 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             with lock:
                 return statuses[-1] if statuses else None
 
+        walk_t0 = [None]          # vehicle time of the present drive's goal: the walkers' clock
+
         def perception():
-            # a perception node that sees nothing, at 10 Hz (its own thread: the loop below waits)
+            # a perception node at 10 Hz (its own thread: the loop below waits): the walkers in
+            # range, or nothing
             while not station.stop.is_set():
                 last = station.last()
                 if last is not None:
-                    pub_det.put(json.dumps({"stamp": last[0], "frame": "map", "detections": []}))
+                    dets = []
+                    if walkers and walk_t0[0] is not None:
+                        for j, w in enumerate(walkers):
+                            wx, wy = w.at(last[0] - walk_t0[0])
+                            if math.hypot(wx - last[1], wy - last[2]) < SENSOR_RANGE_M:
+                                dets.append({"x": wx, "y": wy, "radius": w.radius, "id": f"walker{j}"})
+                    pub_det.put(json.dumps({"stamp": last[0], "frame": "map", "detections": dets}))
                 station.stop.wait(0.1)
 
         threading.Thread(target=perception, daemon=True, name="perception").start()
@@ -261,6 +303,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             while time.monotonic() - t0_wall < drive_limit_s / max(speedup, 1.0) * 3 + 60:
                 st = status()
                 now = time.monotonic()
+                if walk_t0[0] is None:
+                    walk_t0[0] = (station.last() or (0.0,))[0]
                 if t_goal is None and now - sent > 2.0 and not mission:
                     session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1], "frame": "map"}))
                     sent = now
@@ -286,6 +330,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             if mission:
                 err = min((math.dist(p, goal) for p in xy), default=math.inf)
             bad = _fence_violations(fence, xy[:, 0], xy[:, 1]) if len(xy) and fence else 0
+            met = judge_walkers(track, walkers, walk_t0[0]) if walkers else (0, 0, None)
+            walk_t0[0] = None
             state = final["state"] if final else "timeout"
             if mission and final is not None:
                 with station.lock:
@@ -295,10 +341,12 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                 n = len(plans) - n_plans
             results.append(Drive(frame, name, tuple(goal), state == "arrived", state,
                                  final["reason"] if final else "time limit", t_arr, round(length, 2),
-                                 round(clear, 3), round(err, 3), n, bad))
+                                 round(clear, 3), round(err, 3), n, bad, [], *met))
             if progress:
                 progress(f"{frame}: {name}: {state} ({results[-1].reason}) time {t_arr} s, "
-                         f"path {length:.1f} m, wall clearance {clear:.2f} m")
+                         f"path {length:.1f} m, wall clearance {clear:.2f} m"
+                         + (f", walker gap {met[2]:.2f} m, contacts moving {met[0]} stopped {met[1]}"
+                            if walkers and met[2] is not None else ""))
             if state != "arrived":
                 break
         for s in subs:
@@ -320,6 +368,34 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             session.close()
         fw.close()
     return results
+
+
+def judge_walkers(track, walkers, t0: float) -> tuple[int, int, float | None]:
+    """Contacts of the rover's disc (the firmware's positions: (vehicle t, x, y)) with the
+    walkers, each counted once when it begins: "moving" when the rover's own velocity toward
+    the walker exceeded 0.05 m/s (it drove into them), "stopped" otherwise (they walked into
+    it). Also the smallest gap between the discs."""
+    moving = stopped = 0
+    gap_min = math.inf
+    touching = [False] * len(walkers)
+    for i in range(1, len(track)):
+        (t_a, xa, ya), (t, x, y) = track[i - 1][:3], track[i][:3]
+        if t < t0 or t <= t_a:
+            continue
+        vx, vy = (x - xa) / (t - t_a), (y - ya) / (t - t_a)
+        for j, w in enumerate(walkers):
+            wx, wy = w.at(t - t0)
+            d = math.hypot(wx - x, wy - y)
+            gap = d - ROBOT_RADIUS - w.radius
+            gap_min = min(gap_min, gap)
+            if gap < 0.0 and not touching[j]:
+                toward = (vx * (wx - x) + vy * (wy - y)) / max(d, 1e-9)
+                if toward > 0.05:
+                    moving += 1
+                else:
+                    stopped += 1
+            touching[j] = gap < 0.0
+    return moving, stopped, (round(gap_min, 3) if math.isfinite(gap_min) else None)
 
 
 def _latlon(x: float, y: float, origin) -> tuple[float, float]:
@@ -384,12 +460,16 @@ def _plot(grid, track, drives, frame, out: Path, paths) -> None:
 
 
 def format_table(rows: list[Drive]) -> str:
-    hdr = f"{'frame':6s} {'drive':36s} {'result':9s} {'time s':>7s} {'path m':>7s} {'wall clear. m':>13s} {'plans':>5s}"
+    walk = any(d.min_walker_gap_m is not None for d in rows)
+    hdr = f"{'frame':6s} {'drive':36s} {'result':9s} {'time s':>7s} {'path m':>7s} {'wall clear. m':>13s} {'plans':>5s}" \
+        + (f" {'walker gap m':>12s} {'moving':>6s} {'stopped':>7s}" if walk else "")
     out = [hdr, "-" * len(hdr)]
     for d in rows:
-        out.append(f"{d.frame:6s} {d.name:36s} {('ok' if d.ok else d.final_state):9s} "
+        out.append(f"{d.frame:6s} {d.name[:36]:36s} {('ok' if d.ok else d.final_state):9s} "
                    f"{(f'{d.time_s:.1f}' if d.time_s is not None else '-'):>7s} {d.path_length_m:7.2f} "
-                   f"{d.min_wall_clearance_m:13.2f} {d.plans:5d}")
+                   f"{d.min_wall_clearance_m:13.2f} {d.plans:5d}"
+                   + (f" {d.min_walker_gap_m if d.min_walker_gap_m is not None else math.nan:12.2f} "
+                      f"{d.walker_contacts_moving:6d} {d.walker_contacts_stopped:7d}" if walk else ""))
     return "\n".join(out)
 
 
@@ -404,6 +484,8 @@ def main(argv=None) -> int:
                     "status, commands and track (jsonl) here, one subdirectory per frame")
     ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
+    ap.add_argument("--walker", action="store_true",
+                    help="instead of the wall drives: the first drive with a walker ahead on the route who turns back")
     args = ap.parse_args(argv)
     from sitl.ardupilot import firmware_dir
     if firmware_dir() is None:
@@ -413,7 +495,8 @@ def main(argv=None) -> int:
     for frame in args.steering.split(","):
         import tomllib
         over = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.vehicle)}
-        rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print,
+        more = {"drives": WALKER_DRIVES, "walkers": WALKERS} if args.walker else {}
+        rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print, **more,
                           plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over,
                           workdir=Path(args.workdir) / frame.strip() if args.workdir else None)
     if args.json:

@@ -379,6 +379,43 @@ def test_core_models_a_configured_stop_lag_and_says_so():
     assert not [e for e in out.events if "stop lag" in e[2]]
 
 
+def test_a_measured_stop_lag_counts_in_the_distance_kept_to_tracks():
+    """The core measures the stop of the stub firmware car (it coasts) when something steps in
+    front of it, and from then on the separation rule keeps the distance that car needs; the
+    rollouts keep the configured stop lag (none)."""
+    from rovernav.control.dwa import separation_speed
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps.grid import OccupancyGrid
+    from rovernav.tracking import Detection
+    from types import SimpleNamespace
+    spec = load_scenario(SCN / "probe_car.toml").rover
+    grid = OccupancyGrid(np.zeros((120, 200), bool), 0.25, (0.0, 0.0))
+    lim = RobotLimits(steering="car", dec_v=1.5, min_speed=0.1)     # (ArduPilot's ATC_STOP_SPEED)
+    core = NavCore(grid, CoreConfig(limits=lim))
+    r = Rover(replace(spec, start=(3.0, 15.0, 0.0)))
+    core.accept(core.plan(core.set_goal(0.0, (45.0, 15.0), (3.0, 15.0, 0.0))), 0.0)
+    said, t, block = [], 0.0, None
+    while t < 30.0 and not core.stops.stops:
+        t = round(t + 0.05, 2)
+        if block is None and r.v > 0.7:
+            block = (r.x + 2.2, r.y)                 # a box put down in front of the car
+        core.observe(t, [Detection(*block, radius=0.3)] if block else [], np.zeros((0, 2)), t_now=t)
+        out = core.step(t, RobotState(r.x, r.y, r.yaw, r.v, r.w))
+        said += out.events
+        r.command(out.v, out.sent_w)
+        for _ in range(5):
+            r.step(0.01)
+    assert core.stops.stops == 1
+    assert 0.5 <= core.separation_lag_s <= 1.0
+    assert len([e for e in said if "measured stop lag" in e[2]]) == 1
+    # the next step drives with it; the rollouts keep the configured lag (none)
+    core.accept(core.plan(core.pending, (r.x, r.y, r.yaw)), t)
+    core.step(t + 0.05, RobotState(r.x, r.y, r.yaw, r.v, r.w))
+    assert core.ctl.limits.separation_lag_s == core.separation_lag_s and core.ctl.limits.stop_lag_s == 0.0
+    ahead = SimpleNamespace(pos=np.array([[3.0, 0.0]]), vel=np.array([[-0.5, 0.0]]), radius=np.array([0.3]))
+    assert separation_speed(0, 0, 0, ahead, core.ctl.limits, 1.5) < separation_speed(0, 0, 0, ahead, lim, 1.5) - 0.1
+
+
 def test_a_car_that_stops_in_a_bend_steers_its_coast_clear_of_the_wall():
     """A stop commanded with w = 0 straightens a car's wheels: with the firmware's coasting stop
     it rolls about half a metre straight on. Stopping in a left bend with the outer wall ahead,

@@ -369,3 +369,64 @@ def test_score_kernel_equals_eq_16_17_in_numpy(seed, mode, bearing, with_path):
     assert total[best] == pytest.approx(total.max(), rel=1e-12, abs=1e-15)
     for k in range(5):
         assert normed[k] == pytest.approx(ref[k][best], rel=1e-9, abs=1e-15)
+
+
+def _worst_case_gap(c, u, gap, dec, lag, reaction, dt=1e-3):
+    """The gap left when the rover, closing at c, sees the track turn straight at it (speed u)
+    ``reaction`` s late, then ramps its speed demand down at dec while its speed follows the
+    demand with a first-order lag of ``lag`` s; the track walks on at u until the rover stands
+    (slower than 0.05 m/s: after that a contact is the track's doing)."""
+    t, demand, v, left = 0.0, c, c, gap
+    while v > 0.05:
+        if t >= reaction:
+            demand = max(demand - dec * dt, 0.0)
+        v = v + (demand - v) * (dt / lag) if lag > 0 else demand
+        left -= (v + u) * dt
+        t += dt
+    return left
+
+
+@pytest.mark.parametrize("lag,reaction", [(0.0, 0.0), (0.7, 0.0), (0.7, 0.3), (0.36, 0.1)])
+@pytest.mark.parametrize("u", [0.0, 0.5, 1.2])
+@pytest.mark.parametrize("gap", [0.4, 1.0, 2.5])
+def test_separation_speed_lets_the_rover_stop_before_a_track_that_turns_at_it(lag, reaction, u, gap):
+    """At the separation speed (its 0.05 m/s slack off) the rover, braking as its vehicle does
+    (the stop lag), stops before a track dead ahead that walks straight at it from now on, and
+    the limit is tight where the stopping rule binds; it never closes the gap faster than in
+    separation_time_s."""
+    from rovernav.control.dwa import separation_speed
+    lim = RobotLimits(stop_lag_s=lag, v_max=3.0)
+    r = 0.3
+    obs = obstacles([[lim.radius + r + gap, 0.0]], [[-u, 0.0]], radius=r)
+    c = separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=reaction) - 0.05
+    assert 0.0 <= c <= gap / 1.5 + 1e-12
+    left = _worst_case_gap(c, u, gap, lim.dec_v, lag, reaction)
+    assert left > -0.01
+    if 0.05 < c < gap / 1.5 - 1e-9:   # the stop binds, not the separation time: tight (the rover's
+        assert left < 0.01 + 0.05 * lag        # distance counts its roll below 0.05 m/s too)
+
+
+def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
+    from rovernav.control.dwa import separation_speed
+    r = 0.3
+    ahead = obstacles([[2.0, 0.0]], [[-0.5, 0.0]], radius=r)
+    abeam = obstacles([[0.0, 2.0]], [[0.0, -0.5]], radius=r)
+    behind = obstacles([[-2.0, 0.0]], [[0.5, 0.0]], radius=r)
+    oblique = obstacles([[2.0 * math.cos(1.0), 2.0 * math.sin(1.0)]], [[0.0, 0.0]], radius=r)
+    skid, car = RobotLimits(), RobotLimits(stop_lag_s=0.7)
+    assert separation_speed(0, 0, 0, abeam, skid, 1.5) == math.inf
+    assert separation_speed(0, 0, 0, behind, skid, 1.5) == math.inf
+    # all of them count when not directional (the car's path follower)
+    assert separation_speed(0, 0, 0, abeam, skid, 1.5, directional=False) < math.inf
+    # a standing track at 60 degrees: the speed along the heading is capped at gap / T / cos(b)
+    gap = 2.0 - r - skid.radius
+    assert separation_speed(0, 0, 0, oblique, skid, 1.5) == pytest.approx(gap / 1.5 / math.cos(1.0) + 0.05)
+    # a coasting vehicle keeps further away; a later look at the track further still
+    assert separation_speed(0, 0, 0, ahead, car, 1.5) < separation_speed(0, 0, 0, ahead, skid, 1.5)
+    assert separation_speed(0, 0, 0, ahead, car, 1.5, reaction_s=0.3) < separation_speed(0, 0, 0, ahead, car, 1.5)
+    # touching: a crawl
+    touching = obstacles([[0.5, 0.0]], [[0.0, 0.0]], radius=r)
+    assert separation_speed(0, 0, math.pi, touching, skid, 1.5) == pytest.approx(0.05)
+    # the service's default is the local planner's
+    from rovernav.service.config import DwaSection
+    assert DwaSection().separation_reaction_s == DWAConfig().separation_reaction_s

@@ -99,6 +99,36 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
         at = i
 
 
+def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path):
+    """A person walks ahead of the car on its route, back and forth, and never gives way. The
+    car coasts to its stops (its speed loop), which the service measures and counts in the
+    distance it keeps: it never drives into the walker and arrives."""
+    from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
+    drives = run_frame("car", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
+    d = drives[0]
+    assert d.arrived and d.min_wall_clearance_m > 0.0, d
+    assert d.walker_contacts_moving == 0, d
+    assert d.min_walker_gap_m is not None and d.min_walker_gap_m < 2.0, d      # it did meet the walker
+    text = (tmp_path / "service.log").read_text()
+    assert "measured stop lag" in text and "now counts in the distance kept to tracks" in text, text[:3000]
+
+
+def test_walkers_are_judged_by_who_moved_into_whom():
+    from rovernav.firmware import ROBOT_RADIUS, Walker, judge_walkers
+    w = Walker((2.0, 0.0), (4.0, 0.0), speed=0.5, radius=0.3)
+    assert w.at(0.0) == (2.0, 0.0) and w.at(4.0) == (4.0, 0.0) and w.at(6.0) == pytest.approx((3.0, 0.0))
+    touch = 2.0 - ROBOT_RADIUS - 0.3
+    # the rover drives at 1 m/s into the walker's back; then one that stands as the walker comes back
+    drive = [(0.1 * i, min(0.1 * i, touch + 0.5 + 0.05 * i), 0.0) for i in range(60)]
+    moving, stopped, gap = judge_walkers(drive, [w], 0.0)
+    assert moving == 1 and gap < 0
+    stand = [(0.1 * i, 4.0 - 10.0, 0.0) for i in range(200)]      # far behind: never met
+    assert judge_walkers(stand, [w], 0.0)[:2] == (0, 0)
+    near = [(0.1 * i, 4.0 + ROBOT_RADIUS + 0.3 - 0.01, 0.0) for i in range(100)]   # at b: walked into
+    moving, stopped, _ = judge_walkers(near, [w], 0.0)
+    assert (moving, stopped) == (0, 1)
+
+
 def test_a_fence_uploaded_to_the_firmware_is_respected(tmp_path):
     """A ground station uploads a fence to the real firmware (mission protocol): an exclusion
     zone over the straight way to the first goal. The service reads it from the autopilot,

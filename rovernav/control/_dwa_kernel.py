@@ -449,3 +449,61 @@ def score(adm, V, heading_kind, d_ref, cx, cy, endx, endy, endyaw, goal_d, clear
     for k in range(5):
         normed[k] = f[k, best] / sums[k] if best >= 0 and use[k] and sums[k] > 0.0 else 0.0
     return best
+
+
+@njit(cache=True, nogil=True)
+def _stand_time(c, dec, lag, v_stand):
+    """When a vehicle closing at c, its speed demand ramped down at dec from now and its speed
+    following the demand with a first-order lag (time constant ``lag``), is slower than
+    ``v_stand``. (Within the ramp the ramp's end is taken: an upper bound.)"""
+    t1 = c / dec
+    if lag <= 0.0:
+        return max(c - v_stand, 0.0) / dec
+    # the lag's response to the ramp: v(t) = c - dec t + dec lag (1 - exp(-t / lag))
+    v1 = dec * lag * (1.0 - math.exp(-t1 / lag))
+    if v1 <= v_stand:
+        return t1
+    return t1 + lag * math.log(v1 / v_stand)
+
+
+@njit(cache=True, nogil=True)
+def separation_speed(x, y, yaw, pos, vel, rad, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
+    """See :func:`rovernav.control.dwa.separation_speed` (the speed along the heading; +inf:
+    no cap). Per track the stopping rule is solved for the closing speed by bisection: the rover's
+    reaction + stopping distance plus the track's walk until the rover stands is at most the gap
+    (both increase with the closing speed)."""
+    K = pos.shape[0]
+    ch = math.cos(yaw)
+    sh = math.sin(yaw)
+    best = math.inf
+    for k in range(K):
+        rx = pos[k, 0] - x
+        ry = pos[k, 1] - y
+        d = math.hypot(rx, ry)
+        gap = d - rad[k] - robot_r
+        if gap <= 0.0:
+            return 0.05
+        cb = 1.0
+        if directional:
+            cb = (rx * ch + ry * sh) / max(d, 1e-9)
+            if cb <= 0.05:
+                continue
+        u = math.hypot(vel[k, 0], vel[k, 1])
+        hi = gap / sep_time
+        lo = 0.0
+        if hi * reaction + hi * hi / (2.0 * dec) + hi * lag + u * (reaction + _stand_time(hi, dec, lag, v_stand)) > gap:
+            for _ in range(40):
+                mid = 0.5 * (lo + hi)
+                need = mid * reaction + mid * mid / (2.0 * dec) + mid * lag + \
+                    u * (reaction + _stand_time(mid, dec, lag, v_stand))
+                if need > gap:
+                    hi = mid
+                else:
+                    lo = mid
+            c = lo
+        else:
+            c = hi
+        cap = c / cb
+        if cap < best:
+            best = cap
+    return best + 0.05 if best < math.inf else best

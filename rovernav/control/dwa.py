@@ -55,6 +55,7 @@ from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
 STEERING = ("skid", "car")
+STAND_SPEED = 0.05   # m/s: a rover slower than this stands (the referee's and the arrival's rest)
 _MODE = {"classic": _k.MODE_CLASSIC, "paper": _k.MODE_PAPER, "full": _k.MODE_FULL}
 
 
@@ -81,12 +82,17 @@ class RobotLimits:
     # distance, moved 0.19 m in 20 s. The local planner never chooses such a creep: a sample
     # below it becomes 0 unless it speeds the vehicle up (:func:`creeping`). 0: off
     min_speed: float = 0.0
+    # s: the stop lag the separation rule (:func:`separation_speed`) counts at least: the one the
+    # service measured on the vehicle (NavCore sets it; the rollouts keep stop_lag_s)
+    separation_lag_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.v_min <= 0 < self.v_max:
             raise ValueError("need v_min <= 0 < v_max")
         if not (math.isfinite(self.stop_lag_s) and self.stop_lag_s >= 0):
             raise ValueError("stop_lag_s must be >= 0")
+        if not (math.isfinite(self.separation_lag_s) and self.separation_lag_s >= 0):
+            raise ValueError("separation_lag_s must be >= 0")
         if not (math.isfinite(self.min_speed) and 0 <= self.min_speed < self.v_max):
             raise ValueError("min_speed must be in [0, v_max)")
         for k in ("w_max", "acc_v", "dec_v", "acc_w", "dec_w", "radius"):
@@ -125,6 +131,10 @@ class DWAConfig:
     sigma_k: float = 2.0
     dynamic_offset_m: float = 1.0
     separation_time_s: float = 1.5   # full mode: speed <= gap to the nearest track / this
+    # full mode: how late a track's turn toward the rover is seen (:func:`separation_speed`): the
+    # tracker's velocity estimate of a walker that turns back changes sign 0.36 s after the turn
+    # (10 Hz detections, 0.05 m noise)
+    separation_reaction_s: float = 0.3
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
     # is contact-free over the horizon (constant-velocity predictions of a crowd cover every arc
@@ -470,7 +480,8 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
     return np.ascontiguousarray(V), np.ascontiguousarray(W)
 
 
-def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obstacles=None) -> float:
+def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obstacles=None,
+              stop_rule: bool = True) -> float:
     """The highest speed the window may reach this period: the goal slow-down (eq. 4 and 5 with
     the approach cap) and, in full mode, the speed and separation limit toward each track."""
     d_goal = math.hypot(goal[0] - state.x, goal[1] - state.y)
@@ -488,23 +499,46 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
         if lag > 0 else cfg.slow_radius_m
     v_top = min(limits.v_max, v_stop + 0.05) if d_goal < slow else limits.v_max
     if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
-        # speed and separation monitoring: the rover never closes the present gap to a track
-        # faster than in separation_time_s (predictions can be wrong: a pedestrian turns back).
-        # What counts is the rover's own speed toward each track, v cos(bearing): a track dead
-        # ahead caps the speed at gap / T, one abeam does not slow it (forward motion does not
-        # close that gap), one behind neither. A cap on the speed alone from every track ahead
-        # kept the rover at half speed in a crowd, where tracks 1 m away abeam are the norm
-        pos = np.asarray(obstacles.pos, float)
-        rel = pos - (state.x, state.y)
-        d = np.hypot(rel[:, 0], rel[:, 1])
-        gaps = d - np.asarray(obstacles.radius) - limits.radius
-        cos_b = (rel[:, 0] * math.cos(state.yaw) + rel[:, 1] * math.sin(state.yaw)) / np.maximum(d, 1e-9)
-        if (gaps <= 0.0).any():
-            v_top = min(v_top, 0.05)
-        ahead = cos_b > 0.05
-        if ahead.any():
-            caps = np.maximum(gaps[ahead], 0.0) / cfg.separation_time_s / cos_b[ahead]
-            v_top = min(v_top, float(caps.min()) + 0.05)
+        v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, cfg.separation_time_s,
+                                            reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule))
+    return v_top
+
+
+def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLimits, separation_time_s: float,
+                     directional: bool = True, reaction_s: float = 0.0, stop_rule: bool = True) -> float:
+    """Speed and separation monitoring (after ISO/TS 15066's protective separation distance):
+    the highest speed at which the rover, at (x, y, yaw), keeps its distance to every track.
+    Predictions can be wrong (a pedestrian turns back), so two rules, the stricter one counts:
+    - it never closes the present gap faster than in ``separation_time_s``;
+    - it can stop before the gap closes even if the track turns straight at it now at its
+      present speed u and the rover sees that ``reaction_s`` late: the rover's distance
+      c reaction_s + c^2 / (2 dec_v) + c stop_lag_s (its speed loop's coast) plus the track's
+      u (reaction_s + the time until the rover is slower than 0.05 m/s, the demand ramped down
+      at dec_v and the speed following it with the stop lag's first-order lag) is at most the
+      gap. The stop lag is the larger of ``limits.stop_lag_s`` and ``limits.separation_lag_s``
+      (the measured one). Without a stop lag this seldom binds below 1 m/s; a car whose speed loop coasts
+      (ArduPilot's: 0.7 s) it keeps two to three times as far.
+    ``directional``: what counts is the rover's own speed toward each track, c = v cos(bearing):
+    a track dead ahead caps the speed, one abeam does not (forward motion does not close that
+    gap), one behind neither. (A cap on the speed from every track ahead kept the rover at half
+    speed in a crowd, where tracks 1 m away abeam are the norm.) Otherwise every track counts as
+    if dead ahead. A track already touching the rover's disc allows 0.05 m/s. +inf: no cap. The
+    result carries 0.05 m/s of slack (a crawl is always allowed). ``stop_rule`` False: the
+    separation time only (where stopping is no safe choice: :func:`crowd_step`)."""
+    pos = np.ascontiguousarray(obstacles.pos, float)
+    if not len(pos):
+        return math.inf
+    if not stop_rule:     # the separation time only
+        return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros((len(pos), 2)),
+                                         np.ascontiguousarray(obstacles.radius, float).reshape(-1),
+                                         float(limits.radius), float(separation_time_s), 1e9, 0.0, 0.0,
+                                         bool(directional), STAND_SPEED))
+    return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2),
+                                     np.ascontiguousarray(obstacles.vel, float).reshape(-1, 2),
+                                     np.ascontiguousarray(obstacles.radius, float).reshape(-1), float(limits.radius),
+                                     float(separation_time_s), float(limits.dec_v),
+                                     float(max(limits.stop_lag_s, limits.separation_lag_s)),
+                                     float(reaction_s), bool(directional), STAND_SPEED))
     return v_top
 
 
@@ -520,7 +554,15 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     dt = cfg.control_dt
     if max(limits.v_max, -limits.v_min) > stoppable_speed(limits.dec_v, cfg.horizon_s):
         raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
-    v_top = top_speed(state, goal, limits, cfg, obstacles)
+    crowd = False
+    if cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos):
+        vel = np.asarray(obstacles.vel, float)
+        rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
+        around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
+        crowd = int(around.sum()) >= cfg.crowd_tracks
+    # in a crowd standing is no safe choice (the tracks walk into a standing rover), so the
+    # separation rule's distance to stop in is moot there and only its separation time counts
+    v_top = top_speed(state, goal, limits, cfg, obstacles, stop_rule=not crowd)
     v_lo = max(limits.v_min, state.v - limits.dec_v * dt)
     v_hi = min(v_top, state.v + limits.acc_v * dt)
     if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
@@ -534,12 +576,8 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     # trajectories' closest approach to it, as on the final approach to the goal)
     near = not final and d_carrot < limits.v_max * cfg.horizon_s
     target = carrot if near else goal
-    if cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos):
-        vel = np.asarray(obstacles.vel, float)
-        rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
-        around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
-        if int(around.sum()) >= cfg.crowd_tracks:
-            return crowd_step(state, carrot, grid, limits, cfg, obstacles, V, W, v_lo, v_hi, v_top, prefer)
+    if crowd:
+        return crowd_step(state, carrot, grid, limits, cfg, obstacles, V, W, v_lo, v_hi, v_top, prefer)
     ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles)
     if cfg.mode == "full" and obstacles is not None and len(obstacles.pos) and not ev.admissible.any():
         # in a crowd the constant-velocity predictions cover every arc somewhere within the

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  evaluate_samples, ramp_rollout, sample_trajectory, window_samples)
+                                  evaluate_samples, ramp_rollout, sample_trajectory, separation_speed, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -650,9 +650,8 @@ class LocalController:
         if d_goal < cfg.slow_radius_m:
             v = min(v, math.sqrt(lim.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05)
         if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
-            gap = float((np.hypot(np.asarray(obstacles.pos)[:, 0] - st.x, np.asarray(obstacles.pos)[:, 1] - st.y)
-                         - np.asarray(obstacles.radius) - lim.radius).min())
-            v = min(v, max(gap, 0.0) / cfg.separation_time_s + 0.05)
+            v = min(v, separation_speed(st.x, st.y, st.yaw, obstacles, lim, cfg.separation_time_s, directional=False,
+                                          reaction_s=cfg.separation_reaction_s))
         dt = cfg.control_dt
         v = min(max(v, st.v - lim.dec_v * dt), st.v + lim.acc_v * dt, lim.v_max)
         v = max(v, 0.0) if st.v >= 0 else v

@@ -135,6 +135,9 @@ class DwaSection:
     # samples already space v by 0.0125 m/s and w by 0.025 rad/s
     n_v: int = _f(11, min=3, max=101)
     n_w: int = _f(25, min=3, max=201)
+    # the separation rule (control.dwa.separation_speed): how late a track's turn toward the rover
+    # is seen (DWAConfig's default). The rule also counts the configured and the measured stop lag
+    separation_reaction_s: float = _f(0.3, min=0.0, max=2.0)
 
 
 @dataclass(frozen=True)

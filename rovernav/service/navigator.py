@@ -49,7 +49,8 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
                          steering=cfg.vehicle.steering, min_turn_radius=cfg.vehicle.min_turn_radius_m,
                          stop_lag_s=lim.stop_lag_s, min_speed=lim.min_speed)
     dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
-                    goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w)
+                    goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w,
+                    separation_reaction_s=cfg.dwa.separation_reaction_s)
     return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
                       tracker=TrackerConfig(meas_std_m=cfg.tracking.meas_std_m, max_coast_s=cfg.tracking.max_coast_s),
                       planner=cfg.planner.planner, plan_margin_m=cfg.map.plan_margin_m,
@@ -265,7 +266,8 @@ class Navigator:
     def _limits_status(self) -> dict:
         lim = self.core.limits
         return {"v_max": lim.v_max, "v_min": lim.v_min, "w_max": round(lim.w_max, 4), "acc_v": lim.acc_v,
-                "dec_v": lim.dec_v, "min_speed": lim.min_speed,
+                "dec_v": lim.dec_v, "min_speed": lim.min_speed, "stop_lag_s": lim.stop_lag_s,
+                "separation_lag_s": self.core.separation_lag_s,
                 "autopilot": dict(self.autopilot_params) if self.autopilot_params else None}
 
     def _post_params(self, params: dict) -> None:
