@@ -58,6 +58,7 @@ class CoreConfig:
     blind: bool = False                          # ignore the tracks (a check that a world is a threat)
     perception: PerceptionConfig = PerceptionConfig()   # scans and proximity sectors
     near_tentative_m: float = 3.0                # tentative tracks this close count for the controller
+    adopt_stop_lag: bool = False                 # the measured stop lag (once larger) becomes limits.stop_lag_s
 
 
 @dataclass(frozen=True)
@@ -426,6 +427,14 @@ class NavCore:
         configured stop_lag_s, see StopResponse.warnings)."""
         lag = self.stops.stop_lag_s or 0.0
         if lag <= self.separation_lag_s + 0.05:
+            return
+        if self.cfg.adopt_stop_lag:
+            # the rollouts and the goal approach too (experimental, limits.adopt_stop_lag)
+            was = self.limits.stop_lag_s
+            self.set_limits(replace(self.limits, stop_lag_s=round(lag, 2)))
+            self._stop_lag_told = True
+            ev.append((t, "controller", f"braking: the vehicle's measured stop lag {lag:.2f} s (configured {was:g} s) "
+                                        f"adopted: every slow-down predicted that much behind its demand"))
             return
         self._sep_limits = replace(self.limits, separation_lag_s=round(lag, 2))
         ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s (configured "

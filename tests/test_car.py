@@ -379,19 +379,10 @@ def test_core_models_a_configured_stop_lag_and_says_so():
     assert not [e for e in out.events if "stop lag" in e[2]]
 
 
-def test_a_measured_stop_lag_counts_in_the_distance_kept_to_tracks():
-    """The core measures the stop of the stub firmware car (it coasts) when something steps in
-    front of it, and from then on the separation rule keeps the distance that car needs; the
-    rollouts keep the configured stop lag (none)."""
-    from rovernav.control.dwa import separation_speed
-    from rovernav.core import CoreConfig, NavCore
-    from rovernav.maps.grid import OccupancyGrid
+def _stop_in_front_of_a_box(core, spec):
+    """Drive the core's car (the stub firmware car) until a box put down 2.2 m ahead makes it
+    stop and the stop is measured; returns (events, t, rover)."""
     from rovernav.tracking import Detection
-    from types import SimpleNamespace
-    spec = load_scenario(SCN / "probe_car.toml").rover
-    grid = OccupancyGrid(np.zeros((120, 200), bool), 0.25, (0.0, 0.0))
-    lim = RobotLimits(steering="car", dec_v=1.5, min_speed=0.1)     # (ArduPilot's ATC_STOP_SPEED)
-    core = NavCore(grid, CoreConfig(limits=lim))
     r = Rover(replace(spec, start=(3.0, 15.0, 0.0)))
     core.accept(core.plan(core.set_goal(0.0, (45.0, 15.0), (3.0, 15.0, 0.0))), 0.0)
     said, t, block = [], 0.0, None
@@ -405,6 +396,36 @@ def test_a_measured_stop_lag_counts_in_the_distance_kept_to_tracks():
         r.command(out.v, out.sent_w)
         for _ in range(5):
             r.step(0.01)
+    return said, t, r
+
+
+def test_a_measured_stop_lag_is_adopted_by_the_rollouts_when_asked():
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps.grid import OccupancyGrid
+    spec = load_scenario(SCN / "probe_car.toml").rover
+    grid = OccupancyGrid(np.zeros((120, 200), bool), 0.25, (0.0, 0.0))
+    lim = RobotLimits(steering="car", dec_v=1.5, min_speed=0.1)
+    core = NavCore(grid, CoreConfig(limits=lim, adopt_stop_lag=True))
+    said, _, _ = _stop_in_front_of_a_box(core, spec)
+    assert core.stops.stops == 1
+    assert 0.5 <= core.limits.stop_lag_s <= 1.0 and core.ctl.limits.stop_lag_s == core.limits.stop_lag_s
+    assert core.separation_lag_s == core.limits.stop_lag_s
+    assert len([e for e in said if "adopted" in e[2]]) == 1
+
+
+def test_a_measured_stop_lag_counts_in_the_distance_kept_to_tracks():
+    """The core measures the stop of the stub firmware car (it coasts) when something steps in
+    front of it, and from then on the separation rule keeps the distance that car needs; the
+    rollouts keep the configured stop lag (none)."""
+    from rovernav.control.dwa import separation_speed
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps.grid import OccupancyGrid
+    from types import SimpleNamespace
+    spec = load_scenario(SCN / "probe_car.toml").rover
+    grid = OccupancyGrid(np.zeros((120, 200), bool), 0.25, (0.0, 0.0))
+    lim = RobotLimits(steering="car", dec_v=1.5, min_speed=0.1)     # (ArduPilot's ATC_STOP_SPEED)
+    core = NavCore(grid, CoreConfig(limits=lim))
+    said, t, r = _stop_in_front_of_a_box(core, spec)
     assert core.stops.stops == 1
     assert 0.5 <= core.separation_lag_s <= 1.0
     assert len([e for e in said if "measured stop lag" in e[2]]) == 1

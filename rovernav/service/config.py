@@ -120,6 +120,9 @@ class LimitsConfig:
     # walls (README). The service measures it on every stop (status kinematics.stop_lag_s) and
     # warns when the vehicle stops later than configured
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
+    # the measured stop lag, once larger than stop_lag_s, becomes it (rollouts, goal approach and
+    # the separation rule; logged). Off: the measured lag counts only in the separation rule
+    adopt_stop_lag: bool = _f(False)
     # m/s: the lowest nonzero speed demand the local planner sends (a slower one is a stop, unless
     # it is on the way up): ArduPilot's car does not hold a demand below ATC_STOP_SPEED (0.1 m/s),
     # told +-0.01 m/s in turn it crept 0.19 m in 20 s. vehicle.autopilot_limits raises a car's
