@@ -424,6 +424,9 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     # a coasting vehicle keeps further away; a later look at the track further still
     assert separation_speed(0, 0, 0, ahead, car, 1.5) < separation_speed(0, 0, 0, ahead, skid, 1.5)
     assert separation_speed(0, 0, 0, ahead, car, 1.5, reaction_s=0.3) < separation_speed(0, 0, 0, ahead, car, 1.5)
+    # without the stopping rule (the crowd decision's): the separation time alone
+    assert separation_speed(0, 0, 0, ahead, car, 1.5, reaction_s=0.3, stop_rule=False) == \
+        pytest.approx((2.0 - r - car.radius) / 1.5 + 0.05)
     # touching: a crawl
     touching = obstacles([[0.5, 0.0]], [[0.0, 0.0]], radius=r)
     assert separation_speed(0, 0, math.pi, touching, skid, 1.5) == pytest.approx(0.05)

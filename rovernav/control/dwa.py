@@ -516,8 +516,8 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
       u (reaction_s + the time until the rover is slower than 0.05 m/s, the demand ramped down
       at dec_v and the speed following it with the stop lag's first-order lag) is at most the
       gap. The stop lag is the larger of ``limits.stop_lag_s`` and ``limits.separation_lag_s``
-      (the measured one). Without a stop lag this seldom binds below 1 m/s; a car whose speed loop coasts
-      (ArduPilot's: 0.7 s) it keeps two to three times as far.
+      (the measured one). Without a stop lag this seldom binds below 1 m/s; a car whose speed
+      loop coasts (ArduPilot's: 0.7 s) it keeps two to three times as far.
     ``directional``: what counts is the rover's own speed toward each track, c = v cos(bearing):
     a track dead ahead caps the speed, one abeam does not (forward motion does not close that
     gap), one behind neither. (A cap on the speed from every track ahead kept the rover at half
@@ -528,10 +528,10 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf
-    if not stop_rule:     # the separation time only
+    if not stop_rule:     # the separation time only (a standing track, a vehicle that stops at once)
         return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros((len(pos), 2)),
                                          np.ascontiguousarray(obstacles.radius, float).reshape(-1),
-                                         float(limits.radius), float(separation_time_s), 1e9, 0.0, 0.0,
+                                         float(limits.radius), float(separation_time_s), math.inf, 0.0, 0.0,
                                          bool(directional), STAND_SPEED))
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2),
                                      np.ascontiguousarray(obstacles.vel, float).reshape(-1, 2),
