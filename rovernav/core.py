@@ -408,7 +408,8 @@ class NavCore:
                                    f"to {c.safe_speed} m/s" if silent else "obstacle detections again"))
         # a vehicle that rolls further after a stop (its configured stop lag): the local planner's
         # rollouts and goal approach model it (told once). The measured lag (self.stops) is
-        # reported and warned about, never adopted unasked
+        # reported and warned about, counts in the separation rule (_stop_measured), and
+        # reaches the rollouts only with adopt_stop_lag
         base = self._sep_limits or self.limits
         if not self._stop_lag_told:
             self._stop_lag_told = True
