@@ -103,7 +103,7 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
     """A person walks ahead of the car on its route, back and forth, and never gives way. The
     car coasts to its stops (its speed loop), which the service measures and counts in the
     distance it keeps; it arrives with its walls clear. It should never drive into the walker:
-    in 2 of 5 runs it did (README, "With a walker"), so that part is a known failure, reported
+    in 3 of 6 runs it did (README, "With a walker"), so that part is a known failure, reported
     as xfail with the contact, not hidden."""
     from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
     drives = run_frame("car", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
