@@ -483,3 +483,16 @@ def test_a_car_that_stops_in_a_bend_steers_its_coast_clear_of_the_wall():
     assert roll["straight"] > 0.35                       # it coasts
     gap = {k: float(grid.distance_field[int(e[3] / res), int(e[2] / res)]) - lim.radius for k, e in ends.items()}
     assert gap["straight"] < 0.0 < gap["steered"], (ends, gap)   # the straight stop ends in the wall
+
+
+def test_a_car_service_loads_its_drivable_path_search_before_the_link_comes_up():
+    """The car's first plan runs Hybrid A*; left uncompiled at start, a fresh install's first
+    plan took 5.6 s more on the firmware, the car standing while a walker came back at it."""
+    from rovernav.planning import _hybrid_kernel
+    from rovernav.service.config import parse_config
+    from rovernav.service.navigator import Navigator
+    cfg = parse_config({"vehicle": {"mavlink": "udpin:127.0.0.1:0", "steering": "car"},
+                        "map": {"file": str(ROOT / "configs" / "maps" / "field30.txt")}}, "t", ROOT)
+    Navigator(cfg)
+    for name in ("search", "shot_points"):           # (the ones called from Python)
+        assert getattr(_hybrid_kernel, name).signatures, name

@@ -201,6 +201,13 @@ class Navigator:
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
         warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid, pose=(a[0], a[1], 0.0))
         warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
+        if self.limits.is_car:
+            # the car's drivable path (Hybrid A*), on an open scratch field: left cold, the first
+            # plan on a fresh install took 5.6 s more, and a walker met the car waiting for it
+            res = self.nav.local_grid.resolution
+            n = int(math.ceil(4.0 * self.limits.min_turn_radius / res)) + 20
+            warm.drivable(np.array([(0.0, 0.0), (n * res / 4, 0.0)]), (-n * res / 4, 0.0, 0.0),
+                          OccupancyGrid(np.zeros((n, n), bool), res, (-n * res / 2, -n * res / 2)))
         # the perception kernels, on a scratch pipeline (the core's stays untouched)
         sp = ScanPerception(self.grid, self.core.cfg.perception)
         for k in range(3):
