@@ -26,7 +26,7 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -55,12 +55,13 @@ class Walker:
     b: tuple
     speed: float = 0.4
     radius: float = 0.3
+    phase_s: float = 0.0               # it has walked this long already when the goal is sent
 
     def at(self, t: float) -> tuple[float, float]:
         """Where it is ``t`` vehicle seconds after the goal."""
         (ax, ay), (bx, by) = self.a, self.b
         L = math.hypot(bx - ax, by - ay)
-        s = (max(t, 0.0) * self.speed) % (2.0 * L)
+        s = ((max(t, 0.0) + self.phase_s) * self.speed) % (2.0 * L)
         f = s / L if s <= L else 2.0 - s / L
         return ax + f * (bx - ax), ay + f * (by - ay)
 
@@ -250,13 +251,20 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             with lock:
                 cmd_log.write(sample.payload.to_string() + "\n")
 
+        track_log = open(work / "tracks.jsonl", "w")
+
+        def on_tracks(sample):
+            with lock:
+                track_log.write(sample.payload.to_string() + "\n")
+
         def on_path(sample):
             with lock:
                 plans.append(json.loads(sample.payload.to_string()))
 
         subs = [session.declare_subscriber("rovernav/rover1/status", on_status),
                 session.declare_subscriber("rovernav/rover1/cmd", on_cmd),
-                session.declare_subscriber("rovernav/rover1/path", on_path)]
+                session.declare_subscriber("rovernav/rover1/path", on_path),
+                session.declare_subscriber("rovernav/rover1/tracks", on_tracks)]
         pub_det = session.declare_publisher("rovernav/rover1/obstacles/detections")
 
         def status():
@@ -264,6 +272,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                 return statuses[-1] if statuses else None
 
         walk_t0 = [None]          # vehicle time of the present drive's goal: the walkers' clock
+        walk_starts = []
 
         def perception():
             # a perception node at 10 Hz (its own thread: the loop below waits): the walkers in
@@ -331,6 +340,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                 err = min((math.dist(p, goal) for p in xy), default=math.inf)
             bad = _fence_violations(fence, xy[:, 0], xy[:, 1]) if len(xy) and fence else 0
             met = judge_walkers(track, walkers, walk_t0[0]) if walkers else (0, 0, None)
+            walk_starts.append(walk_t0[0])
             walk_t0[0] = None
             state = final["state"] if final else "timeout"
             if mission and final is not None:
@@ -353,9 +363,14 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             s.undeclare()
         status_log.close()
         cmd_log.close()
+        track_log.close()
         with open(work / "track.jsonl", "w") as f:
             for p in station.since(0):
                 f.write(json.dumps(p) + "\n")
+        if walkers:
+            # to replay them beside the track: their clock starts at each drive's goal
+            (work / "walkers.json").write_text(json.dumps({"walkers": [asdict(w) for w in walkers],
+                                                           "goal_vehicle_t": walk_starts}))
         if plot_dir is not None:
             _plot(judge.grid, station.since(0), drives, frame, Path(plot_dir) / f"firmware_{frame}.png",
                   [p["points"] for p in plans])
@@ -481,11 +496,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--plot-dir", metavar="DIR", help="write the map with the driven track per frame here")
     ap.add_argument("--workdir", metavar="DIR", help="keep the service's config, log and the recorded "
-                    "status, commands and track (jsonl) here, one subdirectory per frame")
+                    "status, commands, tracks and track (jsonl) here, one subdirectory per frame")
     ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
     ap.add_argument("--walker", action="store_true",
                     help="instead of the wall drives: the first drive with a walker ahead on the route who turns back")
+    ap.add_argument("--walker-phase", type=float, default=0.0, metavar="S",
+                    help="with --walker: the walker has walked S seconds already when the goal is sent (0: starts "
+                         "at its first end; about 9 s: it is coming back toward the rover as it sets off)")
     args = ap.parse_args(argv)
     from sitl.ardupilot import firmware_dir
     if firmware_dir() is None:
@@ -495,7 +513,8 @@ def main(argv=None) -> int:
     for frame in args.steering.split(","):
         import tomllib
         over = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.vehicle)}
-        more = {"drives": WALKER_DRIVES, "walkers": WALKERS} if args.walker else {}
+        more = {"drives": WALKER_DRIVES, "walkers": tuple(replace(w, phase_s=args.walker_phase) for w in WALKERS)} \
+            if args.walker else {}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print, **more,
                           plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over,
                           workdir=Path(args.workdir) / frame.strip() if args.workdir else None)

@@ -225,7 +225,8 @@ def test_zenoh_topics_goals_and_notify(stack, request):
         p = got["pose"][-1]
         assert {"x", "y", "yaw", "v", "w"} <= set(p) and abs(p["x"] - 10.0) < 0.5 and abs(p["y"] - 7.0) < 0.5
         assert got["path"][-1]["points"][-1] == [10.0, 7.0]
-        assert {"v", "w"} <= set(got["cmd"][-1]) and got["cmd"][-1]["v"] == 0.0    # stopped explicitly
+        assert {"v", "w", "state", "reason"} <= set(got["cmd"][-1]) and got["cmd"][-1]["v"] == 0.0    # stopped explicitly
+        assert all(isinstance(c["reason"], str) and c["reason"] for c in got["cmd"])     # why each command
     # rovernav status: the queryable, as an operator reads it
     out = subprocess.run([sys.executable, "-m", "rovernav", "status", "--connect", f"tcp/127.0.0.1:{zport}", "--json"],
                          capture_output=True, text=True, timeout=60)

@@ -623,7 +623,8 @@ class Navigator:
         # every stop, every change of state, else at most 10 Hz of vehicle time
         if self.zenoh and (v == 0.0 or t - self._last_cmd_pub >= 0.1 or self.state != self._last_cmd_state):
             self._last_cmd_pub, self._last_cmd_state = t, self.state
-            self.zenoh.publish("cmd", {"stamp": t, "frame": "base_link", "v": v, "w": w, "state": self.state})
+            self.zenoh.publish("cmd", {"stamp": t, "frame": "base_link", "v": v, "w": w, "state": self.state,
+                                       "reason": self.ctl.reason})
 
     def _stop_rover(self, state: str, reason: str) -> None:
         was_moving = self.last_cmd != (0.0, 0.0)
