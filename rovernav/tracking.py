@@ -97,6 +97,7 @@ class Tracks:
     pos_cov: np.ndarray      # (K, 2, 2)
     radius: np.ndarray       # (K,)
     t: float
+    age: np.ndarray | None = None   # (K,) s: how far each is predicted on from its last measurement
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -272,7 +273,7 @@ class Tracker:
         dt = np.maximum(0.0, t - self.t_state[idx])
         x, P = _propagate(self.x[idx], self.P[idx], dt, self.cfg.accel_noise)
         return Tracks(self.ids[idx].copy(), x[:, :2], x[:, 2:], P[:, :2, :2].copy(),
-                      self.radius[idx].copy(), t)
+                      self.radius[idx].copy(), t, np.maximum(0.0, t - self.t_seen[idx]))
 
     def standing_discs(self, t: float, min_s: float) -> np.ndarray:
         """(x, y, radius) of the confirmed tracks that have stood within ``still_radius_m`` of

@@ -433,3 +433,34 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     # the service's default is the local planner's
     from rovernav.service.config import DwaSection
     assert DwaSection().separation_reaction_s == DWAConfig().separation_reaction_s
+
+
+@pytest.mark.parametrize("age", [0.1, 0.45])
+@pytest.mark.parametrize("u", [0.4, 1.0])
+@pytest.mark.parametrize("gap", [0.6, 1.5, 3.0])
+def test_separation_speed_counts_how_far_a_track_is_predicted_on(age, u, gap):
+    """A track predicted ``age`` s on from its last measurement, walking away (the service
+    predicts the tracks to when its command takes effect), may have turned back at the rover
+    instead: 2 u age nearer than predicted. At the separation speed the rover still stops before
+    it. (On the predicted gap alone, a car followed a walker 0.3-0.5 m behind, at 0.25 m/s, and
+    met them as they turned back.) Without ``age`` the track counts as just measured."""
+    from rovernav.control.dwa import separation_speed
+    lim = RobotLimits(stop_lag_s=0.5, v_max=3.0)
+    r = 0.3
+    walking_away = obstacles([[lim.radius + r + gap, 0.0]], [[u, 0.0]], radius=r)
+    fresh = separation_speed(0.0, 0.0, 0.0, walking_away, lim, 1.5, reaction_s=0.3)
+    walking_away.age = np.array([age])
+    c = separation_speed(0.0, 0.0, 0.0, walking_away, lim, 1.5, reaction_s=0.3) - 0.05
+    assert c + 0.05 < fresh
+    walking_away.age = np.zeros(1)
+    assert separation_speed(0.0, 0.0, 0.0, walking_away, lim, 1.5, reaction_s=0.3) == fresh
+    if gap - 2 * u * age > 0:
+        assert _worst_case_gap(max(c, 0.0), u, gap - 2 * u * age, lim.dec_v, 0.5, 0.3) > -0.01
+
+
+def test_tracks_say_how_far_they_are_predicted_on():
+    from rovernav.tracking import Detection, Tracker
+    tr = Tracker()
+    for k in range(6):
+        tr.update(0.1 * k, [Detection(0.04 * k, 0.0, id="w")])
+    assert tr.predict(0.95).age == pytest.approx([0.45])

@@ -467,11 +467,12 @@ def _stand_time(c, dec, lag, v_stand):
 
 
 @njit(cache=True, nogil=True)
-def separation_speed(x, y, yaw, pos, vel, rad, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
+def separation_speed(x, y, yaw, pos, vel, rad, age, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
     """See :func:`rovernav.control.dwa.separation_speed` (the speed along the heading; +inf:
     no cap). Per track the stopping rule is solved for the closing speed by bisection: the rover's
     reaction + stopping distance plus the track's walk until the rover stands is at most the gap
-    (both increase with the closing speed)."""
+    (both increase with the closing speed). ``age``: per track, how far (s) its position is
+    predicted on from its last measurement."""
     K = pos.shape[0]
     ch = math.cos(yaw)
     sh = math.sin(yaw)
@@ -489,13 +490,14 @@ def separation_speed(x, y, yaw, pos, vel, rad, robot_r, sep_time, dec, lag, reac
             if cb <= 0.05:
                 continue
         u = math.hypot(vel[k, 0], vel[k, 1])
+        walk = reaction + 2.0 * age[k]
         hi = gap / sep_time
         lo = 0.0
-        if hi * reaction + hi * hi / (2.0 * dec) + hi * lag + u * (reaction + _stand_time(hi, dec, lag, v_stand)) > gap:
+        if hi * reaction + hi * hi / (2.0 * dec) + hi * lag + u * (walk + _stand_time(hi, dec, lag, v_stand)) > gap:
             for _ in range(40):
                 mid = 0.5 * (lo + hi)
                 need = mid * reaction + mid * mid / (2.0 * dec) + mid * lag + \
-                    u * (reaction + _stand_time(mid, dec, lag, v_stand))
+                    u * (walk + _stand_time(mid, dec, lag, v_stand))
                 if need > gap:
                     hi = mid
                 else:

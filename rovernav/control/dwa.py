@@ -321,7 +321,8 @@ def crowd_step(state: RobotState, carrot, grid: OccupancyGrid, limits: RobotLimi
     n_t = ev.n_t
     if ramp[k]:
         traj = ramp_rollout(state, float(Vx[k]), float(Wx[k]), n_t, cfg.step_s, limits)
-        v, w = ramp_step(state.v, state.w, float(Vx[k]), float(Wx[k]), limits, cfg.control_dt)
+        v, w = ramp_step(as_stopped(state.v, float(Vx[k]), limits), state.w, float(Vx[k]), float(Wx[k]), limits,
+                         cfg.control_dt)
         if limits.is_car:
             w = min(max(w, -limits.w_limit(v)), limits.w_limit(v))
     else:
@@ -431,6 +432,25 @@ def stoppable_speed(dec_v: float, horizon_s: float) -> float:
     return 2.0 * dec_v * horizon_s
 
 
+def as_stopped(v_now: float, v_to: float, limits: RobotLimits) -> float:
+    """The speed a reversal toward ``v_to`` starts from: 0 where the vehicle rolls the other
+    way slower than ``limits.min_speed`` (the autopilot holds no demand there: ArduPilot's car,
+    told to stop, rolled on at 0.06 m/s for 1.5 s; a window around that roll never held a
+    reversing speed, and the car stood pinned where a walker walked into it), else ``v_now``."""
+    if limits.min_speed > 0 and v_now * v_to < 0 and abs(v_now) < limits.min_speed:
+        return 0.0
+    return v_now
+
+
+def speed_window(v_now: float, limits: RobotLimits, dt: float, v_top: float | None = None) -> tuple[float, float]:
+    """[v_lo, v_hi]: the speeds reachable in one period dt (at most ``v_top``), a slow roll
+    counting as a stop toward the other way (:func:`as_stopped`); a vehicle coming in faster
+    than ``v_top`` brakes as hard as allowed (v_hi = v_lo)."""
+    v_lo = max(limits.v_min, as_stopped(v_now, -1.0, limits) - limits.dec_v * dt)
+    v_hi = min(limits.v_max if v_top is None else v_top, as_stopped(v_now, 1.0, limits) + limits.acc_v * dt)
+    return v_lo, max(v_hi, v_lo)
+
+
 def creeping(v, v_now: float, limits: RobotLimits, dt: float):
     """Where a speed demand ``v`` (scalar or array) is a creep the vehicle does not hold: 0 < |v| <
     ``limits.min_speed``, and not a speed-up through low speeds: one that changes the speed by
@@ -513,9 +533,14 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     - it can stop before the gap closes even if the track turns straight at it now at its
       present speed u and the rover sees that ``reaction_s`` late: the rover's distance
       c reaction_s + c^2 / (2 dec_v) + c stop_lag_s (its speed loop's coast) plus the track's
-      u (reaction_s + the time until the rover is slower than 0.05 m/s, the demand ramped down
-      at dec_v and the speed following it with the stop lag's first-order lag) is at most the
-      gap. The stop lag is the larger of ``limits.stop_lag_s`` and ``limits.separation_lag_s``
+      u (reaction_s + 2 age + the time until the rover is slower than 0.05 m/s, the demand
+      ramped down at dec_v and the speed following it with the stop lag's first-order lag) is
+      at most the gap. ``age`` (``obstacles.age``, per track; 0 without it) is how long its
+      position was predicted on from its last measurement: the service predicts the tracks to
+      when the command takes effect (the link's latency, 0.4-0.5 s on the firmware car), and a
+      track predicted on walking away may have turned back instead, 2 u age nearer (a car
+      following a walker who walks away kept 0.3-0.5 m behind at 0.25 m/s on that predicted
+      gap, and the walker turned back into it). The stop lag is the larger of ``limits.stop_lag_s`` and ``limits.separation_lag_s``
       (the measured one). Without a stop lag this seldom binds below 1 m/s; a car whose speed
       loop coasts (ArduPilot's: 0.7 s) it keeps two to three times as far.
     ``directional``: what counts is the rover's own speed toward each track, c = v cos(bearing):
@@ -528,18 +553,44 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf
+    age = getattr(obstacles, "age", None)
+    age = np.zeros(len(pos)) if age is None else np.ascontiguousarray(age, float).reshape(-1)
     if not stop_rule:     # the separation time only (a standing track, a vehicle that stops at once)
         return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros((len(pos), 2)),
-                                         np.ascontiguousarray(obstacles.radius, float).reshape(-1),
+                                         np.ascontiguousarray(obstacles.radius, float).reshape(-1), age,
                                          float(limits.radius), float(separation_time_s), math.inf, 0.0, 0.0,
                                          bool(directional), STAND_SPEED))
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2),
                                      np.ascontiguousarray(obstacles.vel, float).reshape(-1, 2),
-                                     np.ascontiguousarray(obstacles.radius, float).reshape(-1), float(limits.radius),
-                                     float(separation_time_s), float(limits.dec_v),
+                                     np.ascontiguousarray(obstacles.radius, float).reshape(-1), age,
+                                     float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
                                      float(reaction_s), bool(directional), STAND_SPEED))
     return v_top
+
+
+def in_crowd(state: RobotState, cfg: DWAConfig, obstacles) -> bool:
+    """The full DWA's crowd: at least ``crowd_tracks`` moving tracks within ``crowd_radius_m``."""
+    if not (cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos)):
+        return False
+    vel = np.asarray(obstacles.vel, float)
+    rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
+    around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
+    return int(around.sum()) >= cfg.crowd_tracks
+
+
+def separation_held(state: RobotState, V: np.ndarray, limits: RobotLimits, cfg: DWAConfig, obstacles,
+                    crowd: bool = False) -> np.ndarray:
+    """Per speed sample: does it keep the separation rule (:func:`separation_speed`, the
+    stopping rule left out in a crowd) toward every track, forward along the heading and in
+    reverse along its opposite? All True without tracks or outside the full mode."""
+    V = np.asarray(V, float)
+    if cfg.mode != "full" or cfg.separation_time_s <= 0 or obstacles is None or not len(obstacles.pos):
+        return np.ones(V.shape, bool)
+    fwd, back = (separation_speed(state.x, state.y, yaw, obstacles, limits, cfg.separation_time_s,
+                                  reaction_s=cfg.separation_reaction_s, stop_rule=not crowd)
+                 for yaw in (state.yaw, state.yaw + math.pi))
+    return np.where(V >= 0.0, V <= fwd, -V <= back)
 
 
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
@@ -554,19 +605,11 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     dt = cfg.control_dt
     if max(limits.v_max, -limits.v_min) > stoppable_speed(limits.dec_v, cfg.horizon_s):
         raise ValueError("horizon_s is shorter than the braking time |v|/(2 dec_v): V_a would not hold")
-    crowd = False
-    if cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos):
-        vel = np.asarray(obstacles.vel, float)
-        rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
-        around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
-        crowd = int(around.sum()) >= cfg.crowd_tracks
+    crowd = in_crowd(state, cfg, obstacles)
     # in a crowd standing is no safe choice (the tracks walk into a standing rover), so the
     # separation rule's distance to stop in is moot there and only its separation time counts
     v_top = top_speed(state, goal, limits, cfg, obstacles, stop_rule=not crowd)
-    v_lo = max(limits.v_min, state.v - limits.dec_v * dt)
-    v_hi = min(v_top, state.v + limits.acc_v * dt)
-    if v_hi < v_lo:       # coming in faster than the approach cap: brake as hard as allowed
-        v_hi = v_lo
+    v_lo, v_hi = speed_window(state.v, limits, dt, v_top)
     V, W = window_samples(state, limits, cfg, v_lo, v_hi)
     d_carrot = math.hypot(carrot[0] - state.x, carrot[1] - state.y)
     final = d_goal < cfg.slow_radius_m and math.hypot(carrot[0] - goal[0], carrot[1] - goal[1]) < 1e-6
