@@ -64,7 +64,18 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     slack = off + res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
     bound = d - lim.radius - slack
     floor = np.minimum(0.0, bound[:, :1] - 1e-3)          # already <= 0: no step closer than now
-    ok = (bound > floor).all(axis=1)
+    # (or, there, no lower than at the start in the field interpolated at the rover's position)
+    fx = (traj[..., 0] - grid.origin[0]) / res - 0.5
+    fy = (traj[..., 1] - grid.origin[1]) / res - 0.5
+    c0, r0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    tx, ty = fx - c0, fy - r0
+    df = grid.distance_field
+
+    def at(r, c):
+        return df[np.clip(r, 0, grid.height - 1), np.clip(c, 0, grid.width - 1)]
+    e = (1 - ty) * ((1 - tx) * at(r0, c0) + tx * at(r0, c0 + 1)) + ty * ((1 - tx) * at(r0 + 1, c0) + tx * at(r0 + 1, c0 + 1))
+    step_ok = (bound > floor) | ((floor < 0) & (e >= e[:, :1] - 1e-6) & inside)
+    ok = np.cumprod(step_ok, axis=1).astype(bool).all(axis=1)
     sigma = np.sqrt(np.linalg.eigvalsh(obs.pos_cov)[:, -1])
     pred = obs.pos[None] + times[:, None, None] * obs.vel[None]
     R = obs.radius + lim.radius + cfg.sigma_k * sigma

@@ -21,6 +21,24 @@ HALF_DIAG = 0.7071067811865476
 SQRT2 = 1.4142135623730951
 
 
+@njit(cache=True, nogil=True)
+def interp_field(df, x, y, ox, oy, res):
+    """The distance field at (x, y), bilinear between the cell centres (clamped at the edge)."""
+    H, Wd = df.shape
+    fx = (x - ox) / res - 0.5
+    fy = (y - oy) / res - 0.5
+    c = int(math.floor(fx))
+    r = int(math.floor(fy))
+    tx = fx - c
+    ty = fy - r
+    c0 = min(max(c, 0), Wd - 1)
+    c1 = min(max(c + 1, 0), Wd - 1)
+    r0 = min(max(r, 0), H - 1)
+    r1 = min(max(r + 1, 0), H - 1)
+    return ((1.0 - ty) * ((1.0 - tx) * df[r0, c0] + tx * df[r0, c1])
+            + ty * ((1.0 - tx) * df[r1, c0] + tx * df[r1, c1]))
+
+
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
@@ -127,6 +145,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         reach_s = vbound * horizon
         half_step = 0.5 * vbound * step
         floor = 0.0
+        e0 = 0.0
         skip_to = 0
         step_len = vbound * step
         cv = v0
@@ -221,9 +240,18 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                     # is "no step closer than now", so the rover can turn or back away instead
                     # of being stuck for good; elsewhere every step must keep the bound above 0
                     floor = min(0.0, d - 1e-3)
+                    if floor < 0.0:
+                        e0 = interp_field(df, x, y, ox, oy, res)
                 if d <= floor:
-                    ok = False
-                    break
+                    # the bound is not monotone in the true clearance (it jumps with the
+                    # offset in the cell: a rover backing straight out of a wall it touched saw
+                    # it fall 2.6 cm over the first 3 cm and stood for good, the unmapped world
+                    # on scans): in that case the step passes where the field interpolated
+                    # between cell centres at the rover's own position is no lower than at
+                    # the start (the true distance, 1-Lipschitz, moves with it)
+                    if floor >= 0.0 or interp_field(df, x, y, ox, oy, res) < e0 - 1e-6:
+                        ok = False
+                        break
                 if d < dmin_static:
                     dmin_static = d
                 # the bound falls by at most |v| step per step plus sqrt(2) res (the offset in
