@@ -171,46 +171,7 @@ def test_a_goal_blocked_by_a_parked_obstacle_ends_with_the_reason():
     assert d > 0.4 + LIM.radius                                   # never touched the parked obstacle
 
 
-# -- evading a walker (the firmware car's walker drive, README "With a walker") -------------------
-def _car_and_open_yard():
-    from rovernav.control import DWAConfig
-    car = RobotLimits(steering="car", min_turn_radius=0.9, radius=0.35, v_min=-0.5, v_max=1.0, acc_v=1.0,
-                      dec_v=1.0, min_speed=0.1, separation_lag_s=0.5)
-    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join("." * 80 for _ in range(80)))
-    ctl = LocalController(car, DWAConfig(goal_tolerance_m=0.3))
-    return car, grid, ctl
-
-
-def _walker(x, y, vx, vy, cov, age=0.45):
-    from rovernav.tracking import Tracks
-    return Tracks(np.array([1]), np.array([[x, y]]), np.array([[vx, vy]]), np.eye(2)[None] * cov, np.array([0.3]),
-                  0.0, np.array([age]))
-
-
-def test_an_evasion_never_replaces_the_stop_of_a_rover_that_still_rolls():
-    """A car braking at 0.5 m/s for a walker who came back at it: the stop stands. (Evading from
-    the rolling car's window, the controller rolled on at 0.4 m/s into the walker.)"""
-    car, grid, ctl = _car_and_open_yard()
-    ctl.set_path(np.array([(1.5, 4.0), (7.5, 4.0)]), 0.0, grid=grid, pose=(1.5, 4.0, 0.1))
-    st = RobotState(1.5, 4.0, 0.1, 0.52, 0.0)
-    walker = _walker(3.1, 4.0, -0.2, 0.0, 0.15)
-    cmd = ctl.step(0.1, st, grid, walker)
-    assert cmd.v == 0.0 and "yielding" in cmd.reason, cmd
-    # the evasion by itself would have rolled on toward them: the rule that keeps it out matters
-    assert ctl._evade(0.2, st, grid, walker, cmd).v > 0.3
-
-
-def test_a_car_standing_in_a_walkers_way_backs_out_even_when_the_track_is_uncertain():
-    """At rest 0.15 m inside the beat of a walker coming along it. The track's disc grown by
-    its uncertainty (the service predicts it half a second on) touched every escape, and the car
-    stood where the walker walked into it, again and again: it backs out instead."""
-    car, grid, ctl = _car_and_open_yard()
-    ctl.set_path(np.array([(2.0, 4.0), (7.5, 4.0)]), 0.0, grid=grid, pose=(2.0, 4.0, 0.0))
-    for cov in (0.003, 0.05, 0.15):
-        cmd = ctl.step(0.1, RobotState(2.0, 4.0, 0.0, 0.0, 0.0), grid, _walker(3.4, 3.5, -0.4, 0.0, cov))
-        assert cmd.v < 0.0, (cov, cmd)
-
-
+# -- the speed window of a car that rolls below the autopilot's stop speed ----------------------
 def test_a_slow_roll_is_a_stop_to_reverse_from():
     """ArduPilot's car, told to stop, rolled on at 0.06 m/s for seconds (below ATC_STOP_SPEED it
     holds no demand): the window around that roll must hold reversing speeds, or a car that

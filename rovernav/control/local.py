@@ -29,10 +29,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, _with_targets,
-                                  as_stopped, crowd_step, dwa_step, evaluate_samples, in_crowd, ramp_rollout,
-                                  ramp_step, sample_trajectory, separation_held, separation_speed, speed_window,
-                                  window_samples)
+from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
+                                  evaluate_samples, ramp_rollout, sample_trajectory, separation_speed, window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -313,12 +311,8 @@ class LocalController:
     # -- one control period -----------------------------------------------------------------
     def step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
         cmd = self._step(t, st, grid, obstacles)
-        # evading replaces a stop only once the rover is as good as at rest (it stops within a
-        # period): a rolling rover's window holds only its present speed, and a car braking for
-        # a walker who had turned back at it "evaded" by rolling on at 0.4 m/s into them
         if self.rc.evade and self.dwa.mode == "full" and abs(cmd.v) < 0.05 and obstacles is not None \
-                and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed") \
-                and abs(st.v) <= max(self.limits.min_speed, self.limits.dec_v * self.dwa.control_dt) + 1e-9:
+                and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
             cmd = self._evade(t, st, grid, obstacles, cmd)
         if self.rc.stop_steer and self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
             w = self._stop_steer(st, grid)
@@ -344,65 +338,27 @@ class LocalController:
 
     def _evade(self, t: float, st: RobotState, grid, obstacles, cmd: Command) -> Command:
         """Evade, don't freeze: a rover about to stand (a stop, a wait, a yield) where a track is
-        predicted to walk into it moves out of the way instead. Only when standing is itself
-        inadmissible (a predicted contact over the horizon, with the rover at rest). Every
-        candidate keeps the separation rule toward every track (:func:`separation_held`, forward
-        and in reverse), and the choice is, in turn:
-        1. of the dynamic window's samples (reversing included where allowed), the admissible
-           one with the largest predicted gap to the tracks;
-        2. else of velocity targets beyond the window reached at the acceleration limits
-           (backing off, speeding away, turning aside), the same: from rest the window moves
-           the rover a few centimetres over the horizon, and a car that had stopped 0.15 m inside
-           a walker's beat stood there while the walker walked into it six times;
-        3. else the same on the tracks' predicted discs without their uncertainty growth;
-        4. else the DWA's crowd decision (:func:`crowd_step`: never into a track, the latest
-           contact, toward the carrot), its speed held to the rule as well."""
+        predicted to walk into it moves out of the way instead: of the dynamic window's samples
+        (reversing included where allowed), the admissible one with the largest predicted gap to
+        the tracks; when none is contact-free, the DWA's crowd decision (:func:`crowd_step`:
+        never into a track, the latest contact, toward the carrot). Only when standing is itself
+        inadmissible (a predicted contact over the horizon, with the rover at rest)."""
         obstacles = self._settle_view(obstacles)
         stand = evaluate_samples(st, np.zeros(1), np.zeros(1), self.goal_xy, grid, self.limits, self.dwa, obstacles)
         if stand.admissible[0]:
             return cmd
         lim, cfg = self.limits, self.dwa
         dt = cfg.control_dt
-        v_lo, v_hi = speed_window(st.v, lim, dt)
+        v_lo = max(lim.v_min, st.v - lim.dec_v * dt)
+        v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
-        # the separation rule holds here too: of the samples that keep a track predicted to
-        # pass by at the largest distance, the best one walked behind it (the prediction keeps the
-        # gap), and a car evading so followed a walker 0.3-0.5 m behind, at 0.4 m/s, until
-        # the walker turned back into it (the firmware walker drive, 3 of 6 runs)
-        crowd = in_crowd(st, cfg, obstacles)
-        v_top = min(lim.v_max, separation_speed(st.x, st.y, st.yaw, obstacles, lim, cfg.separation_time_s,
-                                                reaction_s=cfg.separation_reaction_s, stop_rule=not crowd)) \
-            if cfg.separation_time_s > 0 else lim.v_max
-        Vx, Wx, ramp = _with_targets(st, lim, cfg, V, W, v_lo, v_hi, max(v_top, lim.v_min))
-        held = separation_held(st, Vx, lim, cfg, obstacles, crowd)
-        Vx, Wx, ramp = Vx[held], Wx[held], ramp[held]
-        if not len(Vx):
-            return cmd
-        ev_ = evaluate_samples(st, Vx, Wx, self.goal_xy, grid, lim, cfg, obstacles, ramp=ramp)
-        ok = ev_.admissible & ~ramp
-        if not ok.any():
-            ok = ev_.admissible
-        if not ok.any() and hasattr(obstacles, "pos_cov"):
-            # the tracks' discs are grown by sigma_k times their position uncertainty, which the
-            # service's latency prediction makes large (0.39 m for a walker seen at 10 Hz with the
-            # default 0.2 m detection noise, predicted 0.45 s on: a 1.1 m disc): every escape
-            # "touched" it, and the car stood 0.15 m inside the walker's beat. Out of the way of
-            # where the tracks are predicted to go is still better than standing in it
-            bare = replace(obstacles, pos_cov=np.zeros_like(np.asarray(obstacles.pos_cov, float)))
-            ev_ = evaluate_samples(st, Vx, Wx, self.goal_xy, grid, lim, cfg, bare, ramp=ramp)
-            ok = ev_.admissible
-        if ok.any():
-            k = int(np.argmax(np.where(ok, ev_.dynamic, -np.inf)))
-            if ramp[k]:
-                v, w = ramp_step(as_stopped(st.v, float(Vx[k]), lim), st.w, float(Vx[k]), float(Wx[k]), lim, dt)
-                if lim.is_car:
-                    w = min(max(w, -lim.w_limit(v)), lim.w_limit(v))
-            else:
-                v, w = float(Vx[k]), float(Wx[k])
+        ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
+        if ev_.admissible.any():
+            k = int(np.argmax(np.where(ev_.admissible, ev_.dynamic, -np.inf)))
+            v, w = float(V[k]), float(W[k])
         elif cfg.mode == "full":
             carrot = cmd.follow.carrot if cmd.follow is not None else self.goal_xy
-            win = ~ramp
-            res = crowd_step(st, carrot, grid, lim, cfg, obstacles, Vx[win], Wx[win], v_lo, v_hi, v_top)
+            res = crowd_step(st, carrot, grid, lim, cfg, obstacles, V, W, v_lo, v_hi, lim.v_max)
             if res.reason != "ok":
                 return cmd
             v, w = res.v, res.w
