@@ -39,6 +39,9 @@ from rovernav.tracking import Detection, Tracker, TrackerConfig, UpdateReport
 
 POSE_HISTORY_S = 2.0        # poses kept to place a scan at its stamp
 STILL_V = 0.05              # m/s: a rover slower than this is at rest (the arrival judgement)
+CREEP_BRAKE_V = 0.03        # m/s: a roll slower than this is not braked (the speed estimate's noise)
+CREEP_BRAKE_RANGE_M = 1.5   # a track whose disc is this near ahead of the roll makes it braked
+CREEP_BRAKE_ROOM_M = 0.25   # the way back the brake could roll the rover must be this clear
 
 
 @dataclass(frozen=True)
@@ -59,6 +62,7 @@ class CoreConfig:
     perception: PerceptionConfig = PerceptionConfig()   # scans and proximity sectors
     near_tentative_m: float = 3.0                # tentative tracks this close count for the controller
     adopt_stop_lag: bool = False                 # the measured stop lag (once larger) becomes limits.stop_lag_s
+    creep_brake: bool = True                     # brake a roll below limits.min_speed toward a track (see _creep_brake)
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,7 @@ class NavCore:
         self._last_obs_t: float | None = None
         self._slow = False
         self._sent = (0.0, 0.0)
+        self._braking = False
         self.perception: ScanPerception | None = None     # made at the first scan
         self._poses: list[tuple[float, float, float, float]] = []   # (t, x, y, yaw), oldest first
         self.scan_rejected: dict[str, int] = {}
@@ -324,7 +329,8 @@ class NavCore:
         self.note_pose(t, st.x, st.y, st.yaw)
         ev: list = []
         # how the vehicle stops is measured in every state (a replan or a hold sends stops too)
-        if self.stops.observe(self._sent[0], st.v, st.x, st.y):
+        # (a creep brake belongs to the stop it finishes)
+        if self.stops.observe(0.0 if self._braking else self._sent[0], st.v, st.x, st.y):
             self._stop_measured(t, ev)
         if self.state != "driving":
             return self._out(0.0, 0.0, ev)
@@ -395,7 +401,54 @@ class NavCore:
             # a creep the vehicle does not hold (limits.min_speed; a recovery's or the car's own
             # low-speed command): a stop instead
             v = 0.0
+        if v == 0.0 and self.cfg.creep_brake:
+            v = self._creep_brake(t, st.v, (x, y, yaw), tracks, ev)
+        else:
+            self._braking = False
         return self._out(v, cmd.w, ev, cmd, tracks)
+
+    def _creep_brake(self, t: float, v_now: float, pose, tracks, ev: list) -> float:
+        """A stop the vehicle does not finish: an autopilot that holds no speed demand below
+        ``limits.min_speed`` (ArduPilot's ATC_STOP_SPEED) lets a stopping rover roll on below
+        it with its throttle at zero: ArduPilot's car rolled at 0.05-0.1 m/s for a second and
+        more after each stop, and a walker coming back met it while it still rolled toward
+        them (README, "With a walker"). Where the rover rolls that slowly toward a track whose
+        disc is within ``CREEP_BRAKE_RANGE_M`` ahead, the stop is sent as a demand just above
+        ``min_speed`` the other way, which the speed loop does act on (it ramps its demand at
+        its own acceleration limit, so a period of it brakes rather than reverses), as long as
+        the way back is clear of the map's obstacles and of tracks. 0 otherwise."""
+        lim = self.ctl.limits
+        braking, self._braking = self._braking, False
+        if lim.min_speed <= 0.0 or not (CREEP_BRAKE_V <= abs(v_now) < lim.min_speed + 0.02) \
+                or tracks is None or not len(tracks.pos):
+            return 0.0
+        x, y, yaw = pose
+        sgn = 1.0 if v_now > 0 else -1.0
+        hx, hy = sgn * math.cos(yaw), sgn * math.sin(yaw)           # the way it rolls
+        rel = np.asarray(tracks.pos, float) - (x, y)
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        gap = dist - np.asarray(tracks.radius, float) - lim.radius
+        ahead = (rel[:, 0] * hx + rel[:, 1] * hy) > 0.3 * dist
+        if not (ahead & (gap < CREEP_BRAKE_RANGE_M)).any():
+            return 0.0
+        # the way back: static clearance along it, and no track there
+        grid = self.nav.local_grid
+        bx, by = x - hx * CREEP_BRAKE_ROOM_M, y - hy * CREEP_BRAKE_ROOM_M
+        if not grid.contains(bx, by):
+            return 0.0
+        r, c = grid.world_to_cell(bx, by)
+        if grid.distance_field[r, c] - lim.radius - grid.resolution < 0.05:
+            return 0.0
+        behind = (rel[:, 0] * hx + rel[:, 1] * hy) < 0.0
+        if (behind & (gap < 1.0)).any():
+            return 0.0
+        self._braking = True
+        v_b = -sgn * (lim.min_speed + 0.02)        # just above it: a demand the speed loop holds
+        if not braking:
+            ev.append((t, "controller", f"braking a {abs(v_now):.2f} m/s roll toward a track "
+                                        f"{float(gap[ahead].min()):.2f} m ahead: the autopilot holds no demand "
+                                        f"below {lim.min_speed:g} m/s, the stop is sent as {v_b:g} m/s"))
+        return v_b
 
     def _speed_rule(self, t: float, ev: list) -> None:
         """Never drive fast on stale perception: with no observation for perception_timeout_s

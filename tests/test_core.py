@@ -143,3 +143,48 @@ def test_arrival_is_judged_where_the_rover_is_not_where_it_is_predicted():
     out = core.step(t + 0.4, RobotState(goal[0] - 0.45, 2.0, 0.0, 0.2, 0.0), latency_s=0.4)
     assert core.state == "arrived" and (out.v, out.w) == (0.0, 0.0), core.reason
     assert math.dist(core.ctl.goal_xy, goal) < 0.2
+
+
+def _car_core(rows):
+    from rovernav.control import DWAConfig, RobotLimits
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps import parse_text_grid
+    grid = parse_text_grid("; resolution = 0.1\n" + "\n".join(rows))
+    car = RobotLimits(steering="car", min_turn_radius=0.9, radius=0.35, v_min=-0.5, v_max=1.0, acc_v=1.0,
+                      dec_v=1.0, min_speed=0.1)
+    core = NavCore(grid, CoreConfig(limits=car, dwa=DWAConfig(goal_tolerance_m=0.3)))
+    core.accept(core.plan(core.set_goal(0.0, (8.0, 2.0), (2.0, 2.0, 0.0))), 0.0)
+    return core
+
+
+def _walker_coming(core, x0, t_end, vx=-0.4):
+    """A walker seen at 10 Hz walking along the row at vx; the last sighting at t_end."""
+    from rovernav.tracking import Detection
+    for i in range(11):
+        t = t_end - 1.0 + 0.1 * i
+        core.observe(t, [Detection(x0 + vx * (t - t_end), 2.0)])
+
+
+def test_a_stop_the_autopilot_does_not_finish_is_braked_toward_a_track():
+    """ArduPilot holds no speed demand below ATC_STOP_SPEED (limits.min_speed): a car told to
+    stop rolled on at 0.05-0.1 m/s, and a walker coming back met it while it rolled toward them.
+    Such a roll toward a track is braked with a demand just above min_speed the other way;
+    rolling away from the track, too slowly to matter, or with no room behind, it is a plain
+    stop. (On the firmware walker drive: README, "With a walker".)"""
+    open_rows = ["." * 100 for _ in range(40)]
+
+    def brake(rows, x, v, walker_x=3.4):
+        core = _car_core(rows)
+        _walker_coming(core, walker_x, 1.0)
+        tracks = core.tracker.predict(1.0, near=(x, 2.0, 3.0))
+        assert len(tracks.pos) == 1
+        ev = []
+        return core._creep_brake(1.0, v, (x, 2.0, 0.0), tracks, ev), ev
+    v, ev = brake(open_rows, 2.0, 0.08)
+    assert v == pytest.approx(-0.12) and "braking a 0.08 m/s roll toward a track" in ev[0][2], (v, ev)
+    assert brake(open_rows, 2.0, -0.08)[0] == 0.0          # rolling away from the walker
+    assert brake(open_rows, 2.0, 0.02)[0] == 0.0           # as good as at rest
+    assert brake(open_rows, 2.0, 0.08, walker_x=6.0)[0] == 0.0   # the walker is far
+    walled = [r[:19] + "#" + r[20:] for r in open_rows]    # a wall 0.55 m behind the car's centre
+    assert brake(walled, 2.5, 0.08)[0] == 0.0
+    assert brake(walled, 2.9, 0.08)[0] == pytest.approx(-0.12)   # further from it: room enough
