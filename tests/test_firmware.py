@@ -103,8 +103,9 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
     """A person walks ahead of the car on its route, back and forth, and never gives way. The
     car coasts to its stops (its speed loop), which the service measures and counts in the
     distance it keeps; it arrives with its walls clear. It should never drive into the walker:
-    in 3 of 6 runs it did (README, "With a walker"), so that part is a known failure, reported
-    as xfail with the contact, not hidden."""
+    before the creep brake it did in 2-3 of 5 runs, with it in 0 of 5 (README, "With a
+    walker"): too few runs to call it gone, so a contact is still reported as xfail, with its
+    figures, not hidden."""
     from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
     drives = run_frame("car", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
     d = drives[0]
@@ -114,8 +115,8 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
     assert "measured stop lag" in text and "now counts in the distance kept to tracks" in text, text[:3000]
     if d.walker_contacts_moving:
         pytest.xfail(f"known: the car drove into the walker ({d.walker_contacts_moving} contact(s) while moving, "
-                     f"smallest gap {d.min_walker_gap_m} m): traced once, an evasion followed the walker at "
-                     f"0.2 m/s and met them when they turned back")
+                     f"smallest gap {d.min_walker_gap_m} m); before the creep brake such contacts were the creep "
+                     f"tail, the car rolling on at 0.05-0.1 m/s below ATC_STOP_SPEED after its stop")
 
 
 def test_walkers_are_judged_by_who_moved_into_whom():

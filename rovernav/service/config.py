@@ -128,6 +128,10 @@ class LimitsConfig:
     # told +-0.01 m/s in turn it crept 0.19 m in 20 s. vehicle.autopilot_limits raises a car's
     # to ATC_STOP_SPEED. 0: off
     min_speed: float = _f(0.0, min=0.0, max=1.0)
+    # a stop the autopilot does not finish (the vehicle rolls on below min_speed, where it holds
+    # no demand) is braked with a demand just above min_speed the other way, while it rolls
+    # toward a track within 1.5 m and the way back is clear. Needs min_speed > 0
+    creep_brake: bool = _f(True)
 
 
 @dataclass(frozen=True)

@@ -57,6 +57,7 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
                       replan_min_interval_s=cfg.planner.replan_min_interval_s,
                       replan_deviation_m=cfg.planner.replan_deviation_m,
                       yaw_rate_compensation=cfg.vehicle.yaw_rate_compensation, adopt_stop_lag=cfg.limits.adopt_stop_lag,
+                      creep_brake=cfg.limits.creep_brake,
                       perception_timeout_s=cfg.safety.detections_timeout_s, safe_speed=cfg.safety.safe_speed,
                       perception=PerceptionConfig(
                           mount=(cfg.perception.scan_mount_x_m, cfg.perception.scan_mount_y_m,
