@@ -109,6 +109,15 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         reach0[k] = math.hypot(opos[k, 0] - x0, opos[k, 1] - y0) - travel[k] - R[k]
         stands[k] = mode != MODE_FULL or (ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0)
     order = np.argsort(~stands, kind="mergesort")      # standing first, each group in index order
+    # every sample starts where the rover is, so the dynamic critic's value (the smallest gap to
+    # a moving track over the horizon) is at most the nearest moving track's gap now: a moving
+    # track whose gap cannot fall below that (nor to a contact, its disc grown by growth over
+    # the horizon) changes no sample's value or admissibility and is not examined
+    cap_mov = cap
+    thr = growth * horizon + 1e-9
+    for k in range(K):
+        if not stands[k]:
+            cap_mov = min(cap_mov, max(math.hypot(opos[k, 0] - x0, opos[k, 1] - y0) - R[k], thr))
     n_standing = int(stands.sum())
     # the extension's segments (each moving obstacle's path over extend_s after the horizon), and
     # their distance from the start less the disc: a sample whose end point is nearer to its start
@@ -161,7 +170,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         n = 0
         for q in range(K):
             k = order[q]
-            if reach0[k] - reach_s <= cap:   # can come within the cap: examine
+            if reach0[k] - reach_s <= (cap if stands[k] else cap_mov):   # can come within the cap: examine
                 bx[n] = opos[k, 0]
                 by[n] = opos[k, 1]
                 bvx[n] = ovel[k, 0] * moving
@@ -356,7 +365,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
             for k in range(K):
                 if ovel[k, 0] == 0.0 and ovel[k, 1] == 0.0:
                     continue          # parked: counted as static clearance above
-                if ext_d0[k] - reach_s > cap:
+                if ext_d0[k] - reach_s > cap_mov:
                     continue          # beyond the cap from every end point this sample reaches
                 ax = ext_ax[k]
                 ay = ext_ay[k]
