@@ -102,6 +102,12 @@ def test_compiled_evaluation_equals_numpy_reference(seed):
     grid, obs = scene(seed % 7)
     rng = np.random.default_rng(seed)
     state = RobotState(15 + rng.normal(0, 1), 15 + rng.normal(0, 1), rng.uniform(-3, 3), rng.uniform(0, 1), 0.0)
+    if seed % 2:
+        # a crowd: 8 tracks within 0.8-3.5 m (where the kernel leaves out the tracks that cannot
+        # come nearer than the nearest one is now)
+        ang = rng.uniform(-math.pi, math.pi, 8)
+        obs.pos[:8] = np.column_stack([state.x + rng.uniform(0.8, 3.5, 8) * np.cos(ang),
+                                       state.y + rng.uniform(0.8, 3.5, 8) * np.sin(ang)])
     V = rng.uniform(LIM.v_min, LIM.v_max, 300)
     W = rng.uniform(-LIM.w_max, LIM.w_max, 300)
     cfg = DWAConfig(mode="full", extend_s=0.0)     # the reference covers the horizon only
