@@ -220,6 +220,50 @@ def creep_probe(gcs: GroundStation, sequence=CREEP_SEQUENCE) -> list[dict]:
     return out
 
 
+def stop_tail_probe(gcs: GroundStation, brake_v: float = 0.0, v0: float = 0.5, drive_s: float = 3.0,
+                    after_s: float = 4.0, lo: float = 0.03, hi: float = 0.12) -> dict:
+    """A stop from ``v0`` on an armed vehicle in GUIDED, and what follows it for ``after_s`` of
+    vehicle time: every pose a demand of 0, or, with ``brake_v`` > 0, of -``brake_v`` while the
+    forward speed is within [lo, hi) (a roll below the autopilot's stop speed, braked as the
+    navigation core's creep brake does). Returns the distance rolled from the first pose slower
+    than 0.1 m/s on (the tail: path length, and signed along the heading as ``roll_m``), how long
+    until slower than 0.02 m/s from then, and the most negative forward speed (a brake that
+    reverses the vehicle)."""
+    gcs.stream(30, 20.0)
+    gcs.stream(32, 20.0)
+    _hold(gcs, 0.0, 0.0, 1.0, 0.0)
+    _hold(gcs, v0, 0.0, drive_s, 0.0)
+    yaw, t0, tail_t, last, tail, roll, t_still, v_min, braked = None, None, None, None, 0.0, 0.0, None, 0.0, 0
+    while True:
+        msg = gcs.recv(["ATTITUDE", "LOCAL_POSITION_NED"], timeout=3.0)
+        if msg is None:
+            raise FirmwareError("the vehicle stopped streaming during the probe")
+        if msg.get_type() == "ATTITUDE":
+            yaw = msg.yaw
+            continue
+        t = msg.time_boot_ms / 1000.0
+        t0 = t if t0 is None else t0
+        fwd = msg.vx * math.cos(yaw or 0.0) + msg.vy * math.sin(yaw or 0.0)
+        v_min = min(v_min, fwd)
+        cmd = -brake_v if brake_v > 0 and lo <= fwd < hi else 0.0
+        braked += cmd != 0.0
+        _send(gcs, cmd, 0.0)
+        if tail_t is None and abs(fwd) < 0.1:
+            tail_t = t
+        if tail_t is not None:
+            if last is not None:
+                dx, dy = msg.x - last[0], msg.y - last[1]
+                tail += math.hypot(dx, dy)
+                roll += dx * math.cos(yaw or 0.0) + dy * math.sin(yaw or 0.0)
+            last = (msg.x, msg.y)
+            if t_still is None and abs(fwd) < 0.02:
+                t_still = t - tail_t
+        if t - t0 >= after_s:
+            break
+    return {"tail_m": round(tail, 3), "roll_m": round(roll, 3), "still_after_s": None if t_still is None else round(t_still, 2),
+            "min_fwd_mps": round(v_min, 3), "brake_demands": braked}
+
+
 def on_firmware(steering: str, speedup: float, fn):
     """``fn(gcs)`` on a fresh ``ardurover`` of that frame, armed and in GUIDED."""
     with Firmware(steering, speedup=speedup) as fw:
@@ -285,6 +329,8 @@ def main(argv=None) -> int:
                     help="fit the stub's speed loop (lag_s, speed_i) to the firmware's speed traces instead")
     ap.add_argument("--creep", action="store_true",
                     help="what the firmware does with speed demands below ATC_STOP_SPEED (0.01-0.02 m/s) instead")
+    ap.add_argument("--stop-tail", action="store_true",
+                    help="the roll after a stop from 0.5 m/s, coasting and with the creep brake's reverse demand, instead")
     args = ap.parse_args(argv)
     if firmware_dir() is None:
         print("python -m sitl.probe: ardurover not found (../shared/ardupilot)", file=sys.stderr)
@@ -303,6 +349,14 @@ def main(argv=None) -> int:
             for r in on_firmware(k, args.speedup, creep_probe):
                 print(f"{k}: {r['pattern']:20s} {r['seconds']:4.0f} s: moved {r['moved_m']:.3f} m "
                       f"(net {r['net_m']:.3f} m), the demands sum to {r['asked_m']:+.3f} m", flush=True)
+        return 0
+    if args.stop_tail:
+        for k in kinds:
+            for name, r in zip(("coast", "brake -0.12"), on_firmware(
+                    k, args.speedup, lambda gcs: [stop_tail_probe(gcs, b) for b in (0.0, 0.12)])):
+                print(f"{k}: {name:11s} tail {r['tail_m']:.3f} m (net forward {r['roll_m']:+.3f} m), "
+                      f"still after {r['still_after_s']} s, slowest forward {r['min_fwd_mps']:+.3f} m/s, "
+                      f"{r['brake_demands']} brake demands", flush=True)
         return 0
     if args.speed_fit:
         for k in kinds:

@@ -75,6 +75,24 @@ def test_the_firmware_cars_speed_loop_overshoots_and_coasts_as_the_stub_models_i
     assert mon.stops == 2 and 0.2 < mon.stop_lag_s < 0.7, mon.status()
 
 
+def test_the_firmware_car_brakes_a_roll_below_its_stop_speed_on_a_reverse_demand():
+    """What the core's creep brake relies on, on the real firmware: after a stop from 0.5 m/s
+    the car rolls on below ATC_STOP_SPEED (0.13-0.15 m over 1.6-1.8 s measured) with a demand
+    of 0; a demand of -0.12 m/s while it rolls at 0.03-0.12 m/s stops it within a few
+    centimetres (0.03 m, 0.24 s measured). On a loaded machine the demand outlives the roll by a
+    pose or two and the car backs up by a few centimetres (-0.07 m/s at worst measured), so the
+    net forward roll is what is bounded, and the reversal loosely."""
+    from sitl.probe import on_firmware, stop_tail_probe
+    coast, brake = on_firmware("car", 4.0, lambda gcs: [stop_tail_probe(gcs, b) for b in (0.0, 0.12)])
+    assert coast["tail_m"] > 0.08 and coast["brake_demands"] == 0, coast       # the creep tail is real
+    assert brake["brake_demands"] > 0, brake
+    assert brake["roll_m"] < 0.5 * coast["roll_m"], (coast, brake)
+    assert brake["tail_m"] < coast["tail_m"], (coast, brake)
+    coast_still = coast["still_after_s"] if coast["still_after_s"] is not None else float("inf")
+    assert brake["still_after_s"] is not None and brake["still_after_s"] < coast_still, (coast, brake)
+    assert brake["min_fwd_mps"] > -0.12, brake                     # braked, not driven back
+
+
 @pytest.mark.parametrize("frame", ["car", "skid"])
 def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     from rovernav.firmware import run_frame
