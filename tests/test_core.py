@@ -188,3 +188,50 @@ def test_a_stop_the_autopilot_does_not_finish_is_braked_toward_a_track():
     walled = [r[:19] + "#" + r[20:] for r in open_rows]    # a wall 0.55 m behind the car's centre
     assert brake(walled, 2.5, 0.08)[0] == 0.0
     assert brake(walled, 2.9, 0.08)[0] == pytest.approx(-0.12)   # further from it: room enough
+
+
+_WARM_CHECK = r"""
+import json, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import tests.test_core as tc
+from rovernav.service.navigator import Navigator
+from rovernav.sim import SimConfig, run
+from sitl.scenario import load_scenario, with_steering
+
+def kernels():
+    from numba.core.registry import CPUDispatcher
+    out = {}
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("rovernav") and mod is not None:
+            for k, f in vars(mod).items():
+                if isinstance(f, CPUDispatcher) and f.__module__ == name:
+                    out[f"{name}.{k}"] = len(f.signatures)
+    return out
+
+scns = [with_steering(load_scenario(tc.SCN / f"{n}.toml"), sys.argv[3]) for n in ("crowd", "unmapped")]
+Navigator(tc._service_config(scns[0], Path(sys.argv[2])), clock=tc.Clock(), link=tc.LinkDouble(tc.Clock()),
+          plan_inline=True)
+before = kernels()
+states = [run(s, SimConfig(record=False)).final_state for s in scns]
+after = kernels()
+print(json.dumps({"states": states, "new": sorted(k for k, n in after.items() if n > before.get(k, 0))}))
+"""
+
+
+@pytest.mark.parametrize("steering", ["skid", "car"])
+def test_the_service_loads_every_kernel_its_loop_calls_before_the_link_comes_up(steering, tmp_path):
+    """A numba kernel first called inside the control loop compiles there (or loads from the
+    cache): the tracker's duplicate merge, left cold, stalled the loop 0.7 s at the first frame
+    of detections on a fresh install. In a fresh process, after the service's start-up, two
+    runs of the same core, through a crowd of sixty and past unmapped obstacles, compile nothing
+    more."""
+    import subprocess
+    import sys
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", _WARM_CHECK, str(root), str(tmp_path), steering], capture_output=True,
+                         text=True, timeout=600, cwd=root)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["states"][1] == "arrived", res
+    assert res["new"] == [], res

@@ -27,13 +27,14 @@ from rovernav.control.kinematics import AUTOPILOT_PARAMS, autopilot_limits
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid, load_map
+from rovernav.maps.edt import add_obstacles
 from rovernav.perception import (PerceptionConfig, ScanPerception, scan_from_distance_sensor,
                                  scan_from_obstacle_distance)
 from rovernav.service.autopilot_plans import AutopilotPlans
 from rovernav.service.config import ServiceConfig
 from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal, parse_scan
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
-from rovernav.tracking import TrackerConfig
+from rovernav.tracking import Detection, Tracker, TrackerConfig
 
 log = logging.getLogger("rovernav.service")
 # ArduPilot Rover's mode numbers (HEARTBEAT custom_mode), for the log
@@ -209,6 +210,13 @@ class Navigator:
             n = int(math.ceil(4.0 * self.limits.min_turn_radius / res)) + 20
             warm.drivable(np.array([(0.0, 0.0), (n * res / 4, 0.0)]), (-n * res / 4, 0.0, 0.0),
                           OccupancyGrid(np.zeros((n, n), bool), res, (-n * res / 2, -n * res / 2)))
+        # the tracker's duplicate-merge kernel, on a scratch tracker: left cold, the first frame
+        # of detections stalled the loop 0.7 s on a fresh install (bench.service --profile)
+        trk = Tracker(self.core.cfg.tracker)
+        for k in range(2):
+            trk.update(0.1 * k, [Detection(a[0] + 1.0, a[1]), Detection(a[0] + 1.05, a[1])])
+        # the exact distance update for a few new obstacle cells (sensed static points)
+        add_obstacles(np.full((8, 8), np.inf, np.float32), np.array([[4, 4]]), 0.1, 1.0)
         # the perception kernels, on a scratch pipeline (the core's stays untouched)
         sp = ScanPerception(self.grid, self.core.cfg.perception)
         for k in range(3):
