@@ -222,20 +222,20 @@ class Tracker:
                 if cost[r, c] < big:
                     assigned_trk[fd[c]] = ft[r]
         hit = np.zeros(n_trk, bool)
-        pos_only = []
+        pos_only, with_vel = [], []
         for j in range(n_det):
             i = assigned_trk[j]
             if i >= 0:
-                if zv[j] is None:
-                    pos_only.append(j)
-                else:
-                    self._kf_update(int(i), z[j], R[j], zv[j])
+                (pos_only if zv[j] is None else with_vel).append(j)
                 self.t_seen[i] = t
                 self.radius[i] = radius[j]
                 hit[i] = True
                 rep.associated += 1
         if pos_only:
             self._kf_update_pos_batch(assigned_trk[pos_only], z[pos_only], R[pos_only])
+        if with_vel:
+            self._kf_update_vel_batch(assigned_trk[with_vel], z[with_vel], R[with_vel],
+                                      np.array([zv[j] for j in with_vel], float))
         for j in range(n_det):
             i = assigned_trk[j]
             if i >= 0:
@@ -288,6 +288,7 @@ class Tracker:
         z, R, rad, sid, zv = [], [], [], [], []
         seen_pos: set[tuple[float, float]] = set()
         seen_ids: set[str] = set()
+        default_cov = ((cfg.meas_std_m ** 2, 0.0), (0.0, cfg.meas_std_m ** 2))
         for d in dets:
             try:
                 x, y = float(d.x), float(d.y)
@@ -306,16 +307,21 @@ class Tracker:
                     continue
             if d.cov is not None:
                 try:
-                    C = np.array(d.cov, float).reshape(2, 2)
+                    (a, b), (b2, c) = d.cov             # the wire's 2x2 nested form
+                    a, b, b2, c = float(a), float(b), float(b2), float(c)
                 except (TypeError, ValueError):
+                    try:                                # anything else of four numbers
+                        a, b, b2, c = (float(e) for e in np.array(d.cov, float).reshape(4))
+                    except (TypeError, ValueError):
+                        rep.rejected["bad_covariance"] += 1
+                        continue
+                if (not all(map(math.isfinite, (a, b, b2, c))) or abs(b - b2) > 1e-9 * (1 + max(abs(a), abs(b), abs(b2), abs(c)))
+                        or a <= 0 or a * c - b * b2 <= 0):
                     rep.rejected["bad_covariance"] += 1
                     continue
-                if (not np.isfinite(C).all() or abs(C[0, 1] - C[1, 0]) > 1e-9 * (1 + abs(C).max())
-                        or C[0, 0] <= 0 or np.linalg.det(C) <= 0):
-                    rep.rejected["bad_covariance"] += 1
-                    continue
+                C = ((a, b), (b2, c))
             else:
-                C = np.eye(2) * cfg.meas_std_m ** 2
+                C = default_cov
             r = cfg.default_radius_m if d.radius is None else d.radius
             try:
                 r = float(r)
@@ -352,20 +358,15 @@ class Tracker:
         det = a * d - b * b
         return (d * y[..., 0] ** 2 - 2 * b * y[..., 0] * y[..., 1] + a * y[..., 1] ** 2) / det
 
-    def _kf_update(self, i: int, z: np.ndarray, R: np.ndarray, v) -> None:
-        if v is None:
-            H = np.zeros((2, 4)); H[0, 0] = H[1, 1] = 1.0
-            zz, RR = z, R
-        else:
-            H = np.eye(4)
-            zz = np.array([z[0], z[1], v[0], v[1]])
-            RR = np.zeros((4, 4)); RR[:2, :2] = R
-            RR[2, 2] = RR[3, 3] = self.cfg.vel_meas_std ** 2
-        x, P = self.x[i], self.P[i]
-        S = H @ P @ H.T + RR
-        K = P @ H.T @ np.linalg.inv(S)
-        self.x[i] = x + K @ (zz - H @ x)
-        self.P[i] = (np.eye(4) - K @ H) @ P
+    def _kf_update_vel_batch(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray, v: np.ndarray) -> None:
+        """Position and velocity update of tracks ``trk`` (H = I), all at once."""
+        x, P = self.x[trk], self.P[trk]
+        RR = np.zeros((len(trk), 4, 4))
+        RR[:, :2, :2] = R
+        RR[:, 2, 2] = RR[:, 3, 3] = self.cfg.vel_meas_std ** 2
+        K = P @ np.linalg.inv(P + RR)
+        self.x[trk] = x + np.einsum("kij,kj->ki", K, np.hstack([z, v]) - x)
+        self.P[trk] = P - K @ P
 
     def _kf_update_pos_batch(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
         """Position-only update of tracks ``trk`` (H = [I 0]), all at once."""

@@ -49,6 +49,43 @@ def test_matches_filterpy_kalman_filter():
         assert np.allclose(tr.P[0], kf.P, atol=1e-9)
 
 
+def test_matches_filterpy_with_velocity_measurements_and_given_covariances():
+    """Detections that carry a velocity (H = I) and their own position covariance, two tracks
+    updated in one batch: each equals filterpy's filter step by step."""
+    cfg = TrackerConfig(accel_noise=0.7, meas_std_m=0.3)
+    tr = Tracker(cfg)
+    Rz = np.array([[0.04, 0.01], [0.01, 0.09]])
+    vstd2 = cfg.vel_meas_std ** 2
+    kfs = []
+    rng = np.random.default_rng(2)
+    t = 0.0
+    truth = [((1.0, -2.0), (0.5, 0.2)), ((8.0, 6.0), (-0.3, 0.4))]
+    for step in range(30):
+        if step:
+            dt = 0.1 + 0.05 * (step % 3)
+            t += dt
+        zs = [np.array([p[0] + v[0] * t, p[1] + v[1] * t, v[0], v[1]]) + rng.normal(0, [0.2, 0.2, 0.1, 0.1])
+              for p, v in truth]
+        for k, z in enumerate(zs):
+            if step == 0:
+                kf = KalmanFilter(dim_x=4, dim_z=4)
+                kf.H = np.eye(4)
+                kf.R = np.zeros((4, 4)); kf.R[:2, :2] = Rz; kf.R[2, 2] = kf.R[3, 3] = vstd2
+                kf.x = z.copy()
+                kf.P = np.zeros((4, 4)); kf.P[:2, :2] = Rz; kf.P[2, 2] = kf.P[3, 3] = vstd2
+                kfs.append(kf)
+            else:
+                kf = kfs[k]
+                kf.F, kf.Q = cv_matrices(dt, cfg.accel_noise)
+                kf.predict()
+                kf.update(z)
+        tr.update(t, [Detection(*z, cov=tuple(map(tuple, Rz))) for z in zs])
+        assert len(tr) == 2
+        for k in range(2):
+            assert np.allclose(tr.x[k], kfs[k].x.ravel(), atol=1e-9)
+            assert np.allclose(tr.P[k], kfs[k].P, atol=1e-9)
+
+
 def test_velocity_converges():
     tr = Tracker(TrackerConfig(meas_std_m=0.1, accel_noise=0.01))
     t = run_targets(tr, [((0, 0), (1.0, -0.5)), ((10, 5), (-0.8, 0.0))], 10.0)
