@@ -42,6 +42,9 @@ STILL_V = 0.05              # m/s: a rover slower than this is at rest (the arri
 CREEP_BRAKE_V = 0.03        # m/s: a roll slower than this is not braked (the speed estimate's noise)
 CREEP_BRAKE_RANGE_M = 1.5   # a track whose disc is this near ahead of the roll makes it braked
 CREEP_BRAKE_ROOM_M = 0.25   # the way back the brake could roll the rover must be this clear
+CREEP_TAIL_S = 1.6          # s: a roll below min_speed goes on about speed x this (the firmware
+                            # car: 0.14-0.15 m from 0.1 m/s, python -m sitl.probe --stop-tail)
+CREEP_WALL_CLEAR_M = 0.05   # a roll whose tail comes this near the map's obstacles is braked too
 
 
 @dataclass(frozen=True)
@@ -416,39 +419,69 @@ class NavCore:
         disc is within ``CREEP_BRAKE_RANGE_M`` ahead, the stop is sent as a demand just above
         ``min_speed`` the other way, which the speed loop does act on (it ramps its demand at
         its own acceleration limit, so a period of it brakes rather than reverses), as long as
-        the way back is clear of the map's obstacles and of tracks. 0 otherwise."""
+        the way back is clear of the map's obstacles and of tracks. 0 otherwise.
+
+        The same for a roll toward the map's obstacles: the car, stopped 0.02 m short of a post
+        with nothing admissible left, rolled its tail 0.1 m into it (a CI run beside two busy
+        processes). Braked when the roll's tail (speed x ``CREEP_TAIL_S``) comes within
+        ``CREEP_WALL_CLEAR_M`` of an obstacle (or the map's edge) and nearer than now."""
         lim = self.ctl.limits
         braking, self._braking = self._braking, False
-        if lim.min_speed <= 0.0 or not (CREEP_BRAKE_V <= abs(v_now) < lim.min_speed + 0.02) \
-                or tracks is None or not len(tracks.pos):
+        if lim.min_speed <= 0.0 or not (CREEP_BRAKE_V <= abs(v_now) < lim.min_speed + 0.02):
             return 0.0
         x, y, yaw = pose
         sgn = 1.0 if v_now > 0 else -1.0
         hx, hy = sgn * math.cos(yaw), sgn * math.sin(yaw)           # the way it rolls
-        rel = np.asarray(tracks.pos, float) - (x, y)
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        gap = dist - np.asarray(tracks.radius, float) - lim.radius
-        ahead = (rel[:, 0] * hx + rel[:, 1] * hy) > 0.3 * dist
-        if not (ahead & (gap < CREEP_BRAKE_RANGE_M)).any():
+        grid = self.nav.local_grid
+        toward = ""
+        tail = abs(v_now) * CREEP_TAIL_S
+        wall = self._roll_clearance(grid, x, y, hx, hy, lim.radius, tail)
+        if wall is not None:
+            toward = f"a wall ({wall[0]:.2f} m clear now, {wall[1]:.2f} m after its {tail:.2f} m tail)"
+        has_tracks = tracks is not None and len(tracks.pos)
+        if has_tracks:
+            rel = np.asarray(tracks.pos, float) - (x, y)
+            dist = np.hypot(rel[:, 0], rel[:, 1])
+            gap = dist - np.asarray(tracks.radius, float) - lim.radius
+            ahead = (rel[:, 0] * hx + rel[:, 1] * hy) > 0.3 * dist
+            if (ahead & (gap < CREEP_BRAKE_RANGE_M)).any():
+                toward = f"a track {float(gap[ahead].min()):.2f} m ahead"
+        if not toward:
             return 0.0
         # the way back: static clearance along it, and no track there
-        grid = self.nav.local_grid
         bx, by = x - hx * CREEP_BRAKE_ROOM_M, y - hy * CREEP_BRAKE_ROOM_M
         if not grid.contains(bx, by):
             return 0.0
         r, c = grid.world_to_cell(bx, by)
         if grid.distance_field[r, c] - lim.radius - grid.resolution < 0.05:
             return 0.0
-        behind = (rel[:, 0] * hx + rel[:, 1] * hy) < 0.0
-        if (behind & (gap < 1.0)).any():
+        if has_tracks and (((rel[:, 0] * hx + rel[:, 1] * hy) < 0.0) & (gap < 1.0)).any():
             return 0.0
         self._braking = True
         v_b = -sgn * (lim.min_speed + 0.02)        # just above it: a demand the speed loop holds
         if not braking:
-            ev.append((t, "controller", f"braking a {abs(v_now):.2f} m/s roll toward a track "
-                                        f"{float(gap[ahead].min()):.2f} m ahead: the autopilot holds no demand "
-                                        f"below {lim.min_speed:g} m/s, the stop is sent as {v_b:g} m/s"))
+            ev.append((t, "controller", f"braking a {abs(v_now):.2f} m/s roll toward {toward}: the autopilot "
+                                        f"holds no demand below {lim.min_speed:g} m/s, the stop is sent as {v_b:g} m/s"))
         return v_b
+
+    @staticmethod
+    def _roll_clearance(grid, x: float, y: float, hx: float, hy: float, radius: float, length: float):
+        """(clearance now, least clearance over the next ``length``) of a straight roll along
+        (hx, hy), the disc to the map's obstacles (the edge counts), when that roll comes within
+        CREEP_WALL_CLEAR_M and nearer than now; None otherwise."""
+        n = max(int(math.ceil(length / (0.5 * grid.resolution))), 1)
+        clear = []
+        for k in range(n + 1):
+            px, py = x + hx * length * k / n, y + hy * length * k / n
+            if not grid.contains(px, py):
+                clear.append(-radius)
+                continue
+            r, c = grid.world_to_cell(px, py)
+            clear.append(float(grid.distance_field[r, c]) - radius)
+        low = min(clear[1:])
+        if low < CREEP_WALL_CLEAR_M and low < clear[0]:
+            return clear[0], low
+        return None
 
     def _speed_rule(self, t: float, ev: list) -> None:
         """Never drive fast on stale perception: with no observation for perception_timeout_s

@@ -190,6 +190,29 @@ def test_a_stop_the_autopilot_does_not_finish_is_braked_toward_a_track():
     assert brake(walled, 2.9, 0.08)[0] == pytest.approx(-0.12)   # further from it: room enough
 
 
+
+def test_a_stop_rolling_its_tail_into_a_wall_is_braked():
+    """The firmware car, stopped 0.02 m short of a post with nothing admissible left, rolled its
+    creep tail (0.15 m from 0.1 m/s, sitl.probe --stop-tail) 0.1 m into it. A roll whose tail
+    (speed x 1.6 s) comes within 0.05 m of the map's obstacles is braked as toward a track;
+    one that ends clear, runs along the wall or rolls away is a plain stop."""
+    open_rows = ["." * 100 for _ in range(40)]
+    walled = [r[:60] + "#" + r[61:] for r in open_rows]     # a wall across the row at x = 6.0-6.1 m
+
+    def brake(x, v, yaw=0.0, rows=walled):
+        core = _car_core(rows)
+        ev = []
+        return core._creep_brake(1.0, v, (x, 2.0, yaw), None, ev), ev
+    v, ev = brake(5.6, 0.06)                  # 0.1 m clear, a 0.1 m tail
+    assert v == pytest.approx(-0.12) and "roll toward a wall" in ev[0][2], (v, ev)
+    assert brake(5.55, 0.1)[0] == pytest.approx(-0.12)
+    assert brake(5.3, 0.1)[0] == 0.0          # 0.4 m clear: the tail ends clear
+    assert brake(5.55, 0.06)[0] == 0.0        # a slower roll: a shorter tail, clear
+    assert brake(5.6, 0.06, yaw=1.5708)[0] == 0.0   # along the wall
+    assert brake(5.6, -0.06)[0] == 0.0        # rolling away from it
+    assert brake(5.6, 0.06, rows=open_rows)[0] == 0.0
+
+
 _WARM_CHECK = r"""
 import json, sys
 from pathlib import Path
