@@ -496,3 +496,19 @@ def test_a_car_service_loads_its_drivable_path_search_before_the_link_comes_up()
     Navigator(cfg)
     for name in ("search", "shot_points"):           # (the ones called from Python)
         assert getattr(_hybrid_kernel, name).signatures, name
+
+
+@pytest.mark.parametrize("seed", [19, 22])
+def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_path):
+    """A stop sent as (0, 0) straightens a car's wheels: in these narrow worlds, with the
+    firmware's fitted response, the car stopped at 0.9 m/s in a bend (nothing admissible left)
+    and coasted straight into the wall at 0.3-0.55 m/s. Keeping the curvature of its last
+    command while it slows (``RecoveryConfig.stop_arc``), it stays on the arc the DWA had
+    checked, and arrives without touching anything."""
+    from sitl.random_scenario import random_scenario
+    from sitl.scenario import with_dynamics
+    scn = with_dynamics(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), "firmware")
+    kept = run(scn, SimConfig(record=False))
+    assert kept.success and kept.collisions_static == 0, kept.summary()
+    straight = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
+    assert straight.collisions_static >= 1, straight.summary()      # the world is a real threat

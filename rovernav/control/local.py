@@ -46,6 +46,11 @@ class RecoveryConfig:
     # a car's stop while it rolls steers its coast (_stop_steer). Off: on the real firmware the
     # car's wall drive failed with it in 1 of 2 runs (CI), where the last landed round passed
     stop_steer: bool = False
+    # a car's stop while it rolls keeps the arc it is on (the yaw rate it turns at): a stop sent
+    # with w = 0 straightened the wheels, and the car coasted straight out of its bend into the
+    # wall (the narrow worlds with the firmware's response); the DWA's braking rollouts keep the
+    # arc too
+    stop_arc: bool = True
     stuck_after_s: float = 6.0
     min_progress_m: float = 0.25
     wait_s: float = 2.0
@@ -163,6 +168,8 @@ class LocalController:
         self.sharp_corners = 0
         self._ok_run = 0
         self._target = None                  # the DWA's crowd decision of the last period (its target)
+        self._sent = (0.0, 0.0)              # the last command (v, w)
+        self._stop_kappa = None              # a car's stop: the curvature it keeps (stop_arc)
 
     @property
     def lookahead_m(self) -> float:
@@ -314,10 +321,21 @@ class LocalController:
         if self.rc.evade and self.dwa.mode == "full" and abs(cmd.v) < 0.05 and obstacles is not None \
                 and len(obstacles.pos) and cmd.state not in ("idle", "arrived", "failed"):
             cmd = self._evade(t, st, grid, obstacles, cmd)
-        if self.rc.stop_steer and self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
-            w = self._stop_steer(st, grid)
+        if self.limits.is_car and cmd.v == 0.0 and cmd.w == 0.0 and abs(st.v) > STOP_STEER_SPEED:
+            w = 0.0
+            if self.rc.stop_steer:
+                w = self._stop_steer(st, grid)
+            elif self.rc.stop_arc:
+                if self._stop_kappa is None:   # the arc of the last motion command, else the measured one
+                    v0, w0 = self._sent if abs(self._sent[0]) > STOP_STEER_SPEED else (st.v, st.w)
+                    k_max = 1.0 / self.limits.min_turn_radius if self.limits.min_turn_radius > 0 else math.inf
+                    self._stop_kappa = min(max(w0 / v0, -k_max), k_max)
+                w = self._stop_kappa * st.v    # the same curvature as the car slows
             if w != 0.0:
                 cmd = replace(cmd, w=w)
+        else:
+            self._stop_kappa = None
+        self._sent = (cmd.v, cmd.w)
         return cmd
 
     def _stop_steer(self, st: RobotState, grid: OccupancyGrid) -> float:
