@@ -512,3 +512,25 @@ def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_
     assert kept.success and kept.collisions_static == 0, kept.summary()
     straight = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
     assert straight.collisions_static >= 1, straight.summary()      # the world is a real threat
+
+
+def test_a_car_stop_keeps_its_arc_unless_coasting_straight_is_clearer():
+    """The arc of a bend can lead into the wall the bend goes round (the firmware car, stopped at
+    1 m/s in a left turn, rolled 0.04 m into a wall): of the arc and the straight coast, each
+    predicted with the stop lag, the stop keeps the clearer."""
+    from rovernav.control.local import LocalController
+    from rovernav.maps.grid import OccupancyGrid
+    res = 0.05
+    lim = RobotLimits(steering="car", v_min=-0.5, min_turn_radius=0.9)
+    st = RobotState(5.0, 5.0, 0.0, 1.0, 0.9)
+    open_grid = OccupancyGrid(np.zeros((200, 200), bool), res, (0.0, 0.0))
+    occ = np.zeros((200, 200), bool)
+    occ[int(5.6 / res):int(6.6 / res), int(5.3 / res):int(6.6 / res)] = True   # where the left arc goes
+    walled = OccupancyGrid(occ, res, (0.0, 0.0))
+    ctl = LocalController(lim, DWAConfig(mode="full"))
+    ctl._sent = (1.0, 0.9)
+    assert ctl._stop_curvature(st, open_grid) == pytest.approx(0.9)      # nothing near: the arc
+    assert ctl._stop_curvature(st, walled) == 0.0                        # the arc meets the block
+    occ2 = np.zeros((200, 200), bool)
+    occ2[int(4.3 / res):int(5.7 / res), int(6.0 / res):int(6.5 / res)] = True  # a wall straight ahead
+    assert ctl._stop_curvature(st, OccupancyGrid(occ2, res, (0.0, 0.0))) == pytest.approx(0.9)

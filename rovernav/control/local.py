@@ -326,10 +326,8 @@ class LocalController:
             if self.rc.stop_steer:
                 w = self._stop_steer(st, grid)
             elif self.rc.stop_arc:
-                if self._stop_kappa is None:   # the arc of the last motion command, else the measured one
-                    v0, w0 = self._sent if abs(self._sent[0]) > STOP_STEER_SPEED else (st.v, st.w)
-                    k_max = 1.0 / self.limits.min_turn_radius if self.limits.min_turn_radius > 0 else math.inf
-                    self._stop_kappa = min(max(w0 / v0, -k_max), k_max)
+                if self._stop_kappa is None:
+                    self._stop_kappa = self._stop_curvature(st, grid)
                 w = self._stop_kappa * st.v    # the same curvature as the car slows
             if w != 0.0:
                 cmd = replace(cmd, w=w)
@@ -337,6 +335,18 @@ class LocalController:
             self._stop_kappa = None
         self._sent = (cmd.v, cmd.w)
         return cmd
+
+    def _stop_curvature(self, st: RobotState, grid: OccupancyGrid) -> float:
+        """The curvature a car's stop keeps (``stop_arc``): that of its last motion command (else
+        the measured one), unless coasting straight (0) is the clearer stop by a centimetre,
+        the clearance taken along each predicted roll (:func:`stop_rollout`): the arc of a bend
+        can lead into the wall the bend goes round."""
+        v0, w0 = self._sent if abs(self._sent[0]) > STOP_STEER_SPEED else (st.v, st.w)
+        k_max = 1.0 / self.limits.min_turn_radius if self.limits.min_turn_radius > 0 else math.inf
+        kappa = min(max(w0 / v0, -k_max), k_max)
+        arc = _path_clearance(stop_rollout(st, kappa, self.limits, self.dwa.step_s)[:, :2], grid)
+        straight = _path_clearance(stop_rollout(st, None, self.limits, self.dwa.step_s)[:, :2], grid)
+        return kappa if arc + 0.01 >= straight else 0.0
 
     def _stop_steer(self, st: RobotState, grid: OccupancyGrid) -> float:
         """The yaw rate a car stops with while it still rolls: a stop commanded with w = 0
@@ -851,6 +861,35 @@ class LocalController:
         ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,
                               self.dwa, obstacles)
         return bool(ev.admissible[0])
+
+
+STOP_LAG_FLOOR_S = 0.4   # a stop's roll is predicted with at least this lag (the firmware car: 0.39 s)
+
+
+def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step: float, n_max: int = 100) -> np.ndarray:
+    """(n, 3) poses of a car's stop from ``st`` until it is slower than 0.05 m/s: the demand
+    ramps down at dec_v, the speed follows with the stop lag (at least ``STOP_LAG_FLOOR_S``);
+    with ``kappa`` the yaw rate keeps that curvature (w = kappa v), without it the wheels
+    straighten (the yaw rate falls at dec_w)."""
+    x, y, yaw, v, w = st.x, st.y, st.yaw, st.v, st.w
+    lag_a = step / (max(limits.stop_lag_s, STOP_LAG_FLOOR_S) + step)
+    vd = v
+    out = [(x, y, yaw)]
+    for _ in range(n_max):
+        if abs(v) < 0.05:
+            break
+        vd = math.copysign(max(abs(vd) - limits.dec_v * step, 0.0), vd)
+        v = v + (vd - v) * lag_a
+        w = kappa * v if kappa is not None else math.copysign(max(abs(w) - limits.dec_w * step, 0.0), w)
+        if abs(w) < 1e-9:
+            x += v * step * math.cos(yaw)
+            y += v * step * math.sin(yaw)
+        else:
+            x += v / w * (math.sin(yaw + w * step) - math.sin(yaw))
+            y -= v / w * (math.cos(yaw + w * step) - math.cos(yaw))
+        yaw += w * step
+        out.append((x, y, yaw))
+    return np.array(out)
 
 
 def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyGrid, radius: float,
