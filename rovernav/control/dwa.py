@@ -372,15 +372,17 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
         vr, w = ramp_step(vr, w, v_t, w_t, limits, step)
         v = v + (vr - v) * lag_a if (abs(vr) < abs(v) and vr * v >= 0.0) else vr
         we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
-        if abs(we) < 1e-9:
-            x += v * step * math.cos(yaw)
-            y += v * step * math.sin(yaw)
-        else:
-            x += v / we * (math.sin(yaw + we * step) - math.sin(yaw))
-            y -= v / we * (math.cos(yaw + we * step) - math.cos(yaw))
-        yaw += we * step
+        x, y, yaw = arc_step(x, y, yaw, v, we, step)
         out[i] = x, y, yaw
     return out
+
+
+def arc_step(x: float, y: float, yaw: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
+    """The pose after ``dt`` on the exact arc of speed v and yaw rate w (a line when w is 0)."""
+    if abs(w) < 1e-9:
+        return x + v * dt * math.cos(yaw), y + v * dt * math.sin(yaw), yaw
+    return (x + v / w * (math.sin(yaw + w * dt) - math.sin(yaw)),
+            y - v / w * (math.cos(yaw + w * dt) - math.cos(yaw)), yaw + w * dt)
 
 
 def sample_trajectory(state: RobotState, v: float, w: float, n_t: int, step: float, limits: RobotLimits) -> np.ndarray:

@@ -30,7 +30,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  evaluate_samples, ramp_rollout, sample_trajectory, separation_speed, window_samples)
+                                  arc_step, evaluate_samples, ramp_rollout, sample_trajectory, separation_speed,
+                                  window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -881,13 +882,7 @@ def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step:
         vd = math.copysign(max(abs(vd) - limits.dec_v * step, 0.0), vd)
         v = v + (vd - v) * lag_a
         w = kappa * v if kappa is not None else math.copysign(max(abs(w) - limits.dec_w * step, 0.0), w)
-        if abs(w) < 1e-9:
-            x += v * step * math.cos(yaw)
-            y += v * step * math.sin(yaw)
-        else:
-            x += v / w * (math.sin(yaw + w * step) - math.sin(yaw))
-            y -= v / w * (math.cos(yaw + w * step) - math.cos(yaw))
-        yaw += w * step
+        x, y, yaw = arc_step(x, y, yaw, v, w, step)
         out.append((x, y, yaw))
     return np.array(out)
 
