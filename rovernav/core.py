@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.dwa import creeping
+from rovernav.control.dwa import _path_clearance, creeping
 from rovernav.control.kinematics import StopResponse, TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
@@ -467,20 +467,13 @@ class NavCore:
     @staticmethod
     def _roll_clearance(grid, x: float, y: float, hx: float, hy: float, radius: float, length: float):
         """(clearance now, least clearance over the next ``length``) of a straight roll along
-        (hx, hy), the disc to the map's obstacles (the edge counts), when that roll comes within
-        CREEP_WALL_CLEAR_M and nearer than now; None otherwise."""
-        n = max(int(math.ceil(length / (0.5 * grid.resolution))), 1)
-        clear = []
-        for k in range(n + 1):
-            px, py = x + hx * length * k / n, y + hy * length * k / n
-            if not grid.contains(px, py):
-                clear.append(-radius)
-                continue
-            r, c = grid.world_to_cell(px, py)
-            clear.append(float(grid.distance_field[r, c]) - radius)
-        low = min(clear[1:])
-        if low < CREEP_WALL_CLEAR_M and low < clear[0]:
-            return clear[0], low
+        (hx, hy), the disc to the map's obstacles (the distance field counts the map's edge),
+        when that roll comes within CREEP_WALL_CLEAR_M and nearer than now; None otherwise."""
+        r, c = grid.world_to_cell(x, y)
+        now = float(grid.distance_field[min(max(r, 0), grid.height - 1), min(max(c, 0), grid.width - 1)]) - radius
+        low = _path_clearance(np.array([[x, y], [x + hx * length, y + hy * length]]), grid) - radius
+        if low < CREEP_WALL_CLEAR_M and low < now:
+            return now, low
         return None
 
     def _speed_rule(self, t: float, ev: list) -> None:
