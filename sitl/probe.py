@@ -39,6 +39,10 @@ STOP_S = 3.0
 SPEED_SEQUENCE = SEQUENCE + ((1.0, 0.0, 5.0, False), (0.4, 0.0, 5.0, False), (0.8, 0.0, 5.0))
 # ``--gain``: a car's yaw-rate response at walking speeds (what the service's yaw-rate
 # compensation models: below 1 m/s the gain, achieved / demanded, goes with the speed)
+# ``--steer``: the turn-rate response to steps and reversals while moving (ArduPilot ramps its
+# turn-rate demand at ATC_STR_ACC_MAX, which the stub's acc_w / dec_w model)
+STEER_SEQUENCE = ((0.8, 0.0, 3.0), (0.8, 0.9, 2.0), (0.8, -0.9, 2.0), (0.8, 0.0, 2.0), (0.4, 0.45, 2.0),
+                  (0.4, -0.45, 2.0), (0.0, 0.0, 2.0))
 GAIN_SEQUENCE = ((0.12, 0.3, 8.0), (0.2, 0.3, 8.0), (0.35, 0.3, 6.0), (0.5, 0.3, 6.0), (0.7, 0.3, 5.0),
                  (0.2, 0.15, 8.0))
 
@@ -136,6 +140,35 @@ def speed_trace(gcs: GroundStation, sequence=SPEED_SEQUENCE) -> list[tuple[float
             out += [(p[0], lv, f) for p, f in zip(pos, _forward(pos, att))]
     out.sort()
     return out
+
+
+def steer_trace(gcs: GroundStation, sequence=STEER_SEQUENCE) -> list[tuple[float, float, float, float]]:
+    """(vehicle time s, commanded speed, commanded yaw rate, yaw rate) over the sequence, one leg
+    straight after the other (ENU yaw rates)."""
+    gcs.stream(30, 25.0)
+    gcs.stream(32, 25.0)
+    _hold(gcs, 0.0, 0.0, 1.0, 0.0)
+    out = []
+    for v, w, dur in sequence:
+        att, _ = _hold(gcs, v, w, dur, 0.0)
+        out += [(a[0], v, w, a[2]) for a in att]
+    out.sort()
+    return out
+
+
+def yaw_rate_rms(spec, trace, dt: float = 0.02) -> float:
+    """RMS error (rad/s) of the stub's yaw rate (``sitl.world.Rover`` on ``spec``) against a
+    :func:`steer_trace`, the stub driven by the same commands in the same vehicle time."""
+    from sitl.world import Rover
+    r = Rover(spec)
+    t, err = trace[0][0], 0.0
+    for tk, v, w, yr in trace:
+        while t + dt <= tk:
+            r.command(v, w)
+            r.step(dt)
+            t += dt
+        err += (r.w - yr) ** 2
+    return math.sqrt(err / max(len(trace), 1))
 
 
 def speed_rms(spec, trace, dt: float = 0.02) -> float:
@@ -329,6 +362,8 @@ def main(argv=None) -> int:
                     help="fit the stub's speed loop (lag_s, speed_i) to the firmware's speed traces instead")
     ap.add_argument("--creep", action="store_true",
                     help="what the firmware does with speed demands below ATC_STOP_SPEED (0.01-0.02 m/s) instead")
+    ap.add_argument("--steer", action="store_true",
+                    help="the turn-rate response to steps and reversals while moving, the stub's against it, instead")
     ap.add_argument("--stop-tail", action="store_true",
                     help="the roll after a stop from 0.5 m/s, coasting and with the creep brake's reverse demand, instead")
     args = ap.parse_args(argv)
@@ -357,6 +392,15 @@ def main(argv=None) -> int:
                 print(f"{k}: {name:11s} tail {r['tail_m']:.3f} m (net forward {r['roll_m']:+.3f} m), "
                       f"still after {r['still_after_s']} s, slowest forward {r['min_fwd_mps']:+.3f} m/s, "
                       f"{r['brake_demands']} brake demands", flush=True)
+        return 0
+    if args.steer:
+        for k in kinds:
+            trace = on_firmware(k, args.speedup, steer_trace)
+            spec = load_scenario(probe_scenario(k)).rover
+            rows = [(f"probe_{k}.toml's acc_w {spec.acc_w:g}", spec)] + [
+                (f"acc_w {a:g}", replace(spec, acc_w=a, dec_w=a)) for a in (3.0, 1e3)]
+            print(f"{k}: yaw-rate RMS against the firmware over {len(trace)} samples: " + "; ".join(
+                f"{name} {yaw_rate_rms(sp, trace):.3f} rad/s" for name, sp in rows), flush=True)
         return 0
     if args.speed_fit:
         for k in kinds:

@@ -447,7 +447,8 @@ def with_steering(scn: Scenario, steering: str) -> Scenario:
 
 # ``with_dynamics``: "scenario" keeps the scenario's vehicle response; "firmware" gives its rover
 # the response fitted on the real ArduPilot Rover firmware (configs/scenarios/probe_<steering>.toml:
-# the speed loop's lag, overshoot and coasting stops, the steering loop), keeping the scenario's
+# the speed loop's lag, overshoot and coasting stops, the steering loop and its demand ramp,
+# ATC_STR_ACC_MAX, where it is below the scenario's acc_w / dec_w), keeping the scenario's
 # limits (speeds, accelerations, radius, turning circle), which are also what the navigator is
 # told. "firmware": the navigator is also told the stop lag its monitor measures on that vehicle
 # (as the service's warning tells an operator to); "firmware-unset": limits.stop_lag_s left unset
@@ -477,6 +478,9 @@ def with_dynamics(scn: Scenario, kind: str) -> Scenario:
     fitted = load_scenario(probe_scenario(scn.rover.steering)).rover
     r = scn.rover
     rover = replace(r, nav_dec_v=r.nav_dec_v or r.dec_v, **{k: getattr(fitted, k) for k in RESPONSE_FIELDS})
+    # the firmware ramps its turn-rate demand at ATC_STR_ACC_MAX, and the service lowers the
+    # navigator's acc_w and dec_w to it (read at link-up): the rover's and the navigator's alike
+    rover = replace(rover, acc_w=min(r.acc_w, fitted.acc_w), dec_w=min(r.dec_w, fitted.dec_w))
     if r.steering == "car":
         # the service on ArduPilot's car raises its min_speed to ATC_STOP_SPEED (read at link-up)
         rover = replace(rover, nav_min_speed=max(r.nav_min_speed, ARDUPILOT_STOP_SPEED))

@@ -59,6 +59,8 @@ PARAMS = {  # name: (default, MAV_PARAM_TYPE)
     "ARMING_CHECK": (1.0, mav.MAV_PARAM_TYPE_INT32),
     "WP_RADIUS": (2.0, mav.MAV_PARAM_TYPE_REAL32),
     "ATC_STR_RAT_MAX": (120.0, mav.MAV_PARAM_TYPE_REAL32),
+    # deg/s^2: the turn-rate demand's ramp, both ways (its spec's acc_w and dec_w: the smaller)
+    "ATC_STR_ACC_MAX": (120.0, mav.MAV_PARAM_TYPE_REAL32),
     "ATC_ACCEL_MAX": (1.0, mav.MAV_PARAM_TYPE_REAL32),     # the rover's demand ramps (its spec's
     "ATC_DECEL_MAX": (0.0, mav.MAV_PARAM_TYPE_REAL32),     # acc_v and dec_v; 0: as ATC_ACCEL_MAX)
     # 0: the stub holds every speed demand it is given (ArduPilot's 0.1 m/s is where its speed
@@ -118,6 +120,8 @@ class ArduRover:
         if spec is not None and hasattr(spec, "acc_v"):
             self.params["ATC_ACCEL_MAX"] = float(spec.acc_v)
             self.params["ATC_DECEL_MAX"] = 0.0 if spec.dec_v == spec.acc_v else float(spec.dec_v)
+        if spec is not None and hasattr(spec, "acc_w"):
+            self.params["ATC_STR_ACC_MAX"] = math.degrees(min(spec.acc_w, spec.dec_w))
         self.intervals = {m: (1.0 / r if r > 0 else 0.0) for m, r in STREAMS.items()}
         self._next = {m: 0.0 for m in STREAMS}
         self.target: GuidedTarget | None = None
@@ -371,7 +375,8 @@ class ArduRover:
         if name not in self.params or not math.isfinite(msg.param_value):
             return []
         v = float(msg.param_value)
-        if name in ("WP_SPEED", "CRUISE_SPEED", "GUID_TIMEOUT", "ATC_ACCEL_MAX", "ATC_DECEL_MAX") and v < 0:
+        if name in ("WP_SPEED", "CRUISE_SPEED", "GUID_TIMEOUT", "ATC_ACCEL_MAX", "ATC_DECEL_MAX",
+                    "ATC_STR_ACC_MAX") and v < 0:
             return [self._param_msg(name)]             # refused: echo the unchanged value
         self.params[name] = v
         spec = getattr(self.rover, "spec", None)
@@ -380,6 +385,10 @@ class ArduRover:
             from dataclasses import replace
             acc = self.params["ATC_ACCEL_MAX"] or 1e3
             self.rover.spec = replace(spec, acc_v=acc, dec_v=self.params["ATC_DECEL_MAX"] or acc)
+        if name == "ATC_STR_ACC_MAX" and spec is not None and hasattr(spec, "acc_w"):
+            from dataclasses import replace
+            acc = math.radians(v) if v > 0 else 1e3
+            self.rover.spec = replace(spec, acc_w=acc, dec_w=acc)
         return [self._param_msg(name)]
 
     def _on_mission_request_list(self, msg, t):

@@ -51,6 +51,7 @@ class Rover:
         self.steer = 0.0          # car: steering in [-1, 1] (full lock = 1 / min_turn_radius_m)
         self.steer_cmd = 0.0
         self.steer_i = 0.0        # car: integrator of the turn-rate controller
+        self.w_dem = 0.0          # car: the turn-rate demand after ATC_STR_ACC_MAX's ramp (spec.acc_w)
         self.cmd_v = 0.0
         self.cmd_w = 0.0
 
@@ -93,8 +94,11 @@ class Rover:
             # firmware inverts the steering when reversing, so a demand keeps its sense). Below
             # 1 m/s the motor library does not scale the steering up, so at low speed the turn
             # rate falls short of the demand, as measured on the firmware
-            err = self.cmd_w - self.w
-            raw = s.steer_ff * self.cmd_w + s.steer_p * err + self.steer_i
+            # the demand itself ramps at ATC_STR_ACC_MAX (the stub's acc_w), both ways
+            step = s.acc_w * dt
+            self.w_dem += min(max(self.cmd_w - self.w_dem, -step), step)
+            err = self.w_dem - self.w
+            raw = s.steer_ff * self.w_dem + s.steer_p * err + self.steer_i
             if abs(self.v) < 0.05 and self.cmd_v == 0.0:
                 self.steer_i = 0.0
             elif abs(raw) < 1.0 or raw * err < 0:

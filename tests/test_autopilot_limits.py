@@ -20,12 +20,17 @@ SCN = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 
 def test_the_autopilots_lower_ramps_and_turn_rate_are_adopted_never_higher_ones():
     base = RobotLimits(v_max=1.0, w_max=1.5, acc_v=1.0, dec_v=1.5, steering="car")
-    # ArduPilot's defaults: ATC_ACCEL_MAX 1, ATC_DECEL_MAX 0 (the same ramp), ATC_STR_RAT_MAX 120 deg/s
+    # ArduPilot's defaults: ATC_ACCEL_MAX 1, ATC_DECEL_MAX 0 (the same ramp), ATC_STR_RAT_MAX 120 deg/s,
+    # ATC_STR_ACC_MAX 120 deg/s^2 (the turn-rate demand's ramp: 2.09 rad/s^2 against the assumed 3)
     lim, notes = autopilot_limits(base, {"ATC_ACCEL_MAX": 1.0, "ATC_DECEL_MAX": 0.0, "ATC_STR_RAT_MAX": 120.0,
-                                         "ATC_STOP_SPEED": 0.1}, 3.0)
+                                         "ATC_STR_ACC_MAX": 120.0, "ATC_STOP_SPEED": 0.1}, 3.0)
     assert (lim.acc_v, lim.dec_v, lim.w_max, lim.v_max, lim.min_speed) == (1.0, 1.0, 1.5, 1.0, 0.1)
-    assert len(notes) == 2 and "dec_v 1.5 -> 1 m/s^2" in notes[0] and "ATC_ACCEL_MAX" in notes[0]
-    assert "min_speed 0 -> 0.1 m/s" in notes[1]
+    assert lim.acc_w == lim.dec_w == pytest.approx(math.radians(120.0))
+    assert len(notes) == 4 and "dec_v 1.5 -> 1 m/s^2" in notes[0] and "ATC_ACCEL_MAX" in notes[0]
+    assert "acc_w 3 -> 2.094 rad/s^2" in notes[1] and "dec_w 3 -> 2.094" in notes[2] and "ATC_STR_ACC_MAX" in notes[2]
+    assert "min_speed 0 -> 0.1 m/s" in notes[3]
+    # a faster ramp than the configured one: not raised
+    assert autopilot_limits(replace(base, acc_w=1.0, dec_w=1.0), {"ATC_STR_ACC_MAX": 120.0}, 3.0)[1] == []
     # a skid-steer rover keeps its slow turning arcs (its creep on the firmware: 0.07 m in 20 s)
     assert autopilot_limits(replace(base, steering="skid"), {"ATC_STOP_SPEED": 0.1}, 3.0) == (replace(base, steering="skid"), [])
     # a separate, higher deceleration limit: the configured 1.5 stays (never raised)
@@ -101,6 +106,7 @@ def test_the_link_reads_the_autopilots_limits_over_mavlink():
     assert p["ATC_ACCEL_MAX"] == pytest.approx(0.8) and p["ATC_DECEL_MAX"] == 0.0
     assert p["ATC_STR_RAT_MAX"] == pytest.approx(120.0) and p["NO_SUCH_PARAM"] is None
     assert p["ATC_STOP_SPEED"] == 0.0                  # the stub holds every speed it is given
+    assert p["ATC_STR_ACC_MAX"] == pytest.approx(math.degrees(3.0), rel=1e-4)   # its acc_w: not lowered
     lim, notes = autopilot_limits(RobotLimits(), p, 3.0)
     assert (lim.acc_v, lim.dec_v) == (pytest.approx(0.8), pytest.approx(0.8)) and len(notes) == 2
 

@@ -28,6 +28,27 @@ def test_stub_agrees_with_the_firmware_on_the_probe(frame):
         assert fw[0].yaw_rate == pytest.approx(0.6, rel=0.1)
 
 
+@pytest.mark.parametrize("frame", ["car", "skid"])
+def test_the_firmware_ramps_its_turn_rate_demand_as_the_stub_models_it(frame):
+    """Turn-rate steps and full reversals at 0.8 and 0.4 m/s: ArduPilot ramps its turn-rate
+    demand at ATC_STR_ACC_MAX (120 deg/s^2 by default), which probe_<frame>.toml's acc_w / dec_w
+    take; the stub with that ramp follows the firmware's yaw rate far closer than with the
+    navigator's usual 3 rad/s^2 or none (car: 0.026 against 0.068 and 0.19 rad/s RMS)."""
+    import math
+    from dataclasses import replace
+
+    from sitl.probe import on_firmware, steer_trace, yaw_rate_rms
+    from sitl.scenario import load_scenario, probe_scenario
+    spec = load_scenario(probe_scenario(frame)).rover
+    assert spec.acc_w == spec.dec_w == pytest.approx(math.radians(120.0), abs=1e-3)
+    trace = on_firmware(frame, 4.0, steer_trace)
+    assert len(trace) > 200
+    rms = yaw_rate_rms(spec, trace)
+    assert rms < (0.045 if frame == "car" else 0.08), rms
+    assert rms < 0.7 * yaw_rate_rms(replace(spec, acc_w=3.0, dec_w=3.0), trace)
+    assert rms < 0.5 * yaw_rate_rms(replace(spec, acc_w=1e3, dec_w=1e3), trace)
+
+
 def test_the_firmware_cars_yaw_rate_gain_goes_with_the_speed_below_1_mps():
     """What the service's yaw-rate compensation models (control/kinematics.py): below
     MOT_SPD_SCA_BASE the car's achieved / demanded yaw rate is proportional to the speed; the

@@ -214,13 +214,15 @@ class StopResponse:
 
 
 # ArduPilot Rover's own limits on what it does with a speed and yaw-rate demand (AR_AttitudeControl)
-AUTOPILOT_PARAMS = ("ATC_ACCEL_MAX", "ATC_DECEL_MAX", "ATC_STR_RAT_MAX", "ATC_STOP_SPEED")
+AUTOPILOT_PARAMS = ("ATC_ACCEL_MAX", "ATC_DECEL_MAX", "ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_STOP_SPEED")
 
 
 def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tuple[RobotLimits, list[str]]:
     """The configured limits, lowered to what the autopilot itself enforces (ArduPilot Rover:
     ATC_ACCEL_MAX ramps its speed demand, m/s^2, up and down alike unless ATC_DECEL_MAX > 0 sets
-    the way down; ATC_STR_RAT_MAX caps the turn rate, deg/s; 0: no limit; ATC_STOP_SPEED, m/s,
+    the way down; ATC_STR_RAT_MAX caps the turn rate, deg/s; ATC_STR_ACC_MAX ramps the turn-rate
+    demand, deg/s^2, up and down alike (120 by default: 2.09 rad/s^2, below the 3 a navigator
+    assumes, so its evasions would turn later than planned); 0: no limit; ATC_STOP_SPEED, m/s,
     raises a car's ``min_speed``: below it the speed loop does not hold a demand). A vehicle whose
     autopilot ramps its speed demand down at 1 m/s^2 cannot stop at the 1.5 m/s^2 a navigator
     assumes: its every stop is half as long again as planned. Only lowered, never raised (the
@@ -232,6 +234,7 @@ def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tup
         v = params.get(name)
         return float(v) if v is not None and math.isfinite(float(v)) and float(v) > 0 else None
     acc, dec, rate = val("ATC_ACCEL_MAX"), val("ATC_DECEL_MAX"), val("ATC_STR_RAT_MAX")
+    str_acc = val("ATC_STR_ACC_MAX")
     dec_src = "ATC_DECEL_MAX"
     if dec is None and params.get("ATC_DECEL_MAX") is not None:
         dec, dec_src = acc, "ATC_ACCEL_MAX (ATC_DECEL_MAX 0: the same ramp)"
@@ -247,6 +250,12 @@ def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tup
     if rate is not None and math.radians(rate) < limits.w_max - 1e-9:
         new["w_max"] = math.radians(rate)
         notes.append(f"w_max {limits.w_max:g} -> {math.radians(rate):.3f} rad/s: ATC_STR_RAT_MAX {rate:g} deg/s")
+    if str_acc is not None:
+        for key in ("acc_w", "dec_w"):
+            if math.radians(str_acc) < getattr(limits, key) - 1e-9:
+                new[key] = math.radians(str_acc)
+                notes.append(f"{key} {getattr(limits, key):g} -> {math.radians(str_acc):.3f} rad/s^2: the autopilot ramps "
+                             f"its turn-rate demand at ATC_STR_ACC_MAX {str_acc:g} deg/s^2")
     stop = val("ATC_STOP_SPEED")
     # (cars only: told +-0.01 m/s in turn, ArduPilot's car crept 0.19 m in 20 s, its skid 0.07 m;
     # and a skid's slow turning arcs, all below 0.1 m/s, became stop-and-go there)
