@@ -58,10 +58,22 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     col = np.floor((traj[..., 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
     row = np.floor((traj[..., 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
     inside = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
-    d = np.where(inside, grid.distance_field[np.clip(row, 0, grid.height - 1), np.clip(col, 0, grid.width - 1)], -1.0)
     res = grid.resolution
-    off = np.hypot(traj[..., 0] - grid.origin[0] - (col + 0.5) * res, traj[..., 1] - grid.origin[1] - (row + 0.5) * res)
-    slack = off + res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
+    # the field's bound: the best of the four cell centres around each point (df there less the
+    # distance to it), less half a cell's diagonal
+    fx = (traj[..., 0] - grid.origin[0]) / res - 0.5
+    fy = (traj[..., 1] - grid.origin[1]) / res - 0.5
+    c0, r0 = np.floor(fx).astype(np.int64), np.floor(fy).astype(np.int64)
+    d = np.full(traj.shape[:-1], -np.inf)
+    for dr in (0, 1):
+        for dc in (0, 1):
+            r, c = r0 + dr, c0 + dc
+            on = (r >= 0) & (r < grid.height) & (c >= 0) & (c < grid.width)
+            dist = np.hypot(traj[..., 0] - grid.origin[0] - (c + 0.5) * res, traj[..., 1] - grid.origin[1] - (r + 0.5) * res)
+            b = grid.distance_field[np.clip(r, 0, grid.height - 1), np.clip(c, 0, grid.width - 1)] - dist
+            d = np.where(on, np.maximum(d, b), d)
+    d = np.where(inside, d, -1.0)
+    slack = res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
     bound = d - lim.radius - slack
     floor = np.minimum(0.0, bound[:, :1] - 1e-3)          # already <= 0: no step closer than now
     # (or, there, no lower than at the start in the field interpolated at the rover's position)

@@ -162,6 +162,26 @@ def test_admissible_means_no_contact_anywhere_on_the_arc(seed):
         assert exact_clearance(grid, np.column_stack([px, py])).min() > 0.0, (v, w)
 
 
+def test_the_static_bound_reads_the_cell_centres_around_the_rover_not_only_its_own():
+    """A passage 0.9 m wide at 0.1 m cells, the rover 0.6 m across, 0.05 m off the centre line
+    (on a cell edge): 0.1 m to spare on the near side. From its own cell's centre alone the bound
+    lost up to a half diagonal more (0.14 m in all) and saw no room at all: a car, which cannot
+    shift sideways, stood in front of such passages (narrow worlds, car). With the best of the
+    four centres around it the straight run through is admissible; an arc into the wall is not."""
+    from rovernav.control.dwa import evaluate_samples
+    occ = np.zeros((100, 100), bool)
+    occ[40:60, 40:45] = True                 # walls x 4.0-4.5 and 5.4-5.9, y 4-6 m
+    occ[40:60, 54:59] = True
+    grid = OccupancyGrid(occ, 0.1, (0.0, 0.0))
+    lim = RobotLimits(radius=0.3)
+    st_ = RobotState(5.0, 3.5, math.pi / 2, 0.5, 0.0)
+    V = np.full(2, 0.5)
+    W = np.array([0.0, -0.3])                # straight through; a right turn into the wall
+    ev = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic"))
+    assert list(ev.admissible) == [True, False]
+    assert 0.0 < ev.clearance[0] <= 0.1 + 1e-9
+
+
 def test_the_maps_edge_is_an_obstacle_for_the_local_planner_and_the_planner():
     from rovernav.control.dwa import evaluate_samples
     from rovernav.errors import InObstacle

@@ -39,6 +39,35 @@ def interp_field(df, x, y, ox, oy, res):
             + ty * ((1.0 - tx) * df[r1, c0] + tx * df[r1, c1]))
 
 
+@njit(cache=True, nogil=True)
+def field_bound(df, x, y, ox, oy, res):
+    """A lower bound of the distance from (x, y) to the nearest obstacle cell's square. df holds
+    centre-to-centre distances (the distance to the obstacle centres, which is 1-Lipschitz, read
+    at the cell centres): each of the four cell centres c around the point gives df(c) - |p - c|,
+    the largest of them holds, and a square reaches res / sqrt(2) closer than its centre. (One
+    centre alone, the point's own cell, loses up to res / sqrt(2) more: at 0.1 m cells a car
+    with 0.15 m to spare on each side of a passage saw none.) Centres off the grid are left out;
+    the caller checks that the point's own cell is on it."""
+    H, Wd = df.shape
+    fx = (x - ox) / res - 0.5
+    fy = (y - oy) / res - 0.5
+    c0 = int(math.floor(fx))
+    r0 = int(math.floor(fy))
+    best = -1e30
+    for r in range(r0, r0 + 2):
+        if r < 0 or r >= H:
+            continue
+        qy = y - oy - (r + 0.5) * res
+        for c in range(c0, c0 + 2):
+            if c < 0 or c >= Wd:
+                continue
+            qx = x - ox - (c + 0.5) * res
+            b = df[r, c] - math.sqrt(qx * qx + qy * qy)
+            if b > best:
+                best = b
+    return best - HALF_DIAG * res
+
+
 @njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz", "arcp"})
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
@@ -237,13 +266,9 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                     ok = False
                     break
                 # a lower bound of the true clearance from the rover's disc to the obstacle
-                # cells' squares: df holds centre-to-centre distances (1-Lipschitz), the rover is
-                # |p - c| from its cell's centre, a square reaches res / sqrt(2) closer than its
-                # centre, and between two steps the rover moves |v| step (half of it to the
-                # nearer end)
-                qx = x - ox - (col + 0.5) * res
-                qy = y - oy - (row + 0.5) * res
-                d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - half_step
+                # cells' squares (:func:`field_bound`); between two steps the rover moves
+                # |v| step (half of it to the nearer end)
+                d = field_bound(df, x, y, ox, oy, res) - robot_r - half_step
                 if i == 0:
                     # where the bound is already <= 0 (no contact: it is conservative), the rule
                     # is "no step closer than now", so the rover can turn or back away instead
@@ -342,9 +367,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 if row < 0 or row >= H or col < 0 or col >= Wd:
                     dmin_static = min(dmin_static, 0.0)
                     break
-                qx = ex - ox - (col + 0.5) * res
-                qy = ey - oy - (row + 0.5) * res
-                d = df[row, col] - robot_r - math.sqrt(qx * qx + qy * qy) - HALF_DIAG * res - 0.5 * ds
+                d = field_bound(df, ex, ey, ox, oy, res) - robot_r - 0.5 * ds
                 if d < dmin_static:
                     dmin_static = max(d, 0.0)
         dyn_s = math.inf

@@ -37,6 +37,7 @@ from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar, with_discs
 
+STOP_ROOM_M = 0.05        # m: a car's stop that comes closer to a wall tries other curvatures
 STOP_STEER_SPEED = 0.05   # m/s: a car's stop from above this steers (LocalController._stop_steer)
 STATES = ("idle", "driving", "maneuver", "wait", "rotate", "three_point", "backup", "replan", "arrived", "failed")
 RECOVERY_STATES = ("wait", "rotate", "three_point", "backup", "replan", "failed")
@@ -341,13 +342,29 @@ class LocalController:
         """The curvature a car's stop keeps (``stop_arc``): that of its last motion command (else
         the measured one), unless coasting straight (0) is the clearer stop by a centimetre,
         the clearance taken along each predicted roll (:func:`stop_rollout`): the arc of a bend
-        can lead into the wall the bend goes round."""
+        can lead into the wall the bend goes round. Where both come within ``STOP_ROOM_M`` of a
+        wall, the measured curvature and full and half lock either way are tried as well, and
+        the clearest is kept (the last command can be a straightening one: narrow seed 3 with
+        the firmware's response stopped after a (0.35, 0) command in a right bend, and coasted
+        straight into the wall at 0.2 m/s)."""
         v0, w0 = self._sent if abs(self._sent[0]) > STOP_STEER_SPEED else (st.v, st.w)
         k_max = 1.0 / self.limits.min_turn_radius if self.limits.min_turn_radius > 0 else math.inf
         kappa = min(max(w0 / v0, -k_max), k_max)
-        arc = _path_clearance(stop_rollout(st, kappa, self.limits, self.dwa.step_s)[:, :2], grid)
-        straight = _path_clearance(stop_rollout(st, None, self.limits, self.dwa.step_s)[:, :2], grid)
-        return kappa if arc + 0.01 >= straight else 0.0
+        step = self.dwa.step_s
+        arc = _path_clearance(stop_rollout(st, kappa, self.limits, step)[:, :2], grid)
+        straight = _path_clearance(stop_rollout(st, None, self.limits, step)[:, :2], grid)
+        pick, best = (kappa, arc) if arc + 0.01 >= straight else (0.0, straight)
+        if best >= self.limits.radius + STOP_ROOM_M:
+            return pick
+        others = [st.w / st.v if abs(st.v) > STOP_STEER_SPEED else 0.0]
+        if math.isfinite(k_max):
+            others += [-k_max, -0.5 * k_max, 0.5 * k_max, k_max]
+        for k in others:
+            k = min(max(k, -k_max), k_max)
+            c = _path_clearance(stop_rollout(st, k, self.limits, step)[:, :2], grid)
+            if c > best + 0.01:
+                pick, best = k, c
+        return pick
 
     def _stop_steer(self, st: RobotState, grid: OccupancyGrid) -> float:
         """The yaw rate a car stops with while it still rolls: a stop commanded with w = 0
