@@ -19,6 +19,7 @@ MODE_PAPER = 1     # as classic for admissibility, plus eq. 18 at t_end
 MODE_FULL = 2      # predicted positions at every step, inflated by radius and uncertainty
 HALF_DIAG = 0.7071067811865476
 SQRT2 = 1.4142135623730951
+TIGHT_M = 0.1      # m: the static bound reads the four centres around the rover below this (field_bound)
 
 
 @njit(cache=True, nogil=True)
@@ -39,32 +40,39 @@ def interp_field(df, x, y, ox, oy, res):
             + ty * ((1.0 - tx) * df[r1, c0] + tx * df[r1, c1]))
 
 
-@njit(cache=True, nogil=True)
-def field_bound(df, x, y, ox, oy, res):
-    """A lower bound of the distance from (x, y) to the nearest obstacle cell's square. df holds
-    centre-to-centre distances (the distance to the obstacle centres, which is 1-Lipschitz, read
-    at the cell centres): each of the four cell centres c around the point gives df(c) - |p - c|,
-    the largest of them holds, and a square reaches res / sqrt(2) closer than its centre. (One
-    centre alone, the point's own cell, loses up to res / sqrt(2) more: at 0.1 m cells a car
-    with 0.15 m to spare on each side of a passage saw none.) Centres off the grid are left out;
-    the caller checks that the point's own cell is on it."""
+@njit(cache=True, nogil=True, inline="always")
+def field_bound(df, x, y, ox, oy, res, row, col, enough):
+    """A lower bound of the distance from (x, y), in cell (row, col) of the grid, to the nearest
+    obstacle cell's square. df holds centre-to-centre distances (the distance to the obstacle
+    centres, which is 1-Lipschitz, read at the cell centres): each of the four cell centres c
+    around the point gives df(c) - |p - c|, the largest of them holds, and a square reaches
+    res / sqrt(2) closer than its centre. (The point's own cell alone loses up to res / sqrt(2)
+    more: at 0.1 m cells a car with 0.15 m to spare on each side of a passage saw none.) A
+    centre whose df is no larger than the best so far cannot beat it; centres off the grid are
+    left out. Where the own cell's bound is above ``enough`` already (no check or critic tells
+    larger values apart), the other centres are not read."""
     H, Wd = df.shape
-    fx = (x - ox) / res - 0.5
-    fy = (y - oy) / res - 0.5
-    c0 = int(math.floor(fx))
-    r0 = int(math.floor(fy))
-    best = -1e30
-    for r in range(r0, r0 + 2):
-        if r < 0 or r >= H:
+    qx = x - ox - (col + 0.5) * res
+    qy = y - oy - (row + 0.5) * res
+    best = df[row, col] - math.sqrt(qx * qx + qy * qy)
+    if best - HALF_DIAG * res > enough:
+        return best - HALF_DIAG * res
+    # the other three centres around the point: toward the side of the cell it is on
+    dc = 1 if qx >= 0.0 else -1
+    dr = 1 if qy >= 0.0 else -1
+    for k in range(3):
+        r = row + (dr if k != 1 else 0)
+        c = col + (dc if k != 0 else 0)
+        if r < 0 or r >= H or c < 0 or c >= Wd:
             continue
-        qy = y - oy - (r + 0.5) * res
-        for c in range(c0, c0 + 2):
-            if c < 0 or c >= Wd:
-                continue
-            qx = x - ox - (c + 0.5) * res
-            b = df[r, c] - math.sqrt(qx * qx + qy * qy)
-            if b > best:
-                best = b
+        f = df[r, c]
+        if f <= best:
+            continue
+        ex = qx - (c - col) * res
+        ey = qy - (r - row) * res
+        b = f - math.sqrt(ex * ex + ey * ey)
+        if b > best:
+            best = b
     return best - HALF_DIAG * res
 
 
@@ -109,6 +117,10 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     S = V.shape[0]
     K = opos.shape[0]
     H, Wd = df.shape
+    # the four-centre bound where the own cell's is within TIGHT_M of contact (where it decides
+    # admissibility; above, the clearance critic reads the own cell's, as the cost of the other
+    # centres on every step near obstacles was 8-14 % of a DWA step in bench.dwa)
+    enough = robot_r + TIGHT_M
     c0 = math.cos(yaw0)
     s0 = math.sin(yaw0)
     horizon = n_t * step
@@ -268,7 +280,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 # a lower bound of the true clearance from the rover's disc to the obstacle
                 # cells' squares (:func:`field_bound`); between two steps the rover moves
                 # |v| step (half of it to the nearer end)
-                d = field_bound(df, x, y, ox, oy, res) - robot_r - half_step
+                d = field_bound(df, x, y, ox, oy, res, row, col, enough + half_step) - robot_r - half_step
                 if i == 0:
                     # where the bound is already <= 0 (no contact: it is conservative), the rule
                     # is "no step closer than now", so the rover can turn or back away instead
@@ -367,7 +379,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 if row < 0 or row >= H or col < 0 or col >= Wd:
                     dmin_static = min(dmin_static, 0.0)
                     break
-                d = field_bound(df, ex, ey, ox, oy, res) - robot_r - 0.5 * ds
+                d = field_bound(df, ex, ey, ox, oy, res, row, col, enough + 0.5 * ds) - robot_r - 0.5 * ds
                 if d < dmin_static:
                     dmin_static = max(d, 0.0)
         dyn_s = math.inf
