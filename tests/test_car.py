@@ -316,7 +316,8 @@ def test_car_on_the_fallback_polyline_does_not_reenter_its_turn_every_period(tmp
 def test_turn_response_scales_with_the_speed_below_the_steering_base():
     """Below 1 m/s ArduPilot's car steers in proportion to the demand, so its yaw rate goes with
     the speed: learned at 0.18 m/s, the compensation holds a planned curvature at 0.12 m/s in
-    the same band (uncompensated the car drives about a third of it)."""
+    the same band (uncompensated the car drives about a third of it); a band not learned yet
+    takes the gain per m/s of those that are."""
     spec = _spec(steering="car", min_turn_radius_m=0.9, v_min=-1.0, v_max=2.0, w_max=2.0)
 
     def curvature(tr, v, kappa=0.5):
@@ -335,6 +336,16 @@ def test_turn_response_scales_with_the_speed_below_the_steering_base():
     tr = TurnResponse(CAR)
     curvature(tr, 0.18)
     assert curvature(tr, 0.12) == pytest.approx(0.5, rel=0.15)
+    # a band not learned yet (0.4-0.7 m/s) takes the gain per m/s the slower bands learned:
+    # boosted from its first command, not after 20 samples of its own
+    fresh = TurnResponse(CAR)
+    curvature(fresh, 0.3)
+    b3, b5 = fresh._band(0.3), fresh._band(0.5)
+    assert fresh.samples[b5] == 0 and fresh.samples[b3] >= fresh.min_samples
+    learned = [i for i in range(len(fresh.gain)) if fresh.samples[i] >= fresh.min_samples]
+    per_mps = sum(fresh.gain[i] * fresh.samples[i] for i in learned) / sum(fresh.samples[i] for i in learned)
+    assert fresh.command(0.5, 0.2) == pytest.approx(0.2 / (per_mps * 0.5)) and fresh.command(0.5, 0.2) > 0.25
+    assert TurnResponse(CAR).command(0.5, 0.2) == 0.2                # nothing learned: as planned
 
 
 @pytest.mark.parametrize("frame, lo, hi", [("car", 0.55, 0.9), ("skid", 0.1, 0.4)])

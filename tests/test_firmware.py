@@ -129,9 +129,11 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
     text = (tmp_path / "service.log").read_text()
     at = 0
     # the firmware's speed ramp and its stop speed, read from it at link-up: ArduPilot's
-    # ATC_ACCEL_MAX 1 m/s^2 for both ways, ATC_STOP_SPEED 0.1 m/s
+    # ATC_ACCEL_MAX 1 m/s^2 for both ways, ATC_STOP_SPEED 0.1 m/s, and its turn-rate demand ramp,
+    # ATC_STR_ACC_MAX 120 deg/s^2
     assert "limits lowered to the autopilot's (ATC_ACCEL_MAX 1, ATC_DECEL_MAX 0, ATC_STR_RAT_MAX 120, " \
-           "ATC_STOP_SPEED 0.1): dec_v 1.5 -> 1 m/s^2" in text, text[:3000]
+           "ATC_STR_ACC_MAX 120, ATC_STOP_SPEED 0.1): dec_v 1.5 -> 1 m/s^2" in text, text[:3000]
+    assert "acc_w 3 -> 2.094 rad/s^2" in text and "dec_w 3 -> 2.094 rad/s^2" in text, text[:3000]
     assert ("min_speed 0 -> 0.1 m/s" in text) == (frame == "car"), text[:3000]     # a car's creeps
     for line in ("starting: vehicle", "vehicle link up",
                  "goal accepted", "plan: ", "-> driving", "driving -> arrived: within goal tolerance"):

@@ -103,7 +103,9 @@ def test_paper_scenarios_end_to_end(name, tmp_path):
     assert all(i >= 0 for i in where), [e for e, i in zip(events, where) if i < 0]
     assert len(text.splitlines()) < 60                          # no per-cycle lines
     # the stub's demand ramps, read as ArduPilot's parameters (the scenario's 1.5 m/s^2 way down)
-    assert "autopilot limits (ATC_ACCEL_MAX 1, ATC_DECEL_MAX 1.5, ATC_STR_RAT_MAX 120, ATC_STOP_SPEED 0): the " \
+    # (ATC_STR_ACC_MAX: the scenario's acc_w, 3 rad/s^2, in deg/s^2)
+    assert "autopilot limits (ATC_ACCEL_MAX 1, ATC_DECEL_MAX 1.5, ATC_STR_RAT_MAX 120, ATC_STR_ACC_MAX 171.887, " \
+           "ATC_STOP_SPEED 0): the " \
            "configured limits " \
            "are within them" in text
 

@@ -82,11 +82,26 @@ class TurnResponse:
         return len(BANDS) - 2
 
     def command(self, v: float, w: float) -> float:
-        """The yaw rate to send for the planned (v, w)."""
+        """The yaw rate to send for the planned (v, w). A band not learned yet below
+        ``SCALE_BASE`` takes the gain per m/s of the bands that are (weighted by their samples):
+        there the gain per m/s is one quantity across the bands (the motor library's scaling;
+        the firmware's car: 0.96-1.19 1/m over 0.12-0.7 m/s), and a car that had learned only
+        its slow turns asked for -0.4 rad/s at 0.5 m/s and got -0.18 (narrow seed 3 with the
+        firmware's response: it ran wide in a bend toward the wall)."""
         b = self._band(v)
-        if not self.compensate or abs(v) < BANDS[0] or w == 0.0 or self.samples[b] < self.min_samples:
+        if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
             return w
-        g = min(max(self._gain_at(b, abs(v)), 1.0 / self.max_boost), 1.0)
+        if self.samples[b] >= self.min_samples:
+            g = self._gain_at(b, abs(v))
+        elif BANDS[b + 1] <= SCALE_BASE:
+            pool = [i for i in range(len(self.gain)) if BANDS[i + 1] <= SCALE_BASE and self.samples[i] >= self.min_samples]
+            if not pool:
+                return w
+            n = sum(self.samples[i] for i in pool)
+            g = sum(self.gain[i] * self.samples[i] for i in pool) / n * abs(v)
+        else:
+            return w
+        g = min(max(g, 1.0 / self.max_boost), 1.0)
         return max(min(w / g, self.limits.w_max), -self.limits.w_max)
 
     def _gain_at(self, b: int, speed: float) -> float:
