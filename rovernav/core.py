@@ -59,6 +59,10 @@ class CoreConfig:
     max_map_replans: int = 20                    # replans for newly seen obstacles, per goal
     replan_deviation_m: float = 2.0              # cross-track error that makes a replan
     yaw_rate_compensation: bool = True
+    # a band of the yaw-rate compensation not learned yet takes the learned bands' gain per m/s
+    # (TurnResponse.pool); off: in the sim it fixed the car's narrow worlds with the firmware's
+    # response, but on the firmware's walker drive 1 of 8 runs ended "goal blocked" (README)
+    yaw_rate_pool: bool = False
     perception_timeout_s: float = 1.0            # no observation for this long: safe_speed
     safe_speed: float = 0.3
     blind: bool = False                          # ignore the tracks (a check that a world is a threat)
@@ -106,7 +110,7 @@ class NavCore:
         self.limits = cfg.limits
         self.nav = NavMap(grid, cfg.limits.radius, cfg.plan_margin_m, cfg.planner)
         self.ctl = LocalController(cfg.limits, cfg.dwa, cfg.recovery)
-        self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation)
+        self.turn = TurnResponse(cfg.limits, compensate=cfg.yaw_rate_compensation, pool=cfg.yaw_rate_pool)
         self.stops = StopResponse(cfg.limits)
         self._stop_lag_told = cfg.limits.stop_lag_s == 0
         self._sep_limits: RobotLimits | None = None    # the limits with the measured stop lag in the separation rule

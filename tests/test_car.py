@@ -338,14 +338,17 @@ def test_turn_response_scales_with_the_speed_below_the_steering_base():
     assert curvature(tr, 0.12) == pytest.approx(0.5, rel=0.15)
     # a band not learned yet (0.4-0.7 m/s) takes the gain per m/s the slower bands learned:
     # boosted from its first command, not after 20 samples of its own
-    fresh = TurnResponse(CAR)
+    fresh = TurnResponse(CAR, pool=True)
     curvature(fresh, 0.3)
     b3, b5 = fresh._band(0.3), fresh._band(0.5)
     assert fresh.samples[b5] == 0 and fresh.samples[b3] >= fresh.min_samples
     learned = [i for i in range(len(fresh.gain)) if fresh.samples[i] >= fresh.min_samples]
     per_mps = sum(fresh.gain[i] * fresh.samples[i] for i in learned) / sum(fresh.samples[i] for i in learned)
     assert fresh.command(0.5, 0.2) == pytest.approx(0.2 / (per_mps * 0.5)) and fresh.command(0.5, 0.2) > 0.25
-    assert TurnResponse(CAR).command(0.5, 0.2) == 0.2                # nothing learned: as planned
+    assert TurnResponse(CAR, pool=True).command(0.5, 0.2) == 0.2     # nothing learned: as planned
+    unpooled = TurnResponse(CAR)                                      # the default: the band learns first
+    curvature(unpooled, 0.3)
+    assert unpooled.command(0.5, 0.2) == 0.2
 
 
 @pytest.mark.parametrize("frame, lo, hi", [("car", 0.55, 0.9), ("skid", 0.1, 0.4)])

@@ -56,8 +56,9 @@ class _Held:
 class TurnResponse:
     def __init__(self, limits: RobotLimits, *, compensate: bool = True, settle_s: float = 0.6,
                  alpha: float = 0.03, max_boost: float = 10.0, mismatch_s: float = 1.5,
-                 min_samples: int = 20) -> None:
+                 min_samples: int = 20, pool: bool = False) -> None:
         self.limits = limits
+        self.pool = pool
         self.compensate = compensate and limits.is_car
         self.settle_s = settle_s
         self.alpha = alpha
@@ -82,18 +83,19 @@ class TurnResponse:
         return len(BANDS) - 2
 
     def command(self, v: float, w: float) -> float:
-        """The yaw rate to send for the planned (v, w). A band not learned yet below
+        """The yaw rate to send for the planned (v, w). With ``pool``, a band not learned yet below
         ``SCALE_BASE`` takes the gain per m/s of the bands that are (weighted by their samples):
         there the gain per m/s is one quantity across the bands (the motor library's scaling;
         the firmware's car: 0.96-1.19 1/m over 0.12-0.7 m/s), and a car that had learned only
         its slow turns asked for -0.4 rad/s at 0.5 m/s and got -0.18 (narrow seed 3 with the
-        firmware's response: it ran wide in a bend toward the wall)."""
+        firmware's response: it ran wide in a bend toward the wall). Off by default
+        (``CoreConfig.yaw_rate_pool``): not proven on the firmware."""
         b = self._band(v)
         if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
             return w
         if self.samples[b] >= self.min_samples:
             g = self._gain_at(b, abs(v))
-        elif BANDS[b + 1] <= SCALE_BASE:
+        elif self.pool and BANDS[b + 1] <= SCALE_BASE:
             pool = [i for i in range(len(self.gain)) if BANDS[i + 1] <= SCALE_BASE and self.samples[i] >= self.min_samples]
             if not pool:
                 return w
