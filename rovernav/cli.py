@@ -192,6 +192,44 @@ DYNAMICS_HELP = ("the rover's response: the scenario's, or the one fitted on the
                  "measures on that vehicle (limits.stop_lag_s), with 'firmware-unset' it is not")
 
 
+def _dwa_overrides(items) -> tuple:
+    """``--dwa KEY=VALUE`` items as ((field, value), ...) of ``DWAConfig``, each value of its
+    field's type; an unknown key, a bad value or a value the config refuses exits with why."""
+    import dataclasses
+    from rovernav.control import DWAConfig
+    # (the mode is --config's, the period and the goal tolerance the run's own)
+    fields = {f.name: f for f in dataclasses.fields(DWAConfig)
+              if f.name not in ("mode", "control_dt", "goal_tolerance_m")}
+    out = []
+    for item in items or ():
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or key not in fields:
+            raise SystemExit(f"rovernav suite: --dwa {item!r}: expected KEY=VALUE with KEY one of "
+                             f"{', '.join(sorted(fields))}")
+        default = fields[key].default
+        text = text.strip()
+        try:
+            if text.lower() == "none" and default is None:
+                value = None
+            elif isinstance(default, bool):
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError("expected true or false")
+                value = text.lower() in ("true", "1")
+            elif isinstance(default, int):
+                value = int(text)
+            else:
+                value = float(text)
+        except ValueError as e:
+            raise SystemExit(f"rovernav suite: --dwa {key}: {text!r} is not a valid value ({e})") from None
+        out.append((key, value))
+    try:
+        DWAConfig(**dict(out))
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"rovernav suite: --dwa: {e}") from None
+    return tuple(out)
+
+
 def cmd_suite(args) -> int:
     from rovernav.suite import ABLATION, FREEZE, format_table, run_suite
     from sitl.random_scenario import FAMILIES
@@ -203,9 +241,10 @@ def cmd_suite(args) -> int:
             raise SystemExit(f"rovernav suite: --family {f!r}: not one of {', '.join(FAMILIES)} (or all)")
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     steering = ("skid", "car") if args.steering == "both" else (args.steering,)
+    overrides = _dwa_overrides(args.dwa)
     rows = run_suite(seeds, configs, jobs=args.jobs, progress=not args.json and sys.stderr.isatty() or args.progress,
                      steering=steering, families=families, sensors=tuple(args.sensor.split(",")),
-                     dynamics=args.dynamics)
+                     dynamics=args.dynamics, dwa_overrides=overrides)
     if args.json:
         for r in rows:
             print(json.dumps(r, default=_jsonable))
@@ -286,6 +325,9 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--sensor", default="detections", metavar="scan|detections[,...]",
                    help="perception input: ray-cast 2D lidar scans or labelled detections (both: a row each)")
     u.add_argument("--dynamics", choices=DYNAMICS, default="scenario", help=DYNAMICS_HELP)
+    u.add_argument("--dwa", action="append", metavar="KEY=VALUE",
+                   help="set a local planner parameter (a DWAConfig field) on every run, e.g. "
+                        "--dwa crowd_separation_s=0 (repeatable): for measuring variants")
     u.add_argument("--json", action="store_true", help="one JSON object per configuration")
     u.add_argument("--progress", action="store_true", help="progress bar even when not on a terminal")
     u.set_defaults(func=cmd_suite)

@@ -38,6 +38,7 @@ class Job:
     label: str = ""
     sensor: str = "detections"
     dynamics: str = "scenario"
+    dwa_overrides: tuple = ()
 
 
 def _one(job: Job) -> dict:
@@ -45,7 +46,8 @@ def _one(job: Job) -> dict:
     from sitl.scenario import with_dynamics, with_sensor, with_steering
     scn = with_sensor(with_steering(random_scenario(job.seed, job.tmp, family=job.family), job.steering), job.sensor)
     scn = with_dynamics(scn, job.dynamics)
-    cfg = SimConfig(planner=job.planner, dwa_mode=job.dwa, record=False, recovery_overrides=job.overrides)
+    cfg = SimConfig(planner=job.planner, dwa_mode=job.dwa, record=False, recovery_overrides=job.overrides,
+                    dwa_overrides=job.dwa_overrides)
     s = run(scn, cfg).summary()
     free = run(free_space(scn), cfg).summary()
     s.update(seed=job.seed, steering=job.steering, family=job.family, config=job.label, sensor=job.sensor,
@@ -85,13 +87,15 @@ def aggregate(label: str, planner: str, dwa: str, runs: list[dict], steering: st
 
 def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progress: bool = True,
               steering=("skid",), families=("yard",), sensors=("detections",),
-              dynamics: str = "scenario") -> list[dict]:
+              dynamics: str = "scenario", dwa_overrides: tuple = ()) -> list[dict]:
     """Every configuration on the same seeds, per family and per vehicle kind in ``steering``
     (the same worlds and obstacles for a car and a skid-steer rover); ``dynamics`` "firmware"
-    gives every rover the response fitted on the firmware (``sitl.scenario.with_dynamics``)."""
+    gives every rover the response fitted on the firmware (``sitl.scenario.with_dynamics``);
+    ``dwa_overrides`` ((field, value), ...) are set on every run's ``DWAConfig`` (and reported
+    in each row)."""
     jobs = jobs or max(1, min(os.cpu_count() or 1, 4))
     with tempfile.TemporaryDirectory(prefix="rovernav-suite-") as tmp:
-        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0], sn, dynamics) for f in families for sn in sensors for k in steering
+        work = [Job(s, c[1], c[2], tmp, k, f, c[3], c[0], sn, dynamics, tuple(dwa_overrides)) for f in families for sn in sensors for k in steering
                 for c in configs for s in seeds]
         results: list[dict] = []
         bar = None
@@ -117,6 +121,8 @@ def run_suite(seeds: list[int], configs=ABLATION, jobs: int | None = None, progr
                     runs = [r for r in results if r["config"] == label and r["steering"] == k and r["family"] == f
                             and r["sensor"] == sn]
                     out.append(aggregate(label, p, d, runs, k, f, sn, dynamics))
+                    if dwa_overrides:
+                        out[-1]["dwa_overrides"] = dict(dwa_overrides)
     return out
 
 

@@ -490,3 +490,24 @@ def test_tracks_say_how_far_they_are_predicted_on():
     for k in range(6):
         tr.update(0.1 * k, [Detection(0.04 * k, 0.0, id="w")])
     assert tr.predict(0.95).age == pytest.approx([0.45])
+
+
+def test_the_crowd_separation_time_is_its_own_parameter():
+    """In a crowd only the separation time counts (the stopping rule is left out there); it is
+    separation_time_s unless crowd_separation_s sets its own (0: none), and only in a crowd."""
+    from rovernav.control.dwa import top_speed
+    state = RobotState(0.0, 0.0, 0.0, 0.5, 0.0)
+    ahead = obstacles([[1.5, 0.0]], [[0.0, 0.0]], radius=0.3)
+    gap = 1.5 - 0.3 - LIM.radius
+    far = (30.0, 0.0)
+    same = top_speed(state, far, LIM, DWAConfig(mode="full"), ahead, stop_rule=False)
+    assert same == pytest.approx(gap / 1.5 + 0.05)
+    assert top_speed(state, far, LIM, DWAConfig(mode="full", crowd_separation_s=3.0), ahead,
+                     stop_rule=False) == pytest.approx(gap / 3.0 + 0.05)
+    assert top_speed(state, far, LIM, DWAConfig(mode="full", crowd_separation_s=0.0), ahead,
+                     stop_rule=False) == LIM.v_max
+    # outside a crowd the stopping rule and separation_time_s, as before
+    assert top_speed(state, far, LIM, DWAConfig(mode="full", crowd_separation_s=0.0), ahead) == \
+        top_speed(state, far, LIM, DWAConfig(mode="full"), ahead)
+    with pytest.raises(ValueError, match="crowd_separation_s"):
+        DWAConfig(crowd_separation_s=-1.0)

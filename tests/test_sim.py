@@ -89,6 +89,24 @@ def test_cli_suite_small(capsys):
         assert k in rows[0]
 
 
+def test_cli_suite_sets_local_planner_parameters_and_refuses_unknown_ones(capsys):
+    """``--dwa KEY=VALUE`` reaches every run's DWAConfig (a 20 s separation time makes the rover
+    crawl near the movers, and the row says what was set); a key the planner does not have, a bad value and one the
+    planner refuses exit at start with the key and why."""
+    args = ["suite", "--seeds", "1", "--jobs", "1", "--config", "full", "--json"]
+    assert main(args) == 0
+    base = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert main(args + ["--dwa", "separation_time_s=20", "--dwa", "crowd_separation_s=0"]) == 0
+    row = json.loads(capsys.readouterr().out.splitlines()[0])
+    assert row["dwa_overrides"] == {"separation_time_s": 20.0, "crowd_separation_s": 0.0}
+    assert row["mean_time_s"] > base["mean_time_s"] + 1.0
+    for bad, why in (("no_such_key=1", "no_such_key"), ("slow_radius_m", "KEY=VALUE"), ("control_dt=0.2", "control_dt"),
+                     ("n_v=fast", "'fast' is not a valid value"), ("crowd_hysteresis=-1", "crowd_hysteresis")):
+        with pytest.raises(SystemExit) as e:
+            main(args + ["--dwa", bad])
+        assert why in str(e.value)
+
+
 # --- the world model -------------------------------------------------------------------------
 def _scn(**over):
     doc = {"map": {"file": str(SCN.parent / "maps" / "field30.txt")}, "rover": {"start": [3.0, 4.0, 0.0]},

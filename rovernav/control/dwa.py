@@ -155,6 +155,9 @@ class DWAConfig:
     n_v_targets: int = 7
     n_w_targets: int = 13
     crowd_hysteresis: float = 0.15
+    # the separation time (see separation_time_s) in a crowd, where only it counts (None: the
+    # same; 0: no separation limit there)
+    crowd_separation_s: float | None = None
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
 
@@ -169,6 +172,9 @@ class DWAConfig:
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be finite and >= 0, got {v}")
+        if self.crowd_separation_s is not None and not (math.isfinite(self.crowd_separation_s)
+                                                         and self.crowd_separation_s >= 0):
+            raise ValueError(f"crowd_separation_s must be None or finite and >= 0, got {self.crowd_separation_s}")
         if not -1.0 <= self.fault_cos <= 1.0:
             raise ValueError(f"fault_cos must be in [-1, 1], got {self.fault_cos}")
 
@@ -520,8 +526,9 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     slow = max(cfg.slow_radius_m, limits.v_max ** 2 / limits.dec_v + limits.v_max * lag + 0.5 * cfg.goal_tolerance_m) \
         if lag > 0 else cfg.slow_radius_m
     v_top = min(limits.v_max, v_stop + 0.05) if d_goal < slow else limits.v_max
-    if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
-        v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, cfg.separation_time_s,
+    sep_s = cfg.separation_time_s if stop_rule or cfg.crowd_separation_s is None else cfg.crowd_separation_s
+    if cfg.mode == "full" and sep_s > 0 and obstacles is not None and len(obstacles.pos):
+        v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, sep_s,
                                             reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule))
     return v_top
 
