@@ -138,6 +138,40 @@ def test_goal_approach_slows_and_stays():
     assert abs(rover.v) < 1e-3 and ctl.step(t, RobotState(rover.x, rover.y, rover.yaw), grid).v == 0.0
 
 
+def test_the_goal_approach_clock_runs_only_while_the_rover_is_near_the_goal():
+    """"Goal blocked" ends an approach after approach_s spent within approach_radius_m of the goal
+    in all: time the rover spends farther out (an evasion took it away) does not count, and
+    going in and out does not restart the clock."""
+    n = 64
+    text = "; resolution = 0.25\n" + "\n".join("#" * n if r in (0, n - 1) else "#" + "." * (n - 2) + "#"
+                                               for r in range(n))
+    grid = parse_text_grid(text)
+    goal = (10.0, 8.0)
+    ctl = LocalController(LIM, recovery=RecoveryConfig(approach_s=20.0, approach_radius_m=2.0, max_replans=1000))
+    ctl.set_path(np.array([[3.0, 8.0], goal]), 0.0)
+    near, far = RobotState(9.0, 8.0, math.pi, 0.0, 0.0), RobotState(6.0, 8.0, 0.0, 0.0, 0.0)
+    t, dt = 0.0, 0.1
+
+    def hold(state, seconds):
+        nonlocal t
+        end = t + seconds
+        while t < end - 1e-9:
+            cmd = ctl.step(t, state, grid)
+            if cmd.replan:
+                ctl.set_path(np.array([[state.x, state.y], goal]), t, replanned=True)
+            if cmd.state == "failed":
+                return cmd
+            t += dt
+        return cmd
+
+    assert hold(near, 12.0).state != "failed"
+    assert hold(far, 30.0).state != "failed"           # 42 s since the first entry, 12 s near it
+    assert hold(near, 6.0).state != "failed"           # 18 s near it
+    cmd = hold(near, 4.0)
+    assert cmd.state == "failed" and cmd.reason.startswith("goal blocked: closest approach 1.00 m"), cmd.reason
+    assert 49.5 <= t <= 50.5                            # 20 s near it (a period lost per entry)
+
+
 def test_a_goal_blocked_by_a_parked_obstacle_ends_with_the_reason():
     """A mover parked on the goal: the rover cannot reach the tolerance ring. It must not creep
     around it until the time limit: it stops and says "goal blocked" with the closest approach."""

@@ -61,7 +61,7 @@ class RecoveryConfig:
     backup_m: float = 0.5
     backup_v: float = 0.15         # m/s, magnitude
     max_replans: int = 5
-    # the final approach always ends: within approach_radius_m of the goal for approach_s without
+    # the final approach always ends: within approach_radius_m of the goal for approach_s (in all) without
     # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
     # creeping around it), the controller stops with "goal blocked" and the closest approach
     approach_radius_m: float = 2.0
@@ -165,7 +165,9 @@ class LocalController:
         self.segments: list = []             # its pieces between cusps: (points, direction)
         self._seg = 0
         self._presteer: tuple[float, bool] | None = None
-        self._approach: tuple[float, float] | None = None   # (since, closest distance) near the goal
+        # near the goal: (seconds spent within approach_radius_m, when last seen there or None
+        # while out, closest distance)
+        self._approach: tuple[float, float | None, float] | None = None
         self.path = np.zeros((0, 2))
         self.sharp_corners = 0
         self._ok_run = 0
@@ -434,13 +436,21 @@ class LocalController:
         gx, gy = self.goal_xy
         d_goal = math.hypot(gx - st.x, gy - st.y)
         if d_goal < self.rc.approach_radius_m and d_goal > self.dwa.goal_tolerance_m:
-            since, best = self._approach if self._approach is not None else (t, d_goal)
-            self._approach = (since, min(best, d_goal))
-            if t - since > self.rc.approach_s:
+            # the clock runs while the rover is within approach_radius_m, and stands while it is
+            # out (an evasion that took it away): counted from the first entry, a car driven off
+            # 2-3.5 m by a walker near the goal on the firmware ended "goal blocked" 1.2 m from
+            # it, the walker gone; in and out, it still ends
+            spent, last, best = self._approach if self._approach is not None else (0.0, None, d_goal)
+            if last is not None:
+                spent += t - last
+            self._approach = (spent, t, min(best, d_goal))
+            if spent > self.rc.approach_s:
                 self._go(t, "failed", f"goal blocked: closest approach {min(best, d_goal):.2f} m (tolerance "
                                       f"{self.dwa.goal_tolerance_m:.2f} m) after {self.rc.approach_s:.0f} s within "
                                       f"{self.rc.approach_radius_m:.1f} m of it", ev)
                 return Command(0.0, 0.0, "failed", self.reason, fs, None, events=ev)
+        elif self._approach is not None and d_goal >= self.rc.approach_radius_m:
+            self._approach = (self._approach[0], None, self._approach[2])
         if self.state == "replan" and self.segments:
             # a car's replan was asked for (mid-maneuver): wait for it (the pieces' ends are
             # cusps, not the goal)
