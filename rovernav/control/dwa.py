@@ -588,20 +588,6 @@ def in_crowd(state: RobotState, cfg: DWAConfig, obstacles) -> bool:
     return int(around.sum()) >= cfg.crowd_tracks
 
 
-def separation_held(state: RobotState, V: np.ndarray, limits: RobotLimits, cfg: DWAConfig, obstacles,
-                    crowd: bool = False) -> np.ndarray:
-    """Per speed sample: does it keep the separation rule (:func:`separation_speed`, the
-    stopping rule left out in a crowd) toward every track, forward along the heading and in
-    reverse along its opposite? All True without tracks or outside the full mode."""
-    V = np.asarray(V, float)
-    if cfg.mode != "full" or cfg.separation_time_s <= 0 or obstacles is None or not len(obstacles.pos):
-        return np.ones(V.shape, bool)
-    fwd, back = (separation_speed(state.x, state.y, yaw, obstacles, limits, cfg.separation_time_s,
-                                  reaction_s=cfg.separation_reaction_s, stop_rule=not crowd)
-                 for yaw in (state.yaw, state.yaw + math.pi))
-    return np.where(V >= 0.0, V <= fwd, -V <= back)
-
-
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
              grid: OccupancyGrid, limits: RobotLimits, cfg: DWAConfig,
              obstacles=None, path: np.ndarray | None = None, prefer=None) -> DWAResult:
