@@ -60,10 +60,9 @@ class CoreConfig:
     replan_deviation_m: float = 2.0              # cross-track error that makes a replan
     yaw_rate_compensation: bool = True
     # a band of the yaw-rate compensation not learned yet takes the learned bands' gain per m/s
-    # (TurnResponse.pool): the car's narrow worlds at 200 seeds 97.0 -> 99.5 %; on the firmware's
-    # walker drive 15 of 16 arrived over two rounds (the one "goal blocked" was the approach
-    # clock's, since changed), against 53 of 54 without it (README)
-    yaw_rate_pool: bool = True
+    # (TurnResponse.pool); off: in the sim it fixed the car's narrow worlds with the firmware's
+    # response, but on the firmware's walker drive 1 of 8 runs ended "goal blocked" (README)
+    yaw_rate_pool: bool = False
     perception_timeout_s: float = 1.0            # no observation for this long: safe_speed
     safe_speed: float = 0.3
     blind: bool = False                          # ignore the tracks (a check that a world is a threat)

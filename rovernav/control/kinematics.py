@@ -88,8 +88,8 @@ class TurnResponse:
         there the gain per m/s is one quantity across the bands (the motor library's scaling;
         the firmware's car: 0.96-1.19 1/m over 0.12-0.7 m/s), and a car that had learned only
         its slow turns asked for -0.4 rad/s at 0.5 m/s and got -0.18 (narrow seed 3 with the
-        firmware's response: it ran wide in a bend toward the wall). On by default
-        (``CoreConfig.yaw_rate_pool``)."""
+        firmware's response: it ran wide in a bend toward the wall). Off by default
+        (``CoreConfig.yaw_rate_pool``): not proven on the firmware."""
         b = self._band(v)
         if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
             return w
