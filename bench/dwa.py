@@ -73,9 +73,14 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
             b = grid.distance_field[np.clip(r, 0, grid.height - 1), np.clip(c, 0, grid.width - 1)] - dist
             d = np.where(on, np.maximum(d, b), d)
     d = np.where(inside, d, -1.0)
-    slack = res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
+    slack = res / math.sqrt(2.0) + 0.5 * cfg.step_s * np.abs(V)[:, None]
     bound = d - lim.radius - slack
     floor = np.minimum(0.0, bound[:, :1] - 1e-3)          # already <= 0: no step closer than now
+    # the speed margin, at most the way driven, where the start is clear of the bound; a start
+    # short of the margin its speed asks for: no step shorter
+    clear0 = floor >= 0.0
+    bound = bound - np.where(clear0, np.minimum(cfg.wall_margin_s, times[None, :]) * np.abs(V)[:, None], 0.0)
+    floor = np.where(clear0, np.minimum(0.0, bound[:, :1] - cfg.wall_margin_s * abs(state.v) - 1e-3), floor)
     # (or, there, no lower than at the start in the field interpolated at the rover's position)
     fx = (traj[..., 0] - grid.origin[0]) / res - 0.5
     fy = (traj[..., 1] - grid.origin[1]) / res - 0.5

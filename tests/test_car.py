@@ -549,14 +549,22 @@ def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_
     firmware's fitted response, the car stopped at 0.9 m/s in a bend (nothing admissible left)
     and coasted straight into the wall at 0.3-0.55 m/s. Keeping the curvature of its last
     command while it slows (``RecoveryConfig.stop_arc``), it stays on the arc the DWA had
-    checked, and arrives without touching anything."""
+    checked, and arrives without touching anything.
+
+    The DWA's speed margin to the map (``DWAConfig.wall_margin_s``) now keeps the car from
+    such stops in these worlds (in a scan of narrow car worlds 0-72 with the firmware's response
+    and ``stop_arc`` off, with the margin on every check, none touched a wall), so the stop arc
+    is the second line: tested with the margin off, where the world is a threat."""
     from sitl.random_scenario import random_scenario
     from sitl.scenario import with_dynamics
     scn = with_dynamics(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), "firmware")
-    kept = run(scn, SimConfig(record=False))
+    no_margin = (("wall_margin_s", 0.0),)
+    kept = run(scn, SimConfig(record=False, dwa_overrides=no_margin))
     assert kept.success and kept.collisions_static == 0, kept.summary()
-    straight = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
+    straight = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(("stop_arc", False),)))
     assert straight.collisions_static >= 1, straight.summary()      # the world is a real threat
+    margin = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
+    assert margin.success and margin.collisions_static == 0, margin.summary()   # the margin alone
 
 
 def test_a_car_stop_keeps_its_arc_unless_coasting_straight_is_clearer():

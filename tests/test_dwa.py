@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -167,7 +168,8 @@ def test_the_static_bound_reads_the_cell_centres_around_the_rover_not_only_its_o
     (on a cell edge): 0.1 m to spare on the near side. From its own cell's centre alone the bound
     lost up to a half diagonal more (0.14 m in all) and saw no room at all: a car, which cannot
     shift sideways, stood in front of such passages (narrow worlds, car). With the best of the
-    four centres around it the straight run through is admissible; an arc into the wall is not."""
+    four centres around it the straight run through is admissible; an arc into the wall is not.
+    (The speed margin is off here: the bound is what is tested.)"""
     from rovernav.control.dwa import evaluate_samples
     occ = np.zeros((100, 100), bool)
     occ[40:60, 40:45] = True                 # walls x 4.0-4.5 and 5.4-5.9, y 4-6 m
@@ -177,9 +179,43 @@ def test_the_static_bound_reads_the_cell_centres_around_the_rover_not_only_its_o
     st_ = RobotState(5.0, 3.5, math.pi / 2, 0.5, 0.0)
     V = np.full(2, 0.5)
     W = np.array([0.0, -0.3])                # straight through; a right turn into the wall
-    ev = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic"))
+    ev = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic", wall_margin_s=0.0))
     assert list(ev.admissible) == [True, False]
     assert 0.0 < ev.clearance[0] <= 0.1 + 1e-9
+
+
+def test_a_rollout_keeps_a_margin_to_the_map_that_grows_with_its_speed():
+    """A wall 0.15 m beyond the radius alongside a straight run (the bound, less half a cell's
+    diagonal and half a step, 0.05-0.07 m): at 1 m/s the 0.1 s margin (0.1 m once 0.1 m is
+    driven) rules the run out, at 0.2 m/s (0.02 m) it is admissible; without the margin both
+    are. Where the rover is already short of the margin its speed asks for, no step may lack
+    more. The clearance critic reads the bound without the margin. A start within the bound
+    keeps the rule "no closer than now"."""
+    from rovernav.control.dwa import evaluate_samples
+    occ = np.zeros((100, 100), bool)
+    occ[:, 54:60] = True                     # a wall from x = 5.4 m
+    grid = OccupancyGrid(occ, 0.1, (0.0, 0.0))
+    lim = RobotLimits(radius=0.3, v_max=1.0, dec_v=1.0)
+    st_ = RobotState(4.95, 1.0, math.pi / 2, 0.0, 0.0)   # 0.15 m beyond the radius from the wall
+    V = np.array([1.0, 0.2])
+    W = np.zeros(2)
+    on = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic"))
+    off = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic", wall_margin_s=0.0))
+    assert list(off.admissible) == [True, True]
+    assert list(on.admissible) == [False, True]
+    assert on.clearance[1] == pytest.approx(off.clearance[1])
+    # already at 1 m/s there (short of its margin): no step may lack more. Slowing to a stop or
+    # holding along the wall are admissible, speeding up or turning toward the wall are not
+    lim2 = RobotLimits(radius=0.3, v_max=1.5, dec_v=1.0, acc_v=1.0, w_max=1.0)
+    ramp = evaluate_samples(replace(st_, v=1.0), np.array([0.0, 1.0, 1.5, 1.0]), np.array([0.0, 0.0, 0.0, -0.3]),
+                            (5.0, 9.0), grid, lim2, DWAConfig(mode="classic"), ramp=np.ones(4, bool))
+    assert list(ramp.admissible) == [True, True, False, False]
+    # within the bound already (0.02 m beyond the radius): along the wall is "no closer", admissible
+    tight = evaluate_samples(RobotState(5.08, 1.0, math.pi / 2, 0.0, 0.0), V, W, (5.0, 9.0), grid, lim,
+                             DWAConfig(mode="classic"))
+    assert list(tight.admissible) == [True, True]
+    with pytest.raises(ValueError, match="wall_margin_s"):
+        DWAConfig(wall_margin_s=-0.1)
 
 
 def test_the_maps_edge_is_an_obstacle_for_the_local_planner_and_the_planner():
@@ -459,6 +495,7 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     # the service's default is the local planner's
     from rovernav.service.config import DwaSection
     assert DwaSection().separation_reaction_s == DWAConfig().separation_reaction_s
+    assert DwaSection().wall_margin_s == DWAConfig().wall_margin_s
 
 
 @pytest.mark.parametrize("age", [0.1, 0.45])

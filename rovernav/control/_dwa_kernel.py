@@ -80,7 +80,7 @@ def field_bound(df, x, y, ox, oy, res, row, col, enough):
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
-             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag):
+             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -110,6 +110,14 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     than v^2 / (2 dec_v)); speeding up, the speed is the demand (the conservative side: lagging
     there too made fast samples look slow, and in the narrow worlds the car sped up into bends it
     could then not stop in).
+    ``wall_margin`` (s): against the map, each step keeps ``wall_margin |v|`` clear beyond the
+    radius and the half step (v its own speed), but no more than the way driven since the start
+    (the real firmware's car followed a rollout judged clear at 1.1 m/s 0.03 m into a post; a
+    margin growing with v^2 instead, the same at 1 m/s, let it pass the post at 0.08-0.09 m in 3
+    of 4 runs against 0.16-0.20 m in 13 of 13 with this one). Where the start lacks the margin
+    its speed (``v0``) asks for, no step may lack more; where it is within the bound already, the
+    rule is "no closer than now" without a margin. The clearance critic (``clear``) is the bound
+    without it.
     ``ttc`` (full mode): the first time a moving obstacle's inflated disc is predicted to reach
     the rover, over the horizon and the extension (+inf: never); the critic scores a later
     contact better than an earlier one.
@@ -280,15 +288,25 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 # a lower bound of the true clearance from the rover's disc to the obstacle
                 # cells' squares (:func:`field_bound`); between two steps the rover moves
                 # |v| step (half of it to the nearer end)
-                d = field_bound(df, x, y, ox, oy, res, row, col, enough + half_step) - robot_r - half_step
+                # the speed margin, no more than the way driven from the start (where the
+                # rover is known to be); none where the start is within the bound already
+                mg = 0.0
+                if floor >= 0.0:
+                    mg = min(wall_margin * abs(cv), trav) if rs else min(wall_margin, t) * abs(v)
+                d = field_bound(df, x, y, ox, oy, res, row, col, enough + half_step + mg) - robot_r - half_step
                 if i == 0:
                     # where the bound is already <= 0 (no contact: it is conservative), the rule
                     # is "no step closer than now", so the rover can turn or back away instead
                     # of being stuck for good; elsewhere every step must keep the bound above 0
                     floor = min(0.0, d - 1e-3)
+                    mfloor = floor
                     if floor < 0.0:
                         e0 = interp_field(df, x, y, ox, oy, res)
-                if d <= floor:
+                    else:
+                        # the margin the present speed asks for: where the start lacks it, no
+                        # step may lack more (slowing down and turning away stay admissible)
+                        mfloor = min(0.0, d - wall_margin * abs(v0) - 1e-3)
+                if d - mg <= mfloor:
                     # the bound is not monotone in the true clearance (it jumps with the
                     # offset in the cell: a rover backing straight out of a wall it touched saw
                     # it fall 2.6 cm over the first 3 cm and stood for good, the unmapped world
@@ -303,7 +321,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 # the bound falls by at most |v| step per step plus sqrt(2) res (the offset in
                 # the cell, at both ends): the next steps whose bound is sure to stay above the
                 # static cap (no critic tells such values apart) need not read the field
-                room = d - max(static_cap, 1e-6) - SQRT2 * res
+                room = d - max(static_cap, 1e-6) - SQRT2 * res - wall_margin * vbound
                 if room > 0.0 and step_len > 0.0:
                     skip_to = i + 1 + int(room / step_len)
                 elif room > 0.0:

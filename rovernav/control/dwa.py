@@ -158,6 +158,11 @@ class DWAConfig:
     # the separation time (see separation_time_s) in a crowd, where only it counts (None: the
     # same; 0: no separation limit there)
     crowd_separation_s: float | None = None
+    # s: against the map (walls, the map's edge), a rollout keeps this many seconds of its own
+    # speed clear beyond the radius, but no more than the way it has driven: a vehicle strays
+    # from its predicted arc more the faster it goes (ArduPilot's car, at 1.1 m/s, passed 0.03 m
+    # inside a post its rollout had clear)
+    wall_margin_s: float = 0.1
     goal_tolerance_m: float = 0.3
     slow_radius_m: float = 1.5
 
@@ -168,7 +173,7 @@ class DWAConfig:
             raise ValueError("need n_v >= 2, n_w >= 3 and 0 < step_s <= horizon_s")
         if self.n_v_targets < 2 or self.n_w_targets < 3:
             raise ValueError("need n_v_targets >= 2 and n_w_targets >= 3")
-        for k in ("commit_slack_s", "contact_growth_mps", "contact_weight_m", "crowd_hysteresis", "crowd_radius_m"):
+        for k in ("wall_margin_s", "commit_slack_s", "contact_growth_mps", "contact_weight_m", "crowd_hysteresis", "crowd_radius_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be finite and >= 0, got {v}")
@@ -278,7 +283,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 commit, float(cfg.fault_cos),
                 ramp, float(state.v), float(state.w), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
-                float(limits.stop_lag_s))
+                float(limits.stop_lag_s), float(cfg.wall_margin_s))
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 

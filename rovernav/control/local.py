@@ -638,7 +638,11 @@ class LocalController:
         w, w_sent = self._steer(v, kappa)
         if d * st.v < -0.05:
             return Command(0.0, 0.0, "maneuver", self.reason, fs, None, events=ev)        # still moving the other way
-        short = replace(self.dwa, horizon_s=max(self.rc.maneuver_horizon_s, abs(v) / (2 * lim.dec_v) + 0.2))
+        # no speed margin to the map (wall_margin_s): the maneuver's footprint was planned with
+        # its own (hybrid_margin_m) and it runs at turn_v (with it, 7 narrow car worlds of 200
+        # ended "maneuver blocked")
+        short = replace(self.dwa, horizon_s=max(self.rc.maneuver_horizon_s, abs(v) / (2 * lim.dec_v) + 0.2),
+                        wall_margin_s=0.0)
         w_now = min(max(st.w, -lim.w_limit(v)), lim.w_limit(v)) if abs(st.v) > 0.05 else 0.0
         ev_ = evaluate_samples(st, np.array([v, v]), np.array([w, w_now]), self.follower.goal, grid, lim, short,
                                obstacles)
@@ -886,8 +890,11 @@ class LocalController:
         return bool((d < reach + s * self.dwa.horizon_s).any())
 
     def _admissible(self, st: RobotState, v: float, w: float, grid, obstacles) -> bool:
+        """One recovery command (rotate, back up, a three-point leg: at most turn_v or backup_v)
+        held over the horizon. No speed margin to the map (wall_margin_s): these slow legs are
+        what gets a rover out of the tight spots where the margin would leave it nothing."""
         ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,
-                              self.dwa, obstacles)
+                              replace(self.dwa, wall_margin_s=0.0), obstacles)
         return bool(ev.admissible[0])
 
 

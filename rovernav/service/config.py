@@ -145,6 +145,9 @@ class DwaSection:
     # the separation rule (control.dwa.separation_speed): how late a track's turn toward the rover
     # is seen (DWAConfig's default). The rule also counts the configured and the measured stop lag
     separation_reaction_s: float = _f(0.3, min=0.0, max=2.0)
+    # s: against the map, a rollout keeps this many seconds of its own speed clear beyond the
+    # radius (a vehicle strays from its predicted arcs more the faster it goes; DWAConfig's default)
+    wall_margin_s: float = _f(0.1, min=0.0, max=1.0)
 
 
 @dataclass(frozen=True)
