@@ -43,7 +43,10 @@ def test_window_and_admissibility(x, y, yaw, v, w, mode):
         assert res.v == 0.0 and res.w == 0.0
         return
     assert LIM.v_min - 1e-9 <= res.v <= LIM.v_max + 1e-9
-    assert res.v >= v - LIM.dec_v * cfg.control_dt - 1e-9 and res.v <= max(v + LIM.acc_v * cfg.control_dt, v - LIM.dec_v * cfg.control_dt) + 1e-9
+    # slowing down brakes at dec_v, either way (a reverse that slows toward 0 too: the crowd
+    # decision's ramps do, as the kernel's rollouts; found by this test, x = y = 5, v = -0.25)
+    up = (LIM.dec_v if v < 0 else LIM.acc_v) * cfg.control_dt
+    assert res.v >= v - LIM.dec_v * cfg.control_dt - 1e-9 and res.v <= v + up + 1e-9
     assert abs(res.w - w) <= max(LIM.acc_w, LIM.dec_w) * cfg.control_dt + 1e-9
     assert (static_clear(grid, res.trajectory) > 0).all()
     if mode == "full" and not res.crowd:
@@ -214,6 +217,12 @@ def test_a_rollout_keeps_a_margin_to_the_map_that_grows_with_its_speed():
     tight = evaluate_samples(RobotState(5.08, 1.0, math.pi / 2, 0.0, 0.0), V, W, (5.0, 9.0), grid, lim,
                              DWAConfig(mode="classic"))
     assert list(tight.admissible) == [True, True]
+    # the decisions keep the margin where any sample keeps it, and judge on the bare bound where
+    # none does (an arc clear of the radius beats the straight stop of "no admissible")
+    from rovernav.control.dwa import evaluate_kept
+    assert list(evaluate_kept(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic")).admissible) == [False, True]
+    fast = evaluate_kept(st_, V[:1], W[:1], (5.0, 9.0), grid, lim, DWAConfig(mode="classic"))
+    assert list(fast.admissible) == [True]
     with pytest.raises(ValueError, match="wall_margin_s"):
         DWAConfig(wall_margin_s=-0.1)
 

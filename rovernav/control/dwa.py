@@ -45,7 +45,7 @@ The evaluation is compiled (``_dwa_kernel``): see ``bench/dwa.py`` for its measu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -238,6 +238,19 @@ class SampleEval:
     end: np.ndarray          # (S, 3) end pose
 
 
+def evaluate_kept(state: RobotState, V, W, goal, grid, limits: RobotLimits, cfg: DWAConfig, obstacles=None,
+                  **kw) -> SampleEval:
+    """:func:`evaluate_samples` with the speed margin to the map (``cfg.wall_margin_s``) kept
+    where any sample keeps it; where none does, the samples are judged on the bare bound: an arc
+    that keeps the radius clear beats the straight stop "no admissible trajectory" ends in,
+    which need not keep it (the skid-steer firmware rover, at 0.85 m/s 0.41 m from a shelf,
+    found no arc with the margin and braked straight to 0.05 m of it)."""
+    ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles, **kw)
+    if cfg.wall_margin_s > 0.0 and not ev.admissible.any():
+        ev = evaluate_samples(state, V, W, goal, grid, limits, replace(cfg, wall_margin_s=0.0), obstacles, **kw)
+    return ev
+
+
 def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
                      limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False,
                      ramp: np.ndarray | None = None) -> SampleEval:
@@ -313,7 +326,7 @@ def crowd_step(state: RobotState, carrot, grid: OccupancyGrid, limits: RobotLimi
         Vx = np.append(Vx, prefer[0])
         Wx = np.append(Wx, prefer[1])
         ramp = np.append(ramp, True)
-    ev = evaluate_samples(state, Vx, Wx, carrot, grid, limits, cfg, obstacles, commit=True, ramp=ramp)
+    ev = evaluate_kept(state, Vx, Wx, carrot, grid, limits, cfg, obstacles, commit=True, ramp=ramp)
     stop = np.array([[state.x, state.y, state.yaw]])
     if not ev.admissible.any():
         return DWAResult(0.0, 0.0, NO_ADMISSIBLE, stop, {}, 0, len(Vx))
@@ -621,7 +634,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     target = carrot if near else goal
     if crowd:
         return crowd_step(state, carrot, grid, limits, cfg, obstacles, V, W, v_lo, v_hi, v_top, prefer)
-    ev = evaluate_samples(state, V, W, target, grid, limits, cfg, obstacles)
+    ev = evaluate_kept(state, V, W, target, grid, limits, cfg, obstacles)
     if cfg.mode == "full" and obstacles is not None and len(obstacles.pos) and not ev.admissible.any():
         # in a crowd the constant-velocity predictions cover every arc somewhere within the
         # horizon: the rover froze, and stood where the tracks walked into it. There no

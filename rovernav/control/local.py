@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  arc_step, evaluate_samples, ramp_rollout, sample_trajectory, separation_speed,
+                                  arc_step, evaluate_kept, evaluate_samples, ramp_rollout, sample_trajectory, separation_speed,
                                   window_samples)
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
@@ -400,7 +400,7 @@ class LocalController:
         v_lo = max(lim.v_min, st.v - lim.dec_v * dt)
         v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
-        ev_ = evaluate_samples(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
+        ev_ = evaluate_kept(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
         if ev_.admissible.any():
             k = int(np.argmax(np.where(ev_.admissible, ev_.dynamic, -np.inf)))
             v, w = float(V[k]), float(W[k])
