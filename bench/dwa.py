@@ -73,7 +73,7 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
             b = grid.distance_field[np.clip(r, 0, grid.height - 1), np.clip(c, 0, grid.width - 1)] - dist
             d = np.where(on, np.maximum(d, b), d)
     d = np.where(inside, d, -1.0)
-    slack = res / math.sqrt(2.0) + 0.5 * cfg.step_s * np.abs(V)[:, None]
+    slack = res / math.sqrt(2.0) + 0.5 * np.abs(V)[:, None] * cfg.step_s
     bound = d - lim.radius - slack
     floor = np.minimum(0.0, bound[:, :1] - 1e-3)          # already <= 0: no step closer than now
     # the speed margin, at most the way driven, where the start is clear of the bound; a start

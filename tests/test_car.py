@@ -551,10 +551,10 @@ def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_
     command while it slows (``RecoveryConfig.stop_arc``), it stays on the arc the DWA had
     checked, and arrives without touching anything.
 
-    The DWA's speed margin to the map (``DWAConfig.wall_margin_s``) now keeps the car from
-    such stops in these worlds (in a scan of narrow car worlds 0-72 with the firmware's response
-    and ``stop_arc`` off, with the margin on every check, none touched a wall), so the stop arc
-    is the second line: tested with the margin off, where the world is a threat."""
+    The DWA's speed margin to the map (``DWAConfig.wall_margin_s``) keeps the car from such a
+    stop in this world (and, in a scan of narrow car worlds 0-72 with the firmware's response and
+    ``stop_arc`` off, the margin's first version, on every check, let none touch a wall), so the
+    stop arc is the second line: tested with the margin off, where the world is a threat."""
     from sitl.random_scenario import random_scenario
     from sitl.scenario import with_dynamics
     scn = with_dynamics(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), "firmware")

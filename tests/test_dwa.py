@@ -206,6 +206,8 @@ def test_a_rollout_keeps_a_margin_to_the_map_that_grows_with_its_speed():
     off = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic", wall_margin_s=0.0))
     assert list(off.admissible) == [True, True]
     assert list(on.admissible) == [False, True]
+    bare = evaluate_samples(st_, V, W, (5.0, 9.0), grid, lim, DWAConfig(mode="classic"), margin=False)
+    assert list(bare.admissible) == [True, True]
     assert on.clearance[1] == pytest.approx(off.clearance[1])
     # already at 1 m/s there (short of its margin): no step may lack more. Slowing to a stop or
     # holding along the wall are admissible, speeding up or turning toward the wall are not

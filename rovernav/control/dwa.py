@@ -45,7 +45,7 @@ The evaluation is compiled (``_dwa_kernel``): see ``bench/dwa.py`` for its measu
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
@@ -247,18 +247,19 @@ def evaluate_kept(state: RobotState, V, W, goal, grid, limits: RobotLimits, cfg:
     found no arc with the margin and braked straight to 0.05 m of it)."""
     ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles, **kw)
     if cfg.wall_margin_s > 0.0 and not ev.admissible.any():
-        ev = evaluate_samples(state, V, W, goal, grid, limits, replace(cfg, wall_margin_s=0.0), obstacles, **kw)
+        ev = evaluate_samples(state, V, W, goal, grid, limits, cfg, obstacles, margin=False, **kw)
     return ev
 
 
 def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
                      limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False,
-                     ramp: np.ndarray | None = None) -> SampleEval:
+                     ramp: np.ndarray | None = None, margin: bool = True) -> SampleEval:
     """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``). With
     ``commit``, a predicted contact with a moving track rules a sample out only within its
     braking time (:func:`_commit`), not over the whole horizon. ``ramp`` (per sample): (V, W)
     is a target reached at the acceleration limits from the present velocities (see
-    :func:`ramp_rollout`), not an arc held from the start."""
+    :func:`ramp_rollout`), not an arc held from the start. ``margin=False``: against the map
+    the bare bound, without ``cfg.wall_margin_s``."""
     V = np.ascontiguousarray(V, float)
     W = np.ascontiguousarray(W, float)
     ramp = np.zeros(len(V), np.bool_) if ramp is None else np.ascontiguousarray(ramp, np.bool_)
@@ -296,7 +297,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 commit, float(cfg.fault_cos),
                 ramp, float(state.v), float(state.w), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
-                float(limits.stop_lag_s), float(cfg.wall_margin_s))
+                float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 

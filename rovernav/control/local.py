@@ -641,11 +641,10 @@ class LocalController:
         # no speed margin to the map (wall_margin_s): the maneuver's footprint was planned with
         # its own (hybrid_margin_m) and it runs at turn_v (with it, 7 narrow car worlds of 200
         # ended "maneuver blocked")
-        short = replace(self.dwa, horizon_s=max(self.rc.maneuver_horizon_s, abs(v) / (2 * lim.dec_v) + 0.2),
-                        wall_margin_s=0.0)
+        short = replace(self.dwa, horizon_s=max(self.rc.maneuver_horizon_s, abs(v) / (2 * lim.dec_v) + 0.2))
         w_now = min(max(st.w, -lim.w_limit(v)), lim.w_limit(v)) if abs(st.v) > 0.05 else 0.0
         ev_ = evaluate_samples(st, np.array([v, v]), np.array([w, w_now]), self.follower.goal, grid, lim, short,
-                               obstacles)
+                               obstacles, margin=False)
         if not ev_.admissible.all():
             self._go(t, "maneuver", f"piece {self._seg + 1} {self._dir_name()}: waiting, the way is not clear", ev)
             return Command(0.0, 0.0, "maneuver", self.reason, fs, None, events=ev)
@@ -894,7 +893,7 @@ class LocalController:
         held over the horizon. No speed margin to the map (wall_margin_s): these slow legs are
         what gets a rover out of the tight spots where the margin would leave it nothing."""
         ev = evaluate_samples(st, np.array([v]), np.array([w]), self.follower.goal, grid, self.limits,
-                              replace(self.dwa, wall_margin_s=0.0), obstacles)
+                              self.dwa, obstacles, margin=False)
         return bool(ev.admissible[0])
 
 
