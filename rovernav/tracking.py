@@ -60,12 +60,17 @@ class TrackerConfig:
     # the displacement over seconds, not the velocity estimate, which for a standing object
     # reads 0.28-0.48 m/s for a standing object at q = 1 (one run, 10 Hz, 0.05 m position noise)
     still_radius_m: float = 0.4
+    # the speed a track has been moving at (``Tracks.pace``): |velocity| after each update,
+    # smoothed with this time constant. A walker who turns back passes through zero speed in its
+    # estimate for 0.3-0.5 s; the pace remembers how fast it walks, and the separation rule
+    # counts that it can come back at it (:func:`rovernav.control.dwa.separation_speed`)
+    pace_memory_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not (0 < self.confirm_m <= self.confirm_n <= 32):
             raise ValueError("need 0 < confirm_m <= confirm_n <= 32")
         for name in ("accel_noise", "meas_std_m", "vel_meas_std", "init_vel_std", "max_coast_s",
-                     "default_radius_m"):
+                     "default_radius_m", "pace_memory_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be > 0, got {v}")
@@ -98,6 +103,7 @@ class Tracks:
     radius: np.ndarray       # (K,)
     t: float
     age: np.ndarray | None = None   # (K,) s: how far each is predicted on from its last measurement
+    pace: np.ndarray | None = None  # (K,) m/s: the speed each has been moving at (TrackerConfig.pace_memory_s)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -177,6 +183,7 @@ class Tracker:
         self.ids = np.zeros(0, np.int64)
         self.anchor = np.zeros((0, 2))      # where each track has stood since anchor_t
         self.anchor_t = np.zeros(0)
+        self.pace = np.zeros(0)             # smoothed |velocity| (TrackerConfig.pace_memory_s)
         self.sensor_ids: list[str | None] = []
         self._next_id = 1
         self.last_t: float | None = None
@@ -222,6 +229,7 @@ class Tracker:
                 if cost[r, c] < big:
                     assigned_trk[fd[c]] = ft[r]
         hit = np.zeros(n_trk, bool)
+        seen_before = self.t_seen.copy()
         pos_only, with_vel = [], []
         for j in range(n_det):
             i = assigned_trk[j]
@@ -236,6 +244,9 @@ class Tracker:
         if with_vel:
             self._kf_update_vel_batch(assigned_trk[with_vel], z[with_vel], R[with_vel],
                                       np.array([zv[j] for j in with_vel], float))
+        if hit.any():
+            a = 1.0 - np.exp(-(t - seen_before[hit]) / cfg.pace_memory_s)
+            self.pace[hit] += a * (np.hypot(self.x[hit, 2], self.x[hit, 3]) - self.pace[hit])
         for j in range(n_det):
             i = assigned_trk[j]
             if i >= 0:
@@ -273,7 +284,7 @@ class Tracker:
         dt = np.maximum(0.0, t - self.t_state[idx])
         x, P = _propagate(self.x[idx], self.P[idx], dt, self.cfg.accel_noise)
         return Tracks(self.ids[idx].copy(), x[:, :2], x[:, 2:], P[:, :2, :2].copy(),
-                      self.radius[idx].copy(), t, np.maximum(0.0, t - self.t_seen[idx]))
+                      self.radius[idx].copy(), t, np.maximum(0.0, t - self.t_seen[idx]), self.pace[idx].copy())
 
     def standing_discs(self, t: float, min_s: float) -> np.ndarray:
         """(x, y, radius) of the confirmed tracks that have stood within ``still_radius_m`` of
@@ -394,6 +405,7 @@ class Tracker:
         self.ids = np.append(self.ids, self._next_id)
         self.anchor = np.vstack([self.anchor, z[None, :2]])
         self.anchor_t = np.append(self.anchor_t, t)
+        self.pace = np.append(self.pace, math.hypot(x[2], x[3]))
         self.sensor_ids.append(sid)
         self._next_id += 1
 
@@ -419,6 +431,7 @@ class Tracker:
             if np.trace(self.P[gone, :2, :2]) < np.trace(self.P[keep, :2, :2]):
                 self.x[keep], self.P[keep] = self.x[gone], self.P[gone]
             self.t_seen[keep] = max(self.t_seen[keep], self.t_seen[gone])
+            self.pace[keep] = max(self.pace[keep], self.pace[gone])
             self.hist[keep] |= self.hist[gone]
             self.confirmed[keep] |= self.confirmed[gone]
             if self.sensor_ids[keep] is None:
@@ -430,7 +443,7 @@ class Tracker:
 
     def _keep(self, keep: np.ndarray) -> None:
         for name in ("x", "P", "t_state", "t_seen", "hist", "n_updates", "confirmed", "radius", "ids",
-                     "anchor", "anchor_t"):
+                     "anchor", "anchor_t", "pace"):
             setattr(self, name, getattr(self, name)[keep])
         self.sensor_ids = [s for s, k in zip(self.sensor_ids, keep) if k]
 

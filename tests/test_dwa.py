@@ -559,3 +559,59 @@ def test_the_crowd_separation_time_is_its_own_parameter():
         top_speed(state, far, LIM, DWAConfig(mode="full"), ahead)
     with pytest.raises(ValueError, match="crowd_separation_s"):
         DWAConfig(crowd_separation_s=-1.0)
+
+
+def _follow_a_walker_who_turns_back(seed: int, pace: bool, u: float = 0.43, lag: float = 0.0) -> tuple[float, float]:
+    """A rover follows a walker down a line under the separation rule alone, its tracks from the
+    real tracker (10 Hz detections, 0.05 m noise, 5 % missed); after 8 s the walker turns back
+    at the rover at the same speed. Returns the gap when the rover stood (at a crawl, 0.05 m/s; -inf
+    when the walker reached a rover still moving) and the rover's top following speed."""
+    from rovernav.control.dwa import separation_speed
+    from rovernav.tracking import Detection, Tracker, TrackerConfig
+    rng = np.random.default_rng(seed)
+    lim = RobotLimits(stop_lag_s=lag)
+    tr = Tracker(TrackerConfig(meas_std_m=0.05))
+    r, dt, turn = 0.3, 0.05, 8.0
+    x_r, v, x_w, t = 0.0, 0.0, 2.0, 0.0
+    demand, ramp, v_follow = 0.0, 0.0, 0.0
+    while t < 20.0:
+        vw = u if t < turn else -u
+        if abs(round(t / 0.1) * 0.1 - t) < 1e-6 and rng.random() > 0.05:      # 10 Hz detections
+            tr.update(t, [Detection(x_w + rng.normal(0, 0.05), rng.normal(0, 0.05), radius=r)])
+        trk = tr.predict(t)
+        if len(trk):
+            if not pace:
+                trk.pace = None
+            demand = min(lim.v_max, separation_speed(x_r, 0.0, 0.0, trk, lim, DWAConfig().separation_time_s,
+                                                     reaction_s=DWAConfig().separation_reaction_s))
+        else:
+            demand = min(lim.v_max, demand + lim.acc_v * dt)
+        ramp = max(min(demand, ramp + lim.acc_v * dt), ramp - lim.dec_v * dt)    # the ramped demand
+        v = v + (ramp - v) * (dt / lag) if lag > 0 else ramp                      # the speed loop's lag
+        if t < turn:
+            v_follow = max(v_follow, v)
+        gap = x_w - x_r - r - lim.radius
+        if t >= turn and v <= 0.06:      # the rule allows a 0.05 m/s crawl (a lag nears it from above)
+            return gap, v_follow
+        if gap <= 0.0:
+            return -math.inf, v_follow
+        x_r += v * dt
+        x_w += vw * dt
+        t += dt
+    return math.inf, v_follow
+
+
+def test_a_rover_following_a_walker_stops_before_the_walker_turns_back_into_it():
+    """The separation rule counts a track's pace, not only its present velocity estimate. The
+    estimate of a walker who turns back passes through zero for 0.3-0.5 s. On it alone the rule
+    let the rover keep its speed into the returning walker (stopgo seed 84: a skid rover
+    following at 0.55 m met the walker it followed; here seeds 25, 39 and 57 of 100 per speed
+    met it without the pace, none of 300 with it). With the pace the rover stands before the gap
+    closes while it still follows at a useful speed. (The rule alone, as here, is a speed cap:
+    for a vehicle with a speed-loop lag it is the rollouts' stop that brakes, not this.)"""
+    runs = [(0.43, s) for s in range(40)] + [(u, s) for u in (0.3, 0.8) for s in (25, 39, 57)]
+    gaps = [_follow_a_walker_who_turns_back(s, pace=True, u=u) for u, s in runs]
+    assert min(g for g, _ in gaps) > 0.0
+    assert min(v for _, v in gaps) > 0.3            # it follows, not crawls
+    assert _follow_a_walker_who_turns_back(39, pace=False, u=0.43)[0] < 0.0      # the premise
+    assert _follow_a_walker_who_turns_back(25, pace=False, u=0.8)[0] < 0.0

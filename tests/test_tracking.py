@@ -222,3 +222,32 @@ def test_tracks_with_two_sensor_ids_are_never_merged():
     for k in range(30):
         tr.update(k * 0.1, [Detection(0.0, 0.0, radius=0.3, id="a"), Detection(0.05, 0.0, radius=0.3, id="b")])
     assert sorted(tr.sensor_ids) == ["a", "b"]
+
+
+def test_a_walker_who_turns_back_keeps_its_pace():
+    """Through a walker's turn back the velocity estimate passes through zero; the track's pace
+    (its smoothed speed) stays near the walking speed, and it fades once the walker stands."""
+    rng = np.random.default_rng(3)
+    tr = Tracker(TrackerConfig(meas_std_m=0.05, pace_memory_s=2.0))
+    u, t = 0.43, 0.0
+    dip, pace_in_turn, late = [], [], []
+    while t < 30.0:
+        x = u * t if t < 5.0 else (u * 5.0 - u * (t - 5.0) if t < 7.0 else u * 3.0)   # turns at 5 s, stands at 7 s
+        tr.update(t, [Detection(x + rng.normal(0, 0.05), rng.normal(0, 0.05), radius=0.3)])
+        p = tr.predict(t)
+        if t >= 1.0:
+            assert len(p) == 1 and p.pace is not None and p.pace.shape == (1,)
+        if 5.0 <= t <= 5.6:
+            dip.append(float(np.hypot(*p.vel[0])))
+            pace_in_turn.append(float(p.pace[0]))
+        if t >= 25.0:
+            late.append(float(p.pace[0]))
+        t = round(t + 0.1, 6)
+    assert min(dip) < 0.2                         # the estimate dips through the turn
+    assert min(pace_in_turn) > 0.3                # the pace does not
+    # standing: the pace fades to the estimate's noise (q = 1 reads 0.2-0.3 m/s for a standing object)
+    assert np.mean(late) < 0.35 and np.mean(late) < np.mean(pace_in_turn)
+    with pytest.raises(ValueError, match="pace_memory_s"):
+        TrackerConfig(pace_memory_s=0.0)
+    from rovernav.service.config import TrackingSection       # the service's default is the tracker's
+    assert TrackingSection().pace_memory_s == TrackerConfig().pace_memory_s

@@ -557,12 +557,13 @@ def _stand_time(c, dec, lag, v_stand):
 
 
 @njit(cache=True, nogil=True)
-def separation_speed(x, y, yaw, pos, vel, rad, age, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
+def separation_speed(x, y, yaw, pos, speed, rad, age, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
     """See :func:`rovernav.control.dwa.separation_speed` (the speed along the heading; +inf:
     no cap). Per track the stopping rule is solved for the closing speed by bisection: the rover's
     reaction + stopping distance plus the track's walk until the rover stands is at most the gap
     (both increase with the closing speed). ``age``: per track, how far (s) its position is
-    predicted on from its last measurement."""
+    predicted on from its last measurement; ``speed``: per track, the speed it may turn at the
+    rover with."""
     K = pos.shape[0]
     ch = math.cos(yaw)
     sh = math.sin(yaw)
@@ -579,7 +580,7 @@ def separation_speed(x, y, yaw, pos, vel, rad, age, robot_r, sep_time, dec, lag,
             cb = (rx * ch + ry * sh) / max(d, 1e-9)
             if cb <= 0.05:
                 continue
-        u = math.hypot(vel[k, 0], vel[k, 1])
+        u = speed[k]
         walk = reaction + 2.0 * age[k]
         hi = gap / sep_time
         lo = 0.0

@@ -583,18 +583,29 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
         return math.inf
     age = getattr(obstacles, "age", None)
     age = np.zeros(len(pos)) if age is None else np.ascontiguousarray(age, float).reshape(-1)
+    rad = np.ascontiguousarray(obstacles.radius, float).reshape(-1)
     if not stop_rule:     # the separation time only (a standing track, a vehicle that stops at once)
-        return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros((len(pos), 2)),
-                                         np.ascontiguousarray(obstacles.radius, float).reshape(-1), age,
-                                         float(limits.radius), float(separation_time_s), math.inf, 0.0, 0.0,
-                                         bool(directional), STAND_SPEED))
-    return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2),
-                                     np.ascontiguousarray(obstacles.vel, float).reshape(-1, 2),
-                                     np.ascontiguousarray(obstacles.radius, float).reshape(-1), age,
-                                     float(limits.radius), float(separation_time_s), float(limits.dec_v),
+        return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros(len(pos)),
+                                         rad, age, float(limits.radius), float(separation_time_s), math.inf, 0.0,
+                                         0.0, bool(directional), STAND_SPEED))
+    return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
+                                     rad, age, float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
                                      float(reaction_s), bool(directional), STAND_SPEED))
-    return v_top
+
+
+def track_speed(obstacles) -> np.ndarray:
+    """Per track the speed it may turn at the rover with: its present speed, or the speed it
+    has been moving at (``obstacles.pace``, when given) if that is higher. During a walker's
+    turn back its velocity estimate passes through zero; the walker still comes back at its
+    pace (stopgo seed 84: the estimate read 0.07-0.28 m/s of a 0.43 m/s walker for 0.4 s after
+    its turn, and the rover kept 0.4-0.55 m/s into it)."""
+    vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
+    u = np.hypot(vel[:, 0], vel[:, 1])
+    pace = getattr(obstacles, "pace", None)
+    if pace is not None:
+        u = np.maximum(u, np.asarray(pace, float).reshape(-1))
+    return np.ascontiguousarray(u)
 
 
 def in_crowd(state: RobotState, cfg: DWAConfig, obstacles) -> bool:

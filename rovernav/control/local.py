@@ -425,6 +425,11 @@ class LocalController:
             return obstacles
         vel = obstacles.vel.copy()
         vel[self.parked] = 0.0
+        pace = getattr(obstacles, "pace", None)
+        if pace is not None:
+            pace = pace.copy()
+            pace[self.parked] = 0.0
+            return replace(obstacles, vel=vel, pace=pace)
         return replace(obstacles, vel=vel)
 
     def _step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:

@@ -154,6 +154,8 @@ class DwaSection:
 class TrackingSection:
     meas_std_m: float = _f(0.2, min=0.005, max=5.0)     # a detection's position std without a cov
     max_coast_s: float = _f(1.5, min=0.1, max=30.0)     # a track unseen this long is deleted
+    # the time constant of a track's pace, the speed it may turn at the rover with (the separation rule)
+    pace_memory_s: float = _f(2.0, min=0.1, max=60.0)
 
 
 @dataclass(frozen=True)

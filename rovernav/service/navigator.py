@@ -53,7 +53,8 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
                     goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w,
                     separation_reaction_s=cfg.dwa.separation_reaction_s, wall_margin_s=cfg.dwa.wall_margin_s)
     return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
-                      tracker=TrackerConfig(meas_std_m=cfg.tracking.meas_std_m, max_coast_s=cfg.tracking.max_coast_s),
+                      tracker=TrackerConfig(meas_std_m=cfg.tracking.meas_std_m, max_coast_s=cfg.tracking.max_coast_s,
+                                            pace_memory_s=cfg.tracking.pace_memory_s),
                       planner=cfg.planner.planner, plan_margin_m=cfg.map.plan_margin_m,
                       replan_min_interval_s=cfg.planner.replan_min_interval_s,
                       replan_deviation_m=cfg.planner.replan_deviation_m,
