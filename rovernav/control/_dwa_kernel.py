@@ -600,3 +600,37 @@ def separation_speed(x, y, yaw, pos, speed, rad, age, robot_r, sep_time, dec, la
         if cap < best:
             best = cap
     return best + 0.05 if best < math.inf else best
+
+
+@njit(cache=True, nogil=True)
+def ramp_rollout(x, y, yaw, v, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag):
+    """See :func:`rovernav.control.dwa.ramp_rollout` (the same operations in the same order;
+    ``car_r`` > 0: a car's turning radius)."""
+    out = np.empty((n_t + 1, 3))
+    out[0, 0] = x
+    out[0, 1] = y
+    out[0, 2] = yaw
+    vr = v
+    lag_a = step / (lag + step)
+    for i in range(1, n_t + 1):
+        m = (acc_v if (vr * v_t >= 0.0 and abs(v_t) > abs(vr)) else dec_v) * step
+        vr = vr + min(max(v_t - vr, -m), m)
+        m = (acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else dec_w) * step
+        w = w + min(max(w_t - w, -m), m)
+        if abs(vr) < abs(v) and vr * v >= 0.0:
+            v = v + (vr - v) * lag_a
+        else:
+            v = vr
+        we = w
+        if car_r > 0.0:
+            wl = min(w_max, abs(v) / car_r)
+            we = min(max(w, -wl), wl)
+        if abs(we) < 1e-9:
+            x, y = x + v * step * math.cos(yaw), y + v * step * math.sin(yaw)
+        else:
+            x, y, yaw = (x + v / we * (math.sin(yaw + we * step) - math.sin(yaw)),
+                         y - v / we * (math.cos(yaw + we * step) - math.cos(yaw)), yaw + we * step)
+        out[i, 0] = x
+        out[i, 1] = y
+        out[i, 2] = yaw
+    return out

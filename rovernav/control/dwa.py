@@ -51,6 +51,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from rovernav.control import _dwa_kernel as _k
+from rovernav.control import _local_kernel as _lk
 from rovernav.maps.grid import OccupancyGrid
 
 MODES = ("classic", "paper", "full")
@@ -388,18 +389,10 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
     target at the limits (:func:`ramp_step`), then an exact arc at them. With the limits'
     ``stop_lag_s`` the ramped speed is the demand, and while slowing down the vehicle's speed
     lags it (first order; speeding up it is taken at the demand, the conservative side)."""
-    out = np.empty((n_t + 1, 3))
-    x, y, yaw, v, w = state.x, state.y, state.yaw, state.v, state.w
-    out[0] = x, y, yaw
-    vr = v
-    lag_a = step / (limits.stop_lag_s + step)        # as the kernel
-    for i in range(1, n_t + 1):
-        vr, w = ramp_step(vr, w, v_t, w_t, limits, step)
-        v = v + (vr - v) * lag_a if (abs(vr) < abs(v) and vr * v >= 0.0) else vr
-        we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
-        x, y, yaw = arc_step(x, y, yaw, v, we, step)
-        out[i] = x, y, yaw
-    return out
+    return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v), float(state.w),
+                           float(v_t), float(w_t), int(n_t), float(step), float(limits.acc_v), float(limits.dec_v),
+                           float(limits.acc_w), float(limits.dec_w), float(limits.w_max),
+                           float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.stop_lag_s))
 
 
 def arc_step(x: float, y: float, yaw: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
@@ -435,17 +428,11 @@ def _polyline_distance(x: np.ndarray, y: np.ndarray, path: np.ndarray) -> np.nda
 
 def _path_clearance(path: np.ndarray, grid: OccupancyGrid) -> float:
     """The smallest distance-field value along a polyline (sampled every half cell)."""
-    seg = np.diff(path, axis=0)
-    L = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0.0], np.cumsum(L)])
-    if cum[-1] <= 0:
+    path = np.ascontiguousarray(path, float).reshape(-1, 2)
+    if len(path) < 2:
         return math.inf
-    s = np.arange(0.0, cum[-1] + 1e-9, 0.5 * grid.resolution)
-    x = np.interp(s, cum, path[:, 0])
-    y = np.interp(s, cum, path[:, 1])
-    col = np.clip(np.floor((x - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
-    row = np.clip(np.floor((y - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
-    return float(grid.distance_field[row, col].min())
+    return float(_lk.path_min_field(path, grid.distance_field, float(grid.origin[0]), float(grid.origin[1]),
+                                    float(grid.resolution)))
 
 
 def _w_band(state: RobotState, limits: RobotLimits, dt: float) -> tuple[float, float]:

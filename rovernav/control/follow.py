@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
 
+from rovernav.control import _local_kernel as _lk
 from rovernav.geometry import wrap_angle
 
 
@@ -26,7 +28,7 @@ class PathFollower:
     """
 
     def __init__(self, path_xy: np.ndarray, lookahead_m: float = 1.5, search_m: float = 5.0) -> None:
-        p = np.asarray(path_xy, float).reshape(-1, 2)
+        p = np.ascontiguousarray(path_xy, float).reshape(-1, 2)     # (the kernels take C-ordered arrays)
         if len(p) == 0 or not np.isfinite(p).all():
             raise ValueError("path must have at least one finite point")
         if len(p) == 1:
@@ -35,6 +37,7 @@ class PathFollower:
         seg = np.diff(p, axis=0)
         self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
         self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self._cum_list = self.cum.tolist()
         self.length = float(self.cum[-1])
         self.lookahead_m = float(lookahead_m)
         self.search_m = float(search_m)
@@ -46,34 +49,26 @@ class PathFollower:
 
     def point_at(self, s: float) -> tuple[float, float]:
         s = min(max(s, 0.0), self.length)
-        i = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.seg_len) - 1))
+        # (bisect on the list: numpy's searchsorted and clip cost more than the search itself)
+        i = min(max(bisect_right(self._cum_list, s) - 1, 0), len(self.seg_len) - 1)
         L = self.seg_len[i]
         f = 0.0 if L == 0 else (s - self.cum[i]) / L
         a, b = self.path[i], self.path[i + 1]
         return float(a[0] + f * (b[0] - a[0])), float(a[1] + f * (b[1] - a[1]))
 
     def update(self, x: float, y: float) -> FollowState:
-        lo = np.searchsorted(self.cum, self.progress_m, side="right") - 1
-        hi = np.searchsorted(self.cum, self.progress_m + self.search_m, side="right")
-        lo = int(np.clip(lo, 0, len(self.seg_len) - 1))
-        hi = int(np.clip(hi, lo + 1, len(self.seg_len)))
-        a = self.path[lo:hi]
-        d = self.path[lo + 1:hi + 1] - a
-        L2 = np.maximum((d ** 2).sum(axis=1), 1e-18)
-        f = np.clip(((x - a[:, 0]) * d[:, 0] + (y - a[:, 1]) * d[:, 1]) / L2, 0.0, 1.0)
-        px = a[:, 0] + f * d[:, 0]
-        py = a[:, 1] + f * d[:, 1]
-        dist = np.hypot(px - x, py - y)
-        j = int(np.argmin(dist))
-        s = float(self.cum[lo + j] + f[j] * self.seg_len[lo + j])
-        self.progress_m = max(self.progress_m, s)
+        n = len(self.seg_len)
+        lo = min(max(bisect_right(self._cum_list, self.progress_m) - 1, 0), n - 1)
+        hi = min(max(bisect_right(self._cum_list, self.progress_m + self.search_m), lo + 1), n)
+        s, dist = _lk.project(self.path, self.cum, self.seg_len, lo, hi, float(x), float(y))
+        self.progress_m = max(self.progress_m, float(s))
         carrot = self.point_at(self.progress_m + self.lookahead_m)
-        return FollowState(carrot, self.progress_m, self.length - self.progress_m, float(dist[j]))
+        return FollowState(carrot, self.progress_m, self.length - self.progress_m, float(dist))
 
     def window(self, s0: float, s1: float) -> np.ndarray:
         """The part of the path between arc lengths s0 and s1 (clamped), as a polyline."""
         s0, s1 = max(s0, 0.0), min(s1, self.length)
-        inner = self.path[(self.cum > s0) & (self.cum < s1)]
+        inner = self.path[bisect_right(self._cum_list, s0):bisect_left(self._cum_list, s1)]   # s0 < cum < s1
         return np.vstack([self.point_at(s0), inner, self.point_at(max(s1, s0))])
 
     def samples_ahead(self, spacing_m: float) -> np.ndarray:

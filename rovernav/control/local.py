@@ -32,6 +32,7 @@ import numpy as np
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
                                   arc_step, evaluate_kept, evaluate_samples, ramp_rollout, sample_trajectory, separation_speed,
                                   window_samples)
+from rovernav.control import _local_kernel as _lk
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
@@ -935,36 +936,12 @@ def visible_carrot(follower: PathFollower, fs: FollowState, xy, grid: OccupancyG
     the planner's cost allows), the line needs only the clearance the path has on its way to
     the point: otherwise every point beyond the passage is hidden, the carrot sits right in
     front of the rover, and the heading critic prefers standing still to overshooting it."""
-    df = grid.distance_field
-    need = radius + 0.5 * grid.resolution
-    s = np.arange(fs.progress_m + lookahead, fs.progress_m, -0.25)      # farthest first
-    if len(s):
-        s = np.minimum(s, follower.length)
-        cx = np.interp(s, follower.cum, follower.path[:, 0])
-        cy = np.interp(s, follower.cum, follower.path[:, 1])
-        # the path's own clearance up to each candidate (nearest first for the running minimum)
-        along = np.arange(fs.progress_m, s[0] + 1e-9, 0.5 * grid.resolution)
-        ax = np.interp(along, follower.cum, follower.path[:, 0])
-        ay = np.interp(along, follower.cum, follower.path[:, 1])
-        acol = np.clip(np.floor((ax - grid.origin[0]) / grid.resolution).astype(np.int64), 0, grid.width - 1)
-        arow = np.clip(np.floor((ay - grid.origin[1]) / grid.resolution).astype(np.int64), 0, grid.height - 1)
-        run_min = np.minimum.accumulate(df[arow, acol])
-        k = np.clip(np.searchsorted(along, s, side="right") - 1, 0, len(along) - 1)
-        need_i = np.minimum(need, np.maximum(run_min[k] - 0.5 * grid.resolution, 0.0))
-        # every candidate's line, sampled at most half a cell apart (all candidates at once)
-        n = max(int(math.ceil(float(np.hypot(cx - xy[0], cy - xy[1]).max()) / (0.5 * grid.resolution))), 1)
-        f = np.linspace(0.0, 1.0, n + 1)[None, :]
-        px = xy[0] + f * (cx[:, None] - xy[0])
-        py = xy[1] + f * (cy[:, None] - xy[1])
-        col = np.floor((px - grid.origin[0]) / grid.resolution).astype(np.int64)
-        row = np.floor((py - grid.origin[1]) / grid.resolution).astype(np.int64)
-        inside = ((row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)).all(axis=1)
-        clear = np.zeros(len(s), bool)
-        if inside.any():
-            clear[inside] = (df[row[inside], col[inside]] > need_i[inside, None]).all(axis=1)
-        ok = np.flatnonzero(clear)
-        if len(ok):
-            return float(cx[ok[0]]), float(cy[ok[0]])
+    found, cx, cy = _lk.visible_carrot(follower.cum, follower.path, float(follower.length), float(fs.progress_m),
+                                       float(lookahead), float(xy[0]), float(xy[1]), grid.distance_field,
+                                       float(grid.origin[0]), float(grid.origin[1]), float(grid.resolution),
+                                       float(radius + 0.5 * grid.resolution))
+    if found:
+        return float(cx), float(cy)
     return follower.point_at(fs.progress_m + min(lookahead, 1.0))
 
 
@@ -982,17 +959,10 @@ def _point_along(poly: np.ndarray, s: float) -> tuple[float, float]:
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:
     """Points at most ``step`` apart along a polyline, its vertices kept (vectorized: a car's
     drivable path has a vertex every few centimetres)."""
-    poly = np.asarray(poly, float).reshape(-1, 2)
-    seg = np.diff(poly, axis=0)
-    L = np.hypot(seg[:, 0], seg[:, 1])
-    if not len(L):
+    poly = np.ascontiguousarray(poly, float).reshape(-1, 2)
+    if len(poly) < 2:
         return poly[:1].copy()
-    n = np.maximum(np.ceil(L / step).astype(np.int64), 1)
-    k = np.repeat(np.arange(len(L)), n)                        # segment of each new point
-    first = np.concatenate([[0], np.cumsum(n)[:-1]])
-    j = np.arange(int(n.sum())) - np.repeat(first, n) + 1      # 1..n within its segment
-    f = (j / np.repeat(n, n))[:, None]
-    return np.vstack([poly[:1], poly[k] + f * seg[k]])
+    return _lk.resample(poly, float(step))
 
 
 def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: float, look_s: float,
@@ -1012,9 +982,7 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     only sees the horizon, and slowing down pushes a head-on contact past it.
     """
     pts = _resample(path, 0.25)
-    seg = np.diff(pts, axis=0)
-    seg = np.vstack([seg, seg[-1:]])
-    nrm = np.stack([-seg[:, 1], seg[:, 0]], 1) / np.maximum(np.hypot(seg[:, 0], seg[:, 1]), 1e-9)[:, None]
+    seg, nrm = _lk.segments_and_normals(pts)
     cov = np.asarray(obstacles.pos_cov, float).reshape(-1, 2, 2)
     sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
     shift = 0.0
@@ -1022,46 +990,33 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     if sides is not None:
         for k in [k for k in sides if k not in ids]:
             del sides[k]
-    P = np.asarray(obstacles.pos, float).reshape(-1, 2)
-    Vv = np.asarray(obstacles.vel, float).reshape(-1, 2)
+    P = np.ascontiguousarray(obstacles.pos, float).reshape(-1, 2)      # (the tracker's are column slices)
+    Vv = np.ascontiguousarray(obstacles.vel, float).reshape(-1, 2)
     rad = np.asarray(obstacles.radius, float).reshape(-1)
     need_all = rad + robot_r + sigma_k * sig + margin
-    D = Vv * look_s                                                   # (K, 2) predicted course
-    L2all = (D ** 2).sum(axis=1)
-    # all tracks at once: closest point of each course to each path sample (K, n)
-    F = np.clip(np.einsum("knc,kc->kn", pts[None] - P[:, None], D) / np.maximum(L2all, 1e-9)[:, None], 0.0, 1.0)
-    F[L2all <= 1e-9] = 0.0
-    Q = P[:, None] + F[..., None] * D[:, None]
-    dist_all = np.hypot(pts[None, :, 0] - Q[..., 0], pts[None, :, 1] - Q[..., 1])
-    imin = dist_all.argmin(axis=1)
-    conflict = dist_all[np.arange(len(P)), imin] < need_all
-    for k in np.flatnonzero(conflict):
-        tid, p, v, need, d, L2 = ids[k], P[k], Vv[k], need_all[k], D[k], float(L2all[k])
-        i = int(imin[k])
-        q = Q[k]
-        sp = math.sqrt(L2) / look_s
-        tangent = seg[i] / max(math.hypot(*seg[i]), 1e-9)
-        if sp < 0.1 or abs(float(v @ tangent)) < 0.7 * sp:
-            continue
-        lateral = float((q[i] - pts[i]) @ nrm[i])     # > 0: the obstacle's course is left of the path
-        j = int(np.argmin(np.hypot(*(pts - p).T)))
-        obs_lat = float((p - pts[j]) @ nrm[j])
-        rov_lat = 0.0 if rover_xy is None else float((np.asarray(rover_xy) - pts[0]) @ nrm[0])
-        side = 1.0 if rov_lat - obs_lat > 0.3 else -1.0
+    D = np.ascontiguousarray(Vv * look_s)                             # (K, 2) predicted course
+    # each course's closest approach to the path samples (compiled: all tracks x samples)
+    dmin, imin, qx, qy = _lk.closest_on_courses(pts, P, D)
+    conflict = dmin < need_all
+    along, lateral, side_k = _lk.course_sides(pts, seg, nrm, P, Vv, D, imin, qx, qy, conflict,
+                                              float(rover_xy[0]) if rover_xy is not None else 0.0,
+                                              float(rover_xy[1]) if rover_xy is not None else 0.0,
+                                              rover_xy is not None, float(look_s))
+    for k in np.flatnonzero(along):
+        side = float(side_k[k])                # > 0: left; kept per track while it exists
         if sides is not None:
-            side = sides.setdefault(tid, side)
-        want = side * min(max(need + side * lateral, 0.0), max_shift)
+            side = sides.setdefault(ids[k], side)
+        want = side * min(max(need_all[k] + side * float(lateral[k]), 0.0), max_shift)
         if abs(want) > abs(shift):
             shift = want
     if shift == 0.0:
         return path, carrot, 0.0
     df = grid.distance_field
+    need = robot_r + max(grid.resolution, clearance or 0.0)
     for cand in (shift, -shift):
-        moved = pts + cand * nrm
-        col = np.floor((moved[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
-        row = np.floor((moved[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
-        ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
-        if ok.all() and (df[row, col] > robot_r + max(grid.resolution, clearance or 0.0)).all():
+        if _lk.shifted_clear(pts, nrm, float(cand), df, float(grid.origin[0]), float(grid.origin[1]),
+                             float(grid.resolution), float(need)):
+            moved = pts + cand * nrm
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
