@@ -546,7 +546,8 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     Predictions can be wrong (a pedestrian turns back), so two rules, the stricter one counts:
     - it never closes the present gap faster than in ``separation_time_s``;
     - it can stop before the gap closes even if the track turns straight at it now at its
-      present speed u and the rover sees that ``reaction_s`` late: the rover's distance
+      pace u (:func:`track_speed`: its present speed, or the speed it has been moving at if
+      higher) and the rover sees that ``reaction_s`` late: the rover's distance
       c reaction_s + c^2 / (2 dec_v) + c stop_lag_s (its speed loop's coast) plus the track's
       u (reaction_s + 2 age + the time until the rover is slower than 0.05 m/s, the demand
       ramped down at dec_v and the speed following it with the stop lag's first-order lag) is
