@@ -277,3 +277,67 @@ def test_the_path_clearance_equals_the_numpy_one():
         if k > 2 and rng.random() < 0.3:
             path[1] = path[2]
         assert _path_clearance(path, grid) == _ref_path_clearance(path, grid)
+
+
+def _ref_window_samples(state, limits, cfg, v_lo, v_hi):
+    from rovernav.control.dwa import _w_band, creeping
+    w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
+    vs = np.linspace(v_lo, v_hi, cfg.n_v)
+    crawl = creeping(vs, state.v, limits, cfg.control_dt)
+    if crawl.any():
+        vs = np.unique(np.where(crawl, 0.0, vs))
+    if not limits.is_car:
+        ws = np.linspace(w_lo, w_hi, cfg.n_w)
+        if w_lo < 0 < w_hi:
+            ws = np.union1d(ws, [0.0])
+        V, W = np.meshgrid(vs, ws, indexing="ij")
+        return V.ravel(), W.ravel()
+    lim = np.minimum(np.abs(vs) / limits.min_turn_radius, limits.w_max)
+    lo = np.maximum(w_lo, -lim)
+    hi = np.minimum(w_hi, lim)
+    empty = lo > hi
+    near = np.clip(state.w, -lim, lim)
+    lo = np.where(empty, near, lo)
+    hi = np.where(empty, near, hi)
+    f = np.linspace(0.0, 1.0, cfg.n_w)
+    W = lo[:, None] + f[None, :] * (hi - lo)[:, None]
+    V = np.repeat(vs[:, None], cfg.n_w, axis=1)
+    zero = (lo < 0) & (hi > 0)
+    return np.concatenate([V.ravel(), vs[zero]]), np.concatenate([W.ravel(), np.zeros(int(zero.sum()))])
+
+
+def _ref_with_targets(state, limits, cfg, V, W, v_lo, v_hi, v_top):
+    from rovernav.control.dwa import _w_band
+    w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
+    vt, wt = np.meshgrid(np.linspace(limits.v_min, max(v_top, limits.v_min), cfg.n_v_targets),
+                         np.linspace(-limits.w_max, limits.w_max, cfg.n_w_targets), indexing="ij")
+    vt, wt = vt.ravel(), wt.ravel()
+    far = (vt < v_lo - 1e-9) | (vt > v_hi + 1e-9) | (wt < w_lo - 1e-9) | (wt > w_hi + 1e-9)
+    vt, wt = vt[far], wt[far]
+    ramp = np.concatenate([np.zeros(len(V), np.bool_), np.ones(len(vt), np.bool_)])
+    return np.concatenate([V, vt]), np.concatenate([W, wt]), ramp
+
+
+def test_the_window_samples_and_targets_equal_the_numpy_ones():
+    """The dynamic window (skid and car, with and without creeps) and the crowd decision's
+    targets beyond it, sample for sample."""
+    from rovernav.control.dwa import DWAConfig, _with_targets, creeping, speed_window, window_samples
+    rng = np.random.default_rng(6)
+    crept = 0
+    for _ in range(3000):
+        car = bool(rng.random() < 0.5)
+        lim = RobotLimits(steering="car" if car else "skid", min_speed=float(rng.choice([0.0, 0.1, 0.2])),
+                          min_turn_radius=float(rng.uniform(0.5, 2.0)), w_max=float(rng.uniform(0.5, 2.0)))
+        cfg = DWAConfig(n_v=int(rng.integers(2, 15)), n_w=int(rng.integers(3, 30)))
+        st = RobotState(0.0, 0.0, 0.0, float(rng.choice([0.0, 0.02, -0.05, rng.uniform(-0.3, 1.0)])),
+                        float(rng.choice([0.0, rng.uniform(-lim.w_max, lim.w_max)])))
+        v_top = float(rng.uniform(0.0, 1.0))
+        v_lo, v_hi = speed_window(st.v, lim, cfg.control_dt, v_top)
+        V, W = window_samples(st, lim, cfg, v_lo, v_hi)
+        rV, rW = _ref_window_samples(st, lim, cfg, v_lo, v_hi)
+        assert np.array_equal(V, rV) and np.array_equal(W, rW)
+        crept += bool(creeping(np.linspace(v_lo, v_hi, cfg.n_v), st.v, lim, cfg.control_dt).any())
+        got = _with_targets(st, lim, cfg, V, W, v_lo, v_hi, v_top)
+        ref = _ref_with_targets(st, lim, cfg, rV, rW, v_lo, v_hi, v_top)
+        assert all(np.array_equal(a, b) for a, b in zip(got, ref)) and got[2].dtype == np.bool_
+    assert crept > 100             # creeps turned into stops (fewer samples) in many of them

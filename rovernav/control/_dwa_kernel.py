@@ -634,3 +634,117 @@ def ramp_rollout(x, y, yaw, v, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_
         out[i, 1] = y
         out[i, 2] = yaw
     return out
+
+
+@njit(cache=True, inline="always")
+def np_linspace(start, stop, num):
+    """``np.linspace(start, stop, num)`` value for value: i * ((stop - start) / (num - 1)) +
+    start, the last one ``stop`` itself."""
+    out = np.empty(num)
+    if num == 1:
+        out[0] = start
+        return out
+    step = (stop - start) / (num - 1)
+    for i in range(num):
+        out[i] = i * step + start
+    out[num - 1] = stop
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _sorted_unique(a):
+    b = np.sort(a)
+    n = 0
+    out = np.empty(b.shape[0])
+    for i in range(b.shape[0]):
+        if i == 0 or b[i] != out[n - 1]:
+            out[n] = b[i]
+            n += 1
+    return out[:n]
+
+
+@njit(cache=True, nogil=True)
+def window_samples(v_lo, v_hi, n_v, w_lo, w_hi, n_w, v_now, w_now, min_speed, creep_up, car_r, w_max):
+    """See :func:`rovernav.control.dwa.window_samples` (the same values in the same order).
+    ``creep_up``: the speed change that makes a low demand a speed-up, not a creep
+    (0.75 acc_v dt - 1e-12); ``car_r`` > 0: a car's turning radius."""
+    vs = np_linspace(v_lo, v_hi, n_v)
+    if min_speed > 0.0:
+        crawl = False
+        for i in range(n_v):
+            v = vs[i]
+            up = (v - v_now) * np.sign(v) >= creep_up
+            if abs(v) > 0.0 and abs(v) < min_speed and not up:
+                vs[i] = 0.0
+                crawl = True
+        if crawl:
+            vs = _sorted_unique(vs)
+    nv = vs.shape[0]
+    if car_r <= 0.0:
+        ws = np_linspace(w_lo, w_hi, n_w)
+        if w_lo < 0.0 < w_hi:
+            ws = _sorted_unique(np.append(ws, 0.0))
+        nw = ws.shape[0]
+        V = np.empty(nv * nw)
+        W = np.empty(nv * nw)
+        for i in range(nv):
+            for j in range(nw):
+                V[i * nw + j] = vs[i]
+                W[i * nw + j] = ws[j]
+        return V, W
+    f = np_linspace(0.0, 1.0, n_w)
+    lo = np.empty(nv)
+    hi = np.empty(nv)
+    nz = 0
+    for i in range(nv):
+        lim = min(abs(vs[i]) / car_r, w_max)
+        a = max(w_lo, -lim)
+        b = min(w_hi, lim)
+        if a > b:
+            a = min(max(w_now, -lim), lim)
+            b = a
+        lo[i] = a
+        hi[i] = b
+        if a < 0.0 and b > 0.0:
+            nz += 1
+    V = np.empty(nv * n_w + nz)
+    W = np.empty(nv * n_w + nz)
+    for i in range(nv):
+        for j in range(n_w):
+            V[i * n_w + j] = vs[i]
+            W[i * n_w + j] = lo[i] + f[j] * (hi[i] - lo[i])
+    o = nv * n_w
+    for i in range(nv):
+        if lo[i] < 0.0 and hi[i] > 0.0:
+            V[o] = vs[i]
+            W[o] = 0.0
+            o += 1
+    return V, W
+
+
+@njit(cache=True, nogil=True)
+def with_targets(V, W, v_lo, v_hi, w_lo, w_hi, v_min, v_top, w_max, n_vt, n_wt):
+    """See :func:`rovernav.control.dwa._with_targets`: the window's samples, then the coarse
+    targets outside it (speeds from v_min to v_top, yaw rates over +-w_max), and the ramp flags."""
+    vt = np_linspace(v_min, max(v_top, v_min), n_vt)
+    wt = np_linspace(-w_max, w_max, n_wt)
+    S = V.shape[0]
+    n = 0
+    for i in range(n_vt):
+        for j in range(n_wt):
+            if vt[i] < v_lo - 1e-9 or vt[i] > v_hi + 1e-9 or wt[j] < w_lo - 1e-9 or wt[j] > w_hi + 1e-9:
+                n += 1
+    Vx = np.empty(S + n)
+    Wx = np.empty(S + n)
+    ramp = np.zeros(S + n, np.bool_)
+    Vx[:S] = V
+    Wx[:S] = W
+    o = S
+    for i in range(n_vt):
+        for j in range(n_wt):
+            if vt[i] < v_lo - 1e-9 or vt[i] > v_hi + 1e-9 or wt[j] < w_lo - 1e-9 or wt[j] > w_hi + 1e-9:
+                Vx[o] = vt[i]
+                Wx[o] = wt[j]
+                ramp[o] = True
+                o += 1
+    return Vx, Wx, ramp

@@ -364,13 +364,9 @@ def _with_targets(state: RobotState, limits: RobotLimits, cfg: DWAConfig, V, W, 
     """The window's samples plus a coarse grid of velocity targets outside it (speeds from
     v_min to ``v_top``, yaw rates over +-w_max), flagged as ramps."""
     w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
-    vt, wt = np.meshgrid(np.linspace(limits.v_min, max(v_top, limits.v_min), cfg.n_v_targets),
-                         np.linspace(-limits.w_max, limits.w_max, cfg.n_w_targets), indexing="ij")
-    vt, wt = vt.ravel(), wt.ravel()
-    far = (vt < v_lo - 1e-9) | (vt > v_hi + 1e-9) | (wt < w_lo - 1e-9) | (wt > w_hi + 1e-9)
-    vt, wt = vt[far], wt[far]
-    ramp = np.concatenate([np.zeros(len(V), np.bool_), np.ones(len(vt), np.bool_)])
-    return np.concatenate([V, vt]), np.concatenate([W, wt]), ramp
+    return _k.with_targets(np.ascontiguousarray(V, float), np.ascontiguousarray(W, float), float(v_lo), float(v_hi),
+                           float(w_lo), float(w_hi), float(limits.v_min), float(v_top), float(limits.w_max),
+                           int(cfg.n_v_targets), int(cfg.n_w_targets))
 
 
 def ramp_step(v: float, w: float, v_t: float, w_t: float, limits: RobotLimits, dt: float) -> tuple[float, float]:
@@ -487,31 +483,12 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
     tighter than the turning radius, no turn at v = 0); where the cut band is empty (the car
     slows down in a turn) the sample keeps the feasible rate nearest the present one."""
     w_lo, w_hi = _w_band(state, limits, cfg.control_dt)
-    vs = np.linspace(v_lo, v_hi, cfg.n_v)
-    crawl = creeping(vs, state.v, limits, cfg.control_dt)
-    if crawl.any():
-        # no creeps (limits.min_speed): they become stops (duplicates of a stop are harmless)
-        vs = np.unique(np.where(crawl, 0.0, vs))
-    if not limits.is_car:
-        ws = np.linspace(w_lo, w_hi, cfg.n_w)
-        if w_lo < 0 < w_hi:
-            ws = np.union1d(ws, [0.0])
-        V, W = np.meshgrid(vs, ws, indexing="ij")
-        return np.ascontiguousarray(V.ravel()), np.ascontiguousarray(W.ravel())
-    lim = np.minimum(np.abs(vs) / limits.min_turn_radius, limits.w_max)
-    lo = np.maximum(w_lo, -lim)
-    hi = np.minimum(w_hi, lim)
-    empty = lo > hi
-    near = np.clip(state.w, -lim, lim)
-    lo = np.where(empty, near, lo)
-    hi = np.where(empty, near, hi)
-    f = np.linspace(0.0, 1.0, cfg.n_w)
-    W = lo[:, None] + f[None, :] * (hi - lo)[:, None]
-    V = np.repeat(vs[:, None], cfg.n_w, axis=1)
-    zero = (lo < 0) & (hi > 0)
-    V = np.concatenate([V.ravel(), vs[zero]])
-    W = np.concatenate([W.ravel(), np.zeros(int(zero.sum()))])
-    return np.ascontiguousarray(V), np.ascontiguousarray(W)
+    # (compiled: the same values in the same order as the numpy code it replaced, which
+    # tests/test_local_kernels.py keeps as the reference)
+    return _k.window_samples(float(v_lo), float(v_hi), int(cfg.n_v), float(w_lo), float(w_hi), int(cfg.n_w),
+                             float(state.v), float(state.w), float(limits.min_speed),
+                             0.75 * limits.acc_v * cfg.control_dt - 1e-12,
+                             float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.w_max))
 
 
 def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obstacles=None,
