@@ -6,7 +6,7 @@ import math
 import numpy as np
 
 from rovernav.control import _local_kernel as lk
-from rovernav.control.dwa import RobotLimits, RobotState, arc_step, ramp_rollout, ramp_step
+from rovernav.control.dwa import RobotLimits, RobotState, arc_step, ramp_rollout
 from rovernav.control.follow import PathFollower
 from rovernav.control.local import _resample, nudge, visible_carrot
 from rovernav.maps.grid import OccupancyGrid
@@ -79,7 +79,10 @@ def _ref_ramp_rollout(state, v_t, w_t, n_t, step, limits):
     vr = v
     lag_a = step / (limits.stop_lag_s + step)
     for i in range(1, n_t + 1):
-        vr, w = ramp_step(vr, w, v_t, w_t, limits, step)
+        m = (limits.acc_v if (vr * v_t >= 0.0 and abs(v_t) > abs(vr)) else limits.dec_v) * step
+        vr = vr + min(max(v_t - vr, -m), m)
+        m = (limits.acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else limits.dec_w) * step
+        w = w + min(max(w_t - w, -m), m)
         v = v + (vr - v) * lag_a if (abs(vr) < abs(v) and vr * v >= 0.0) else vr
         we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
         x, y, yaw = arc_step(x, y, yaw, v, we, step)

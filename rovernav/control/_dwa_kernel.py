@@ -602,6 +602,17 @@ def separation_speed(x, y, yaw, pos, speed, rad, age, robot_r, sep_time, dec, la
     return best + 0.05 if best < math.inf else best
 
 
+@njit(cache=True)
+def ramp_vw(v, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, dt):
+    """One step of dt toward the target (v_t, w_t) at the acceleration limits: speeding up at
+    acc, slowing down or reversing at dec (:func:`rovernav.control.dwa.ramp_step`)."""
+    m = (acc_v if (v * v_t >= 0.0 and abs(v_t) > abs(v)) else dec_v) * dt
+    v = v + min(max(v_t - v, -m), m)
+    m = (acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else dec_w) * dt
+    w = w + min(max(w_t - w, -m), m)
+    return v, w
+
+
 @njit(cache=True, nogil=True)
 def ramp_rollout(x, y, yaw, v, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag):
     """See :func:`rovernav.control.dwa.ramp_rollout` (the same operations in the same order;
@@ -613,10 +624,7 @@ def ramp_rollout(x, y, yaw, v, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_
     vr = v
     lag_a = step / (lag + step)
     for i in range(1, n_t + 1):
-        m = (acc_v if (vr * v_t >= 0.0 and abs(v_t) > abs(vr)) else dec_v) * step
-        vr = vr + min(max(v_t - vr, -m), m)
-        m = (acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else dec_w) * step
-        w = w + min(max(w_t - w, -m), m)
+        vr, w = ramp_vw(vr, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, step)
         if abs(vr) < abs(v) and vr * v >= 0.0:
             v = v + (vr - v) * lag_a
         else:

@@ -371,13 +371,11 @@ def _with_targets(state: RobotState, limits: RobotLimits, cfg: DWAConfig, V, W, 
 
 def ramp_step(v: float, w: float, v_t: float, w_t: float, limits: RobotLimits, dt: float) -> tuple[float, float]:
     """One step of dt toward the target (v_t, w_t) at the acceleration limits (speeding up at
-    acc, slowing down or reversing at dec); a car's yaw rate is held to |v| / R_min. The same
-    rule as the compiled ramp rollout."""
-    m = (limits.acc_v if (v * v_t >= 0.0 and abs(v_t) > abs(v)) else limits.dec_v) * dt
-    v = v + min(max(v_t - v, -m), m)
-    m = (limits.acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else limits.dec_w) * dt
-    w = w + min(max(w_t - w, -m), m)
-    return v, w
+    acc, slowing down or reversing at dec; a car's yaw rate is held to |v| / R_min by the
+    caller). The same rule as the compiled ramp rollout (one compiled definition for both)."""
+    v, w = _k.ramp_vw(float(v), float(w), float(v_t), float(w_t), float(limits.acc_v), float(limits.dec_v),
+                      float(limits.acc_w), float(limits.dec_w), float(dt))
+    return float(v), float(w)
 
 
 def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: float, limits: RobotLimits) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
 from rovernav.control.kinematics import AUTOPILOT_PARAMS, autopilot_limits
-from rovernav.control.dwa import _with_targets, ramp_rollout, window_samples
+from rovernav.control.dwa import _with_targets, ramp_rollout, ramp_step, window_samples
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid, load_map
@@ -204,10 +204,11 @@ class Navigator:
                               radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
         warm = LocalController(self.limits, self.dwa, RecoveryConfig())
         warm.set_path(np.array([a, b]), 0.0, grid=self.nav.local_grid, pose=(a[0], a[1], 0.0))
-        warm.step(0.0, RobotState(a[0], a[1], 0.0, 0.0, 0.0), self.nav.local_grid, obs)
-        # the crowd decision's ramp and targets (a crowd is not set up here)
         st0 = RobotState(a[0], a[1], 0.0, 0.0, 0.0)
+        warm.step(0.0, st0, self.nav.local_grid, obs)
+        # the crowd decision's ramp and targets (a crowd is not set up here)
         ramp_rollout(st0, 0.1, 0.1, 3, self.dwa.step_s, self.limits)
+        ramp_step(0.0, 0.0, 0.1, 0.1, self.limits, self.dwa.control_dt)
         _with_targets(st0, self.limits, self.dwa, *window_samples(st0, self.limits, self.dwa, 0.0, 0.1), 0.0, 0.1, 0.5)
         if self.limits.is_car:
             # the car's drivable path (Hybrid A*), on an open scratch field: left cold, the first
