@@ -100,6 +100,29 @@ def _sift_up(hq, i, key):
     hq[i] = key
 
 
+@njit(cache=True, inline="always")
+def _sift_down(hq, size, key):
+    """Put ``key`` at the root of the heap of ``size`` entries (the root's old entry is dropped)
+    and let it sink to its place."""
+    i = 0
+    while True:
+        ch = 4 * i + 1
+        if ch >= size:
+            break
+        kc = hq[ch]
+        for q in range(ch + 1, min(ch + 4, size)):
+            kq = hq[q]
+            if kq < kc:
+                ch = q
+                kc = kq
+        if kc < key:
+            hq[i] = kc
+            i = ch
+        else:
+            break
+    hq[i] = key
+
+
 @njit(cache=True, nogil=True)
 def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, penalty, exclude, fallback,
                  g, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
@@ -123,7 +146,11 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     The open list is a 4-ary heap (half the levels of a binary one) of int64 keys that order by
     f, then node (:func:`_heap_key`; ties of f go to the node nearer the goal, as h is scaled by
     1 + TIE), without decrease-key: a node whose g improves is pushed again and the stale entry
-    is skipped when it pops (its node is closed). ``hq`` is caller-owned; when it fills up the
+    is skipped when it pops (its node is closed). The best successor of each expansion is held out
+    of the heap: if it beats the heap's root it is expanded next without a push and a pop (f falls
+    by the tie-break along a free straight run, and by more under the weighted heuristic), else it
+    replaces the popped root in one sift. The order of expansion is the heap's own (keys are
+    unique). ``hq`` is caller-owned; when it fills up the
     search returns HEAP_FULL with its progress in ``state``, and the caller calls again with a
     larger one. ``g``, ``parent``, ``stamp`` are
     per-cell work arrays reused across searches: a cell's g / parent are valid only while its
@@ -164,48 +191,42 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     steps[:4] = 1.0
     steps[4:] = diagonal
     scale = 1.0 + TIE
+    held = np.int64(-1)
     while True:
-        if size == 0:
-            if strict and fallback and nd > 0:
-                # the strict search is exhausted: open what it kept aside (the soft rule)
-                phase = 1
-                strict = False
-                for k in range(nd):
-                    m = deferred[k]
-                    if stamp[m] != defer_tag:
-                        continue
-                    stamp[m] = open_tag
-                    r = m // Wp - 1
-                    c = m % Wp - 1
-                    f = g[m] + _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
-                    _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
-                    size += 1
-                nd = 0
-                state[S_FALLBACK] = 1
-                continue
-            break
-        n = hq[0] & mask
-        # pop the root
-        size -= 1
-        last = hq[size]
-        i = 0
-        while True:
-            ch = 4 * i + 1
-            if ch >= size:
+        if held >= 0 and (size == 0 or held < hq[0]):
+            # the best successor of the last expansion beats every open node: it is the node the
+            # heap would pop next, so it skips the heap (a push and a pop of the full depth when
+            # f falls along a corridor or toward the goal); the order of expansion is unchanged
+            n = held & mask
+            held = -1
+        elif held >= 0:
+            n = hq[0] & mask               # pop the root and push the held key in one sift
+            _sift_down(hq, size, held)
+            held = -1
+        else:
+            if size == 0:
+                if strict and fallback and nd > 0:
+                    # the strict search is exhausted: open what it kept aside (the soft rule)
+                    phase = 1
+                    strict = False
+                    for k in range(nd):
+                        m = deferred[k]
+                        if stamp[m] != defer_tag:
+                            continue
+                        stamp[m] = open_tag
+                        r = m // Wp - 1
+                        c = m % Wp - 1
+                        f = g[m] + _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
+                        _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
+                        size += 1
+                    nd = 0
+                    state[S_FALLBACK] = 1
+                    continue
                 break
-            kc = hq[ch]
-            for q in range(ch + 1, min(ch + 4, size)):
-                kq = hq[q]
-                if kq < kc:
-                    ch = q
-                    kc = kq
-            if kc < last:
-                hq[i] = kc
-                i = ch
-            else:
-                break
-        if size > 0:
-            hq[i] = last
+            n = hq[0] & mask               # pop the root
+            size -= 1
+            if size > 0:
+                _sift_down(hq, size, hq[size])
         if stamp[n] == closed_tag:
             continue                       # a stale entry: the node was closed with a better g
         stamp[n] = closed_tag
@@ -267,8 +288,16 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             parent[m] = n
             stamp[m] = open_tag
             f = ng + _heuristic(r + _DR[k], c + _DC[k], gr, gc, heur, improved, p_weight, sat, gcol) * scale
-            _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
-            size += 1
+            key = _heap_key(f, m, bits, buf, ibuf)
+            if held < 0:
+                held = key                 # the best successor so far is held out of the heap
+            elif key < held:
+                _sift_up(hq, size, held)
+                size += 1
+                held = key
+            else:
+                _sift_up(hq, size, key)
+                size += 1
     state[S_SIZE] = size
     state[S_EXPANDED] = expanded
     state[S_GENERATED] = generated
