@@ -348,3 +348,13 @@ def test_px4_without_mavsdk_fails_at_start_naming_the_extra(monkeypatch):
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "mavsdk" else real(name, *a))
     with pytest.raises(ConfigError, match=r"vehicle.autopilot: px4 needs the mavsdk package \(pip install 'rovernav\[px4\]'\)"):
         parse_config({"vehicle": {"autopilot": "px4"}, "map": {"file": MAP}}, None, ROOT)
+
+
+def test_published_json_writes_non_finite_numbers_as_null_and_the_rest_as_json_does():
+    from rovernav.service.zenoh_link import to_json
+    msg = {"v": 0.5, "ttc": float("inf"), "gap": [1.0, float("nan"), (2, -float("inf"))],
+           "nested": {"a": {"b": float("nan")}}, "ok": [1, "x", None, True]}
+    assert json.loads(to_json(msg)) == {"v": 0.5, "ttc": None, "gap": [1.0, None, [2, None]],
+                                        "nested": {"a": {"b": None}}, "ok": [1, "x", None, True]}
+    finite = {"stamp": 12.5, "tracks": [{"id": 3, "x": -1.25, "v": [0.1, 0.2]}], "state": "driving"}
+    assert to_json(finite) == json.dumps(finite)

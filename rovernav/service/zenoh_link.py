@@ -28,6 +28,16 @@ def _finite(o):
     return o
 
 
+def to_json(o) -> str:
+    """JSON text of ``o`` with every non-finite float as null (JSON has no NaN or infinity).
+    Nearly every message is finite throughout: it is encoded as it is, and only one that is
+    not is walked and cleaned (the same text either way)."""
+    try:
+        return json.dumps(o, allow_nan=False)
+    except ValueError:
+        return json.dumps(_finite(o))
+
+
 def make_config(zc: ZenohConfig) -> zenoh.Config:
     if zc.config_file:
         return zenoh.Config.from_file(zc.config_file)
@@ -58,15 +68,15 @@ class ZenohLink:
                                                              lambda s: on_scan(bytes(s.payload.to_bytes()))))
         self.queryables = [
             self.session.declare_queryable(f"{self.prefix}/status",
-                                           lambda q: q.reply(q.key_expr, json.dumps(_finite(status_fn())))),
+                                           lambda q: q.reply(q.key_expr, to_json(status_fn()))),
             self.session.declare_queryable(f"{self.prefix}/config",
-                                           lambda q: q.reply(q.key_expr, json.dumps(_finite(config_fn())))),
+                                           lambda q: q.reply(q.key_expr, to_json(config_fn()))),
         ]
         self.token = self.session.liveliness().declare_token(f"{self.prefix}/alive")
 
     def publish(self, topic: str, obj: dict) -> None:
         try:
-            self.pubs[topic].put(json.dumps(_finite(obj)))
+            self.pubs[topic].put(to_json(obj))
         except Exception:          # a closed session during shutdown: nothing to publish to
             pass
 
