@@ -37,6 +37,8 @@ from numba import njit
 from scipy.optimize import linear_sum_assignment
 from scipy.stats import chi2
 
+from rovernav import _tracking_kernel as _tk
+
 REJECT_REASONS = ("stale", "not_finite", "out_of_bounds", "bad_covariance", "bad_radius",
                   "duplicate", "too_many")
 
@@ -140,8 +142,12 @@ def cv_matrices_batch(dt: np.ndarray, q: float) -> tuple[np.ndarray, np.ndarray]
 
 
 def _propagate(x: np.ndarray, P: np.ndarray, dt: np.ndarray, q: float):
-    F, Q = cv_matrices_batch(dt, q)
-    return np.einsum("kij,kj->ki", F, x), F @ P @ F.transpose(0, 2, 1) + Q
+    """(F x, F P F' + Q) of each track over its dt (new arrays; :func:`_tk.propagate`)."""
+    xo = np.empty((len(x), 4))
+    Po = np.empty((len(x), 4, 4))
+    _tk.propagate(np.ascontiguousarray(x, float), np.ascontiguousarray(P, float),
+                  np.ascontiguousarray(dt, float), float(q), xo, Po)
+    return xo, Po
 
 
 @njit(cache=True)
@@ -247,12 +253,11 @@ class Tracker:
         if hit.any():
             a = 1.0 - np.exp(-(t - seen_before[hit]) / cfg.pace_memory_s)
             self.pace[hit] += a * (np.hypot(self.x[hit, 2], self.x[hit, 3]) - self.pace[hit])
-        for j in range(n_det):
-            i = assigned_trk[j]
-            if i >= 0:
-                if math.hypot(*(self.x[i, :2] - self.anchor[i])) > cfg.still_radius_m:
-                    self.anchor[i] = self.x[i, :2]
-                    self.anchor_t[i] = t
+        upd = assigned_trk[assigned_trk >= 0]
+        moved = upd[np.hypot(self.x[upd, 0] - self.anchor[upd, 0], self.x[upd, 1] - self.anchor[upd, 1])
+                    > cfg.still_radius_m]
+        self.anchor[moved] = self.x[moved, :2]
+        self.anchor_t[moved] = t
         # hit history and confirmation
         self.hist = ((self.hist << 1) | hit) & ((1 << cfg.confirm_n) - 1)
         self.n_updates += 1
@@ -361,31 +366,21 @@ class Tracker:
 
     def _mahalanobis(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray) -> np.ndarray:
         """(len(trk), len(z)) squared Mahalanobis distances of detections to predicted tracks."""
-        xp = self.x[trk, :2]
-        Pp = self.P[trk, :2, :2]
-        S = Pp[:, None, :, :] + R[None, :, :, :]
-        y = z[None, :, :] - xp[:, None, :]
-        a, b, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 1]
-        det = a * d - b * b
-        return (d * y[..., 0] ** 2 - 2 * b * y[..., 0] * y[..., 1] + a * y[..., 1] ** 2) / det
+        out = np.empty((len(trk), len(z)))
+        _tk.mahalanobis(self.x, self.P, np.ascontiguousarray(trk, np.int64), np.ascontiguousarray(z, float),
+                        np.ascontiguousarray(R, float), out)
+        return out
 
     def _kf_update_vel_batch(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray, v: np.ndarray) -> None:
-        """Position and velocity update of tracks ``trk`` (H = I), all at once."""
-        x, P = self.x[trk], self.P[trk]
-        RR = np.zeros((len(trk), 4, 4))
-        RR[:, :2, :2] = R
-        RR[:, 2, 2] = RR[:, 3, 3] = self.cfg.vel_meas_std ** 2
-        K = P @ np.linalg.inv(P + RR)
-        self.x[trk] = x + np.einsum("kij,kj->ki", K, np.hstack([z, v]) - x)
-        self.P[trk] = P - K @ P
+        """Position and velocity update of tracks ``trk`` (H = I), in place (:func:`_tk.update_full`)."""
+        _tk.update_full(self.x, self.P, np.ascontiguousarray(trk, np.int64),
+                        np.ascontiguousarray(np.hstack([z, v]), float), np.ascontiguousarray(R, float),
+                        float(self.cfg.vel_meas_std ** 2))
 
     def _kf_update_pos_batch(self, trk: np.ndarray, z: np.ndarray, R: np.ndarray) -> None:
-        """Position-only update of tracks ``trk`` (H = [I 0]), all at once."""
-        x, P = self.x[trk], self.P[trk]
-        S = P[:, :2, :2] + R
-        K = P[:, :, :2] @ np.linalg.inv(S)
-        self.x[trk] = x + np.einsum("kij,kj->ki", K, z - x[:, :2])
-        self.P[trk] = P - K @ P[:, :2, :]
+        """Position-only update of tracks ``trk`` (H = [I 0]), in place (:func:`_tk.update_pos`)."""
+        _tk.update_pos(self.x, self.P, np.ascontiguousarray(trk, np.int64), np.ascontiguousarray(z, float),
+                       np.ascontiguousarray(R, float))
 
     def _birth(self, t, z, R, v, r, sid) -> None:
         x = np.array([z[0], z[1], 0.0, 0.0])

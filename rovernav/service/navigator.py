@@ -219,9 +219,12 @@ class Navigator:
                           OccupancyGrid(np.zeros((n, n), bool), res, (-n * res / 2, -n * res / 2)))
         # the tracker's duplicate-merge kernel, on a scratch tracker: left cold, the first frame
         # of detections stalled the loop 0.7 s on a fresh install (bench.service --profile)
+        # and its Kalman filter kernels (predict, both updates, gating)
         trk = Tracker(self.core.cfg.tracker)
-        for k in range(2):
-            trk.update(0.1 * k, [Detection(a[0] + 1.0, a[1]), Detection(a[0] + 1.05, a[1])])
+        for k in range(3):
+            trk.update(0.1 * k, [Detection(a[0] + 1.0, a[1]), Detection(a[0] + 1.05, a[1]),
+                                 Detection(a[0] + 3.0, a[1], 0.1, 0.0)])
+        trk.predict(0.3, near=(a[0], a[1], 2.0))
         # the exact distance update for a few new obstacle cells (sensed static points)
         add_obstacles(np.full((8, 8), np.inf, np.float32), np.array([[4, 4]]), 0.1, 1.0)
         # the perception kernels, on a scratch pipeline (the core's stays untouched)
