@@ -615,3 +615,15 @@ def test_a_rover_following_a_walker_stops_before_the_walker_turns_back_into_it()
     assert min(v for _, v in gaps) > 0.3            # it follows, not crawls
     assert _follow_a_walker_who_turns_back(39, pace=False, u=0.43)[0] < 0.0      # the premise
     assert _follow_a_walker_who_turns_back(25, pace=False, u=0.8)[0] < 0.0
+
+
+def test_the_track_sigma_is_the_square_root_of_the_covariances_larger_eigenvalue():
+    from rovernav.control.dwa import position_sigma
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(500, 2, 2)) * rng.uniform(0.01, 2.0, (500, 1, 1))
+    cov = A @ A.transpose(0, 2, 1)
+    cov[:50] = np.eye(2) * rng.uniform(0, 1, (50, 1, 1))          # isotropic ones, and a zero one
+    cov[0] = 0.0
+    ref = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+    assert np.allclose(position_sigma(cov), ref, rtol=1e-12, atol=1e-12)
+    assert position_sigma(np.zeros((0, 2, 2))).shape == (0,)

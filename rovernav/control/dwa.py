@@ -277,8 +277,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
         opos = np.ascontiguousarray(obst.pos, float).reshape(-1, 2)
         ovel = np.ascontiguousarray(obst.vel, float).reshape(-1, 2)
         orad = np.ascontiguousarray(obst.radius, float).reshape(-1)
-        cov = np.asarray(obst.pos_cov, float).reshape(-1, 2, 2)
-        osig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+        osig = position_sigma(obst.pos_cov)
     else:
         opos = ovel = np.zeros((0, 2))
         orad = osig = np.zeros(0)
@@ -300,6 +299,17 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
                 float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
+
+
+def position_sigma(cov) -> np.ndarray:
+    """The standard deviation along the major axis of each 2x2 position covariance (K, 2, 2):
+    the square root of the larger eigenvalue, in closed form (LAPACK per 2x2 matrix cost more
+    than the rest of the track bookkeeping)."""
+    cov = np.asarray(cov, float).reshape(-1, 2, 2)
+    a, d = cov[:, 0, 0], cov[:, 1, 1]
+    b = 0.5 * (cov[:, 0, 1] + cov[:, 1, 0])
+    half = 0.5 * (a - d)
+    return np.sqrt(np.maximum(0.5 * (a + d) + np.sqrt(half * half + b * b), 0.0))
 
 
 NO_ADMISSIBLE = "no admissible trajectory: every sample collides or cannot brake in time"

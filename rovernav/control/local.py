@@ -30,8 +30,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  arc_step, evaluate_kept, evaluate_samples, ramp_rollout, sample_trajectory, separation_speed,
-                                  window_samples)
+                                  arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout,
+                                  sample_trajectory, separation_speed, window_samples)
 from rovernav.control import _local_kernel as _lk
 from rovernav.control.follow import FollowState, PathFollower, round_corners
 from rovernav.geometry import wrap_angle
@@ -835,7 +835,7 @@ class LocalController:
         self._anchors = anchors
         self.parked = parked
         sel = parked
-        sig = np.sqrt(np.maximum(np.linalg.eigvalsh(obstacles.pos_cov[sel])[:, -1], 0.0)) if sel.any() else np.zeros(0)
+        sig = position_sigma(obstacles.pos_cov[sel]) if sel.any() else np.zeros(0)
         self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
                                               + self.rc.parked_radius_m])
         return self._settle_view(obstacles)
@@ -983,8 +983,7 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     """
     pts = _resample(path, 0.25)
     seg, nrm = _lk.segments_and_normals(pts)
-    cov = np.asarray(obstacles.pos_cov, float).reshape(-1, 2, 2)
-    sig = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, -1], 0.0))
+    sig = position_sigma(obstacles.pos_cov)
     shift = 0.0
     ids = list(getattr(obstacles, "ids", range(len(sig))))
     if sides is not None:
