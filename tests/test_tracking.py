@@ -251,3 +251,57 @@ def test_a_walker_who_turns_back_keeps_its_pace():
         TrackerConfig(pace_memory_s=0.0)
     from rovernav.service.config import TrackingSection       # the service's default is the tracker's
     assert TrackingSection().pace_memory_s == TrackerConfig().pace_memory_s
+
+
+def _spd(rng, n, k=4):
+    A = rng.normal(size=(n, k, k)) * rng.uniform(0.01, 1.0, (n, 1, 1))
+    return A @ A.transpose(0, 2, 1) + 1e-3 * np.eye(k)
+
+
+def test_the_filter_kernels_equal_the_matrix_equations_on_random_states():
+    """The compiled predict and updates against the textbook matrix forms (numpy), on random
+    covariances, steps and measurements; covariances come out exactly symmetric."""
+    from rovernav import _tracking_kernel as tk
+    from rovernav.tracking import cv_matrices_batch
+    rng = np.random.default_rng(11)
+    n = 300
+    x = rng.normal(size=(n, 4)) * 5
+    P = _spd(rng, n)
+    dt = rng.uniform(0.0, 2.0, n)
+    F, Q = cv_matrices_batch(dt, 0.7)
+    xo, Po = np.empty_like(x), np.empty_like(P)
+    tk.propagate(x, P, dt, 0.7, xo, Po)
+    assert np.allclose(xo, np.einsum("kij,kj->ki", F, x), rtol=1e-12, atol=1e-12)
+    assert np.allclose(Po, F @ P @ F.transpose(0, 2, 1) + Q, rtol=1e-10, atol=1e-12)
+    assert np.array_equal(Po, Po.transpose(0, 2, 1))
+    trk = rng.permutation(n)[:200].astype(np.int64)
+    R = _spd(rng, 200, 2)
+    z = rng.normal(size=(200, 2)) * 5
+    # position only: H = [I 0]
+    xa, Pa = x.copy(), P.copy()
+    tk.update_pos(xa, Pa, trk, z, R)
+    Pt, xt = P[trk], x[trk]
+    K = Pt[:, :, :2] @ np.linalg.inv(Pt[:, :2, :2] + R)
+    assert np.allclose(xa[trk], xt + np.einsum("kij,kj->ki", K, z - xt[:, :2]), rtol=1e-9, atol=1e-9)
+    assert np.allclose(Pa[trk], Pt - K @ Pt[:, :2, :], rtol=1e-9, atol=1e-9)
+    assert np.array_equal(Pa, Pa.transpose(0, 2, 1))
+    rest = np.setdiff1d(np.arange(n), trk)
+    assert np.array_equal(xa[rest], x[rest]) and np.array_equal(Pa[rest], P[rest])
+    # position and velocity: H = I
+    zv = np.hstack([z, rng.normal(size=(200, 2))])
+    xb, Pb = x.copy(), P.copy()
+    tk.update_full(xb, Pb, trk, zv, R, 0.09)
+    RR = np.zeros((200, 4, 4))
+    RR[:, :2, :2] = R
+    RR[:, 2, 2] = RR[:, 3, 3] = 0.09
+    K = Pt @ np.linalg.inv(Pt + RR)
+    assert np.allclose(xb[trk], xt + np.einsum("kij,kj->ki", K, zv - xt), rtol=1e-9, atol=1e-9)
+    assert np.allclose(Pb[trk], Pt - K @ Pt, rtol=1e-9, atol=1e-9)
+    assert np.array_equal(Pb, Pb.transpose(0, 2, 1))
+    # the gating distances
+    d2 = np.empty((200, 50))
+    tk.mahalanobis(x, P, trk, z[:50], R[:50], d2)
+    y = z[None, :50] - x[trk][:, None, :2]
+    S = P[trk][:, None, :2, :2] + R[None, :50]
+    ref = np.einsum("abi,abij,abj->ab", y, np.linalg.inv(S), y)
+    assert np.allclose(d2, ref, rtol=1e-9, atol=1e-9)
