@@ -118,6 +118,7 @@ class UpdateReport:
     new_tracks: int = 0
     deleted: int = 0
     merged: int = 0         # duplicate tracks absorbed (see the module doc)
+    diverged: int = 0       # tracks dropped for a numerically bad filter (among ``deleted``)
     rejected: Counter = field(default_factory=Counter)
 
 
@@ -194,6 +195,7 @@ class Tracker:
         self._next_id = 1
         self.last_t: float | None = None
         self.rejected: Counter = Counter()
+        self.diverged = 0                   # tracks dropped for a numerically bad filter (_prune)
 
     # --- public ----------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -271,7 +273,9 @@ class Tracker:
                 self._birth(t, z[j], R[j], zv[j], radius[j], sid[j])
                 rep.new_tracks += 1
         rep.merged = self._merge()
+        before = self.diverged
         rep.deleted = self._prune(t)
+        rep.diverged = self.diverged - before
         rep.accepted = n_det
         self.rejected.update(rep.rejected)
         return rep
@@ -448,6 +452,12 @@ class Tracker:
         window = np.minimum(self.n_updates, cfg.confirm_n)
         can_confirm = hits + (cfg.confirm_n - window) >= cfg.confirm_m
         keep = (t - self.t_seen <= cfg.max_coast_s) & (self.confirmed | can_confirm)
+        # a filter gone numerically bad (a non-finite state or covariance, or a position
+        # variance that is not positive) says nothing: its track is dropped and counted
+        sane = (np.isfinite(self.x).all(axis=1) & np.isfinite(self.P).all(axis=(1, 2))
+                & (self.P[:, 0, 0] > 0) & (self.P[:, 1, 1] > 0))
+        self.diverged += int((keep & ~sane).sum())
+        keep &= sane
         n_del = int((~keep).sum())
         if n_del:
             self._keep(keep)

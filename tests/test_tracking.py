@@ -305,3 +305,21 @@ def test_the_filter_kernels_equal_the_matrix_equations_on_random_states():
     S = P[trk][:, None, :2, :2] + R[None, :50]
     ref = np.einsum("abi,abij,abj->ab", y, np.linalg.inv(S), y)
     assert np.allclose(d2, ref, rtol=1e-9, atol=1e-9)
+
+
+def test_a_track_whose_filter_goes_bad_is_dropped_and_counted():
+    tr = Tracker(TrackerConfig())
+    for k in range(5):
+        tr.update(0.1 * k, [Detection(0.0, 0.0), Detection(5.0, 0.0)])
+    assert len(tr) == 2 and tr.confirmed.all()
+    bad = int(np.argmin(tr.x[:, 0]))
+    tr.P[bad, 2, 2] = np.nan                     # a numerical fault in one filter
+    rep = tr.update(0.5, [Detection(0.0, 0.0), Detection(5.0, 0.0)])
+    assert tr.diverged == 1 and rep.diverged == 1 and rep.deleted == 1
+    out = tr.predict(0.6)
+    assert len(out.ids) == 1 and abs(out.pos[0, 0] - 5.0) < 0.2       # the sound one goes on
+    assert np.isfinite(out.pos).all() and np.isfinite(out.pos_cov).all()
+    # the object is seen again: a new track is born and the tracker goes on
+    for k in range(6, 11):
+        tr.update(0.1 * k, [Detection(0.0, 0.0), Detection(5.0, 0.0)])
+    assert len(tr) == 2 and np.isfinite(tr.x).all()

@@ -509,6 +509,8 @@ class Navigator:
         self.counters[f"{scan.source}s"] += 1
         for k, n in rep.rejected.items():
             self.rejected[f"{scan.source}_detection_{k}"] += n
+        if rep.diverged:
+            self.rejected["track_diverged"] += rep.diverged
 
     def _on_detections(self, payload: bytes, t_local: float) -> None:
         ob = parse_detections(payload, self.rejected)
@@ -521,6 +523,8 @@ class Navigator:
                                 t_now=self.pose.t_vehicle if self.pose else None)
         for k, n in rep.rejected.items():
             self.rejected[f"detection_{k}"] += n
+        if rep.diverged:
+            self.rejected["track_diverged"] += rep.diverged
 
     # -- persisted goal ---------------------------------------------------------------------
     def _save_goal(self) -> None:
