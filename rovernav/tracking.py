@@ -169,10 +169,8 @@ def _overlapping(x, y, r):
 
 
 def _popcount(h: np.ndarray, nbits: int) -> np.ndarray:
-    out = np.zeros(len(h), np.int64)
-    for k in range(nbits):
-        out += (h >> k) & 1
-    return out
+    """Set bits among the lowest ``nbits`` of each (non-negative) history."""
+    return np.bitwise_count(h & ((1 << nbits) - 1)).astype(np.int64)
 
 
 class Tracker:
