@@ -41,6 +41,7 @@ bench: $(BENCH_STAMP)
 	$(BIN)/python -m bench.tracker
 	$(BIN)/python -m bench.perception
 	$(BIN)/python -m bench.dwa
+	$(BIN)/python -m bench.core
 	$(BIN)/python -m bench.sitl
 	$(BIN)/python -m bench.service
 
