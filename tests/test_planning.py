@@ -117,6 +117,82 @@ def test_the_kernel_on_pyastar2d_rules_is_optimal_too(case):
     assert info["cost"] == pytest.approx(opt, rel=2e-7) and len(cells) - 1 == round(opt)
 
 
+def _plain_heap_astar(pm, s, g, weighted, p_weight):
+    """The kernel's search written plainly: every successor pushed on a heapq of the same
+    integer keys (f's bits with the cell index in the low bits), popped in key order; octile h
+    scaled by 1 + TIE, weighted by eq. 12 (the rectangle's obstacle count summed directly)."""
+    import heapq
+    import struct
+    from rovernav.planning import _kernels as K
+    Wp, cls = pm.Wp, pm.cls
+    blocked = pm.blocked.astype(bool)
+    bits = pm._key_bits
+    def key(f, node):
+        b = struct.unpack("<q", struct.pack("<d", f))[0]
+        return ((b >> bits) << bits) | node
+    gr, gc = g
+    def h(r, c):
+        ar, ac = abs(r - gr), abs(c - gc)
+        v = ar + (math.sqrt(2.0) - 1.0) * ac if ar > ac else ac + (math.sqrt(2.0) - 1.0) * ar
+        if weighted:
+            count = int(blocked[min(r, gr):max(r, gr) + 1, min(c, gc):max(c, gc) + 1].sum())
+            v *= 1.0 + math.exp(-p_weight * (count / ((ar + 1) * (ac + 1))))
+        return v
+    start, goal = (s[0] + 1) * Wp + s[1] + 1, (gr + 1) * Wp + gc + 1
+    gv, parent, closed = {start: 0.0}, {start: -1}, set()
+    heap, expanded = [start], 0
+    steps = [1.0] * 4 + [math.sqrt(2.0)] * 4
+    while heap:
+        n = heapq.heappop(heap) & ((1 << bits) - 1)
+        if n in closed:
+            continue
+        closed.add(n)
+        expanded += 1
+        if n == goal:
+            break
+        r, c = n // Wp - 1, n % Wp - 1
+        for k in range(8):
+            m = n + K._DR[k] * Wp + K._DC[k]
+            if cls[m] & K.CLS_BLOCKED or m in closed:
+                continue
+            if k >= 4 and (cls[n + K._DR[k] * Wp] & K.CLS_BLOCKED or cls[n + K._DC[k]] & K.CLS_BLOCKED):
+                continue
+            ng = gv[n] + steps[k]
+            if m in gv and ng >= gv[m]:
+                continue
+            gv[m], parent[m] = ng, n
+            heapq.heappush(heap, key(ng + h(r + K._DR[k], c + K._DC[k]) * (1.0 + K.TIE), m))
+    if goal not in closed:
+        return None, expanded
+    path, m = [], goal
+    while m != -1:
+        path.append((m // Wp - 1, m % Wp - 1))
+        m = parent[m]
+    return np.array(path[::-1]), expanded
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_search_expands_in_the_order_of_a_plain_heap_a_star(seed):
+    """The kernel's bookkeeping (the 4-ary heap, stamps, the successor held out of the heap)
+    must not change the search: on random maps it expands exactly the nodes of a plain heapq
+    A* on the same keys, in number, and returns the same path (classic, and eq. 12 weighted)."""
+    from rovernav.planning import _kernels as K
+    n = (30, 60, 90)[seed % 3]
+    occ = random_rectangles(n, 0.2, seed=seed, max_side=n // 15 + 2, clear=2, tries=500)
+    pm = PlanningMap(OccupancyGrid(occ, 1.0))
+    s, g = (0, 0), (n - 1, n - 1)
+    for weighted in (False, True):
+        ref, ref_expanded = _plain_heap_astar(pm, s, g, weighted, 2.0)
+        with pm._lock:
+            pm._refresh_sat()
+            cells, info = pm.search(s, g, K.HEUR_OCTILE, weighted, 2.0, False, False, 0.0, False, 0.0)
+        assert info["expanded"] == ref_expanded
+        if ref is None:
+            assert not len(cells)
+        else:
+            assert np.array_equal(cells, ref)
+
+
 def test_a_search_that_outgrows_its_heap_resumes_where_it_stopped():
     occ = random_rectangles(200, 0.25, seed=5)
     grid = OccupancyGrid(occ, 1.0)
