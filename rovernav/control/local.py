@@ -826,10 +826,10 @@ class LocalController:
             return obstacles
         parked = np.zeros(len(obstacles.pos), bool)
         anchors = {}
-        for k, (i, p) in enumerate(zip(obstacles.ids.tolist(), obstacles.pos)):
+        for k, (i, (px, py)) in enumerate(zip(obstacles.ids.tolist(), obstacles.pos.tolist())):
             a = self._anchors.get(i)
-            if a is None or math.hypot(p[0] - a[1], p[1] - a[2]) > self.rc.parked_radius_m:
-                a = (t, float(p[0]), float(p[1]))
+            if a is None or math.hypot(px - a[1], py - a[2]) > self.rc.parked_radius_m:
+                a = (t, px, py)
             anchors[i] = a
             parked[k] = t - a[0] >= self.rc.parked_after_s
         self._anchors = anchors
