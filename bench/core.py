@@ -39,19 +39,17 @@ def _timed(scn, dt: float) -> dict:
     pending = [0.0]
     orig_step, orig_obs, orig_scan = core_mod.NavCore.step, core_mod.NavCore.observe, core_mod.NavCore.observe_scan
 
-    def obs(self, *a, **k):
-        t = time.thread_time_ns()
-        try:
-            return orig_obs(self, *a, **k)
-        finally:
-            pending[0] += (time.thread_time_ns() - t) * 1e-9
+    def pending_time(fn):
+        """``fn`` with its thread CPU time added to the next tick's."""
+        def timed(self, *a, **k):
+            t = time.thread_time_ns()
+            try:
+                return fn(self, *a, **k)
+            finally:
+                pending[0] += (time.thread_time_ns() - t) * 1e-9
+        return timed
 
-    def scan(self, *a, **k):
-        t = time.thread_time_ns()
-        try:
-            return orig_scan(self, *a, **k)
-        finally:
-            pending[0] += (time.thread_time_ns() - t) * 1e-9
+    obs, scan = pending_time(orig_obs), pending_time(orig_scan)
 
     def step(self, *a, **k):
         t = time.thread_time_ns()
