@@ -52,12 +52,18 @@ def _ref_resample(poly, step):
     return np.vstack([poly[:1], poly[k] + (j / np.repeat(n, n))[:, None] * seg[k]])
 
 
-def _ref_courses(pts, P, D):
+def _ref_course_points(pts, P, D):
+    """(K, n) distances from each track's course (P + f D, f in [0, 1]) to each path point, and
+    the course's closest points (K, n, 2)."""
     L2 = (D ** 2).sum(axis=1)
     F = np.clip(np.einsum("knc,kc->kn", pts[None] - P[:, None], D) / np.maximum(L2, 1e-9)[:, None], 0.0, 1.0)
     F[L2 <= 1e-9] = 0.0
     Q = P[:, None] + F[..., None] * D[:, None]
-    dist = np.hypot(pts[None, :, 0] - Q[..., 0], pts[None, :, 1] - Q[..., 1])
+    return np.hypot(pts[None, :, 0] - Q[..., 0], pts[None, :, 1] - Q[..., 1]), Q
+
+
+def _ref_courses(pts, P, D):
+    dist, Q = _ref_course_points(pts, P, D)
     imin = dist.argmin(axis=1)
     return dist[np.arange(len(P)), imin], imin, Q[np.arange(len(P)), imin]
 
@@ -111,10 +117,7 @@ def _ref_nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r
     D = Vv * look_s                                                   # (K, 2) predicted course
     L2all = (D ** 2).sum(axis=1)
     # all tracks at once: closest point of each course to each path sample (K, n)
-    F = np.clip(np.einsum("knc,kc->kn", pts[None] - P[:, None], D) / np.maximum(L2all, 1e-9)[:, None], 0.0, 1.0)
-    F[L2all <= 1e-9] = 0.0
-    Q = P[:, None] + F[..., None] * D[:, None]
-    dist_all = np.hypot(pts[None, :, 0] - Q[..., 0], pts[None, :, 1] - Q[..., 1])
+    dist_all, Q = _ref_course_points(pts, P, D)
     imin = dist_all.argmin(axis=1)
     conflict = dist_all[np.arange(len(P)), imin] < need_all
     for k in np.flatnonzero(conflict):
