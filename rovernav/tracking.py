@@ -8,8 +8,9 @@ filterpy's ``KalmanFilter`` (``predict``: x = F x, P = F P F' + Q; ``update`` wi
 gain K = P H' S^-1; filterpy writes the covariance in Joseph form, here ``P - K H P``, which is
 algebraically the same for the optimal gain); the tests step filterpy's ``KalmanFilter`` beside
 this tracker and require equal states and covariances. The states of all tracks live in stacked
-arrays (x: (K, 4), P: (K, 4, 4)) so that gating is one vectorized Mahalanobis computation; the
-per-track predict/update are small numpy products (see bench for the measured cost).
+arrays (x: (K, 4), P: (K, 4, 4)); the predict, both updates and the gating distances are
+compiled loops over them written for the constant-velocity model (:mod:`rovernav._tracking_kernel`;
+see bench.tracker for the measured cost).
 
 Association: Mahalanobis gating (chi-square, 2 dof), global nearest neighbour with
 ``scipy.optimize.linear_sum_assignment``; a detection that carries a sensor id is associated with

@@ -507,10 +507,7 @@ class Navigator:
             self.rejected[f"{scan.source}_no_pose_at_stamp"] += 1
             return
         self.counters[f"{scan.source}s"] += 1
-        for k, n in rep.rejected.items():
-            self.rejected[f"{scan.source}_detection_{k}"] += n
-        if rep.diverged:
-            self.rejected["track_diverged"] += rep.diverged
+        self._count_rejected(rep, f"{scan.source}_detection_")
 
     def _on_detections(self, payload: bytes, t_local: float) -> None:
         ob = parse_detections(payload, self.rejected)
@@ -521,8 +518,13 @@ class Navigator:
         # (a newly seen obstacle on the path makes the core's next step ask for a plan)
         rep = self.core.observe(ob.stamp, ob.detections, ob.static_points,
                                 t_now=self.pose.t_vehicle if self.pose else None)
+        self._count_rejected(rep, "detection_")
+
+    def _count_rejected(self, rep, prefix: str) -> None:
+        """A tracker update's dropped detections (by reason, under ``prefix``) and tracks whose
+        filter went bad, into the counters the log reports once a second."""
         for k, n in rep.rejected.items():
-            self.rejected[f"detection_{k}"] += n
+            self.rejected[prefix + k] += n
         if rep.diverged:
             self.rejected["track_diverged"] += rep.diverged
 
