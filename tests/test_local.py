@@ -1,6 +1,7 @@
 """Path following, recoveries and the U-shaped trap, closed loop on the sitl rover model."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -77,22 +78,45 @@ def test_u_trap_without_global_path_is_detected_and_reported():
     assert [s for _, s, _ in ctl.history][:2] == ["driving", "wait"]
 
 
-def test_gives_up_after_the_replan_budget():
+def _drive_into_trap(rc: RecoveryConfig):
+    """The rover parked in front of the U's closed end, replanned onto the same path each time:
+    (the last command, the time of the first replan, the time it ended, the replans asked for)."""
     grid = u_trap_grid()
-    ctl = LocalController(LIM, recovery=RecoveryConfig(stuck_after_s=2.0, wait_s=0.5, rotate_s=0.5,
-                                                       max_replans=2))
+    ctl = LocalController(LIM, recovery=rc)
     straight = np.array([[3.0, 8.0], [13.0, 8.0]])
     ctl.set_path(straight, 0.0)
-    t, st = 0.0, RobotState(9.0, 8.0, 0.0)        # parked in front of the U's closed end
+    t, st = 0.0, RobotState(9.0, 8.0, 0.0)
+    first, asked = None, 0
     for _ in range(3000):
         cmd = ctl.step(t, st, grid)
         if cmd.replan:
+            first = t if first is None else first
+            asked += 1
             ctl.set_path(straight, t, replanned=True)
         if cmd.state == "failed":
             break
         t += 0.1
+    return cmd, first, t, asked
+
+
+def test_gives_up_after_the_replan_budget():
+    fast = RecoveryConfig(stuck_after_s=2.0, wait_s=0.5, rotate_s=0.5, max_replans=2, giveup_s=0.0)
+    cmd, first, t_end, asked = _drive_into_trap(fast)
     assert cmd.state == "failed" and "gave up after 2 replans" in cmd.reason
     assert cmd.v == 0.0 and cmd.w == 0.0
+    spent = t_end - first
+    assert asked == 2 and spent < 20.0
+    # the budget is also a time: the controller keeps trying until giveup_s since the first
+    # replan have passed
+    cmd, first, t_end, asked = _drive_into_trap(replace(fast, giveup_s=spent + 15.0))
+    assert cmd.state == "failed" and "gave up after" in cmd.reason and "stuck because" in cmd.reason
+    assert spent + 15.0 <= t_end - first < spent + 30.0 and asked > 2
+
+
+def test_recovery_config_rejects_a_bad_giveup_time():
+    for bad in (-1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="giveup_s"):
+            RecoveryConfig(giveup_s=bad)
 
 
 def test_follower_progress_is_monotone_and_carrot_ahead():

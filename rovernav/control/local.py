@@ -18,8 +18,9 @@ grown by ``min_progress_m`` for ``stuck_after_s``:
 3. ``backup``: reverse straight for ``backup_m`` if reversing is allowed and admissible.
 4. ``replan``: the command asks the caller for a new global plan from where the rover is.
 
-After ``max_replans`` replans that did not bring progress the controller gives up (state
-``failed``) with the reason, and commands a stop until it gets a new path.
+After ``max_replans`` replans for one goal, the first of them at least ``giveup_s`` ago, the
+controller gives up (state ``failed``) with the reason, and commands a stop until it gets a new
+path.
 """
 
 from __future__ import annotations
@@ -62,6 +63,11 @@ class RecoveryConfig:
     backup_m: float = 0.5
     backup_v: float = 0.15         # m/s, magnitude
     max_replans: int = 5
+    # ... and not before giveup_s since the first of them: a mover standing in the way of a
+    # car's turn near the goal made every recovery fail at once, and five replans went by in 5 s
+    # (car edge seed 140, which arrives when it keeps trying); a static blockage takes longer
+    # than this for its five rounds of recoveries anyway
+    giveup_s: float = 20.0
     # the final approach always ends: within approach_radius_m of the goal for approach_s (in all) without
     # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
     # creeping around it), the controller stops with "goal blocked" and the closest approach
@@ -119,6 +125,8 @@ class RecoveryConfig:
                 raise ValueError(f"{k} must be > 0, got {v}")
         if self.max_replans < 0:
             raise ValueError("max_replans must be >= 0")
+        if not (math.isfinite(self.giveup_s) and self.giveup_s >= 0):
+            raise ValueError(f"giveup_s must be finite and >= 0, got {self.giveup_s}")
 
 
 @dataclass
@@ -143,6 +151,7 @@ class LocalController:
         self.state = "idle"
         self.reason = "no path"
         self.replans = 0
+        self._first_replan_t = 0.0
         self.history: list[tuple[float, str, str]] = []
         self._since = 0.0
         self._best_remaining = math.inf
@@ -584,11 +593,9 @@ class LocalController:
                     t - self._since < self.rc.backup_m / self.rc.backup_v + 2.0 and \
                     self._admissible(st, v, 0.0, grid, obstacles):
                 return Command(v, 0.0, "backup", self.reason, fs, res, events=ev)
-            if self.replans >= self.rc.max_replans:
-                self._go(t, "failed", f"gave up after {self.replans} replans; stuck because: {self._stuck_why}", ev)
+            if self._give_up(t, self._stuck_why, ev):
                 return Command(0.0, 0.0, "failed", self.reason, fs, res, events=ev)
-            self.replans += 1
-            self._go(t, "replan", f"recoveries exhausted, replan {self.replans}/{self.rc.max_replans}", ev)
+            self._go(t, "replan", f"recoveries exhausted, {self._count_replan(t)}", ev)
         # state replan: keep asking (stopped) until the caller provides a path via set_path
         return Command(0.0, 0.0, "replan", self.reason, fs, res, replan=True, events=ev)
 
@@ -737,13 +744,30 @@ class LocalController:
                                  float(ev_.dynamic[0]) if cfg.mode == "full" else math.inf)
         return dwa_step(st, carrot, goal, grid, lim, cfg, obstacles, ahead)
 
-    def _request_replan(self, t: float, why: str, fs, ev) -> Command:
-        if self.replans >= self.rc.max_replans:
-            self._go(t, "failed", f"gave up after {self.replans} replans; stuck because: {why}", ev)
-            return Command(0.0, 0.0, "failed", self.reason, fs, None, events=ev)
+    def _give_up(self, t: float, why: str, ev) -> bool:
+        """The replan budget is spent: ``max_replans`` replans, the first ``giveup_s`` ago or
+        more. Then the controller fails with the reason (and the caller stops the rover)."""
+        if self.replans < self.rc.max_replans or t - self._first_replan_t < self.rc.giveup_s:
+            return False
+        self._go(t, "failed", f"gave up after {self.replans} replans in {t - self._first_replan_t:.0f} s; "
+                              f"stuck because: {why}", ev)
+        return True
+
+    def _count_replan(self, t: float) -> str:
+        """Count one more replan; its label for the state's reason."""
+        if self.replans == 0:
+            self._first_replan_t = t
         self.replans += 1
+        if self.replans <= self.rc.max_replans:
+            return f"replan {self.replans}/{self.rc.max_replans}"
+        return (f"replan {self.replans} (budget of {self.rc.max_replans} spent; "
+                f"{self.rc.giveup_s - (t - self._first_replan_t):.0f} s left before giving up)")
+
+    def _request_replan(self, t: float, why: str, fs, ev) -> Command:
+        if self._give_up(t, why, ev):
+            return Command(0.0, 0.0, "failed", self.reason, fs, None, events=ev)
         self._stuck_why = why
-        self._go(t, "replan", f"{why}: replan {self.replans}/{self.rc.max_replans}", ev)
+        self._go(t, "replan", f"{why}: {self._count_replan(t)}", ev)
         return Command(0.0, 0.0, "replan", self.reason, fs, None, replan=True, events=ev)
 
     def _goal_needs_turn(self, st: RobotState, goal) -> bool:
@@ -814,6 +838,10 @@ class LocalController:
             res = dwa_step(st, fs.carrot, self.follower.goal, grid, self.limits, self.dwa, obstacles,
                            self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0))
             return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
+        if self._stuck_kind == "goal_turn":
+            # a turn entered for the goal or the path ahead, not for a stuck rover: the turn's
+            # failure is why the recoveries go on (a give-up said "stuck because: " and nothing)
+            self._stuck_why = f"three-point turn: {why}"
         self._go(t, "backup", why, ev)
         return None
 
