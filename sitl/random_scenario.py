@@ -15,6 +15,10 @@
   force, groups; :mod:`sitl.crowd`), crossed over about 20 m.
 - ``crowd_blind``: the same plazas and crowds, but the pedestrians do not see the rover (as
   recorded trajectories replayed do not).
+- ``realmap``: a map made by a real robot's SLAM, not by us: Nav2's ``depot`` (30 x 15 m at
+  0.05 m, ``../shared/maps``, map_server format), a start and a goal drawn from its free space
+  at least 6 m apart, the rover facing any way, and 2-5 people who walk
+  an aisle once, across, against or ahead of its route, and then stand.
 """
 
 from __future__ import annotations
@@ -42,7 +46,12 @@ def _free_connected(occ: np.ndarray, res: float, r: float, a_rc, b_rc) -> bool:
     return lab[a_rc] == lab[b_rc] != 0
 
 
-FAMILIES = ("yard", "narrow", "edge", "noreverse", "stopgo", "crowd", "crowd_blind")
+FAMILIES = ("yard", "narrow", "edge", "noreverse", "stopgo", "crowd", "crowd_blind", "realmap")
+# the real maps of the realmap family (Nav2's, unchanged), beside the checkout. Not
+# tb3_sandbox: its arena, made for a 0.1 m robot, has about 1 m^2 where this rover (0.3 m) stands
+# with room around it
+SHARED_MAPS = Path(__file__).resolve().parents[2] / "shared" / "maps"
+REAL_MAPS = ("depot",)
 
 
 def random_scenario(seed: int, out_dir: str | Path, *, family: str = "yard", size_m: float = 30.0,
@@ -59,7 +68,7 @@ def random_scenario(seed: int, out_dir: str | Path, *, family: str = "yard", siz
     if family == "crowd_blind":
         return _crowd(seed, np.random.default_rng([seed, FAMILIES.index("crowd")]), out_dir, see_rover=False)
     return {"narrow": _narrow, "edge": _edge, "noreverse": _noreverse, "stopgo": _stopgo,
-            "crowd": _crowd}[family](seed, rng, out_dir)
+            "crowd": _crowd, "realmap": _realmap}[family](seed, rng, out_dir)
 
 
 def _yard(seed, out_dir, size_m, res, v_max, n_obstacles) -> Scenario:
@@ -98,15 +107,16 @@ def _write_map(occ: np.ndarray, res: float, path: Path, title: str) -> Path:
 
 
 def _scenario(name, seed, out_dir, map_path, a, b, obstacles, *, rover=None, tolerance=0.3, duration=120.0,
-              crowd=None, family="yard") -> Scenario:
-    heading = math.atan2(b[1] - a[1], b[0] - a[0])
+              crowd=None, family="yard", heading=None, extra=None) -> Scenario:
+    if heading is None:
+        heading = math.atan2(b[1] - a[1], b[0] - a[0])
     doc = {
         "name": name, "duration_s": duration, "seed": int(seed),
         "map": {"file": str(map_path)},
         "rover": {"start": [float(a[0]), float(a[1]), heading], "radius_m": 0.3, "v_max": 1.0, **(rover or {})},
         "goal": {"xy": [float(b[0]), float(b[1])], "tolerance_m": tolerance},
         "sensor": {"range_m": 8.0, "rate_hz": 10.0, "noise_m": 0.05, "miss_prob": 0.05, "latency_s": 0.05},
-        "obstacles": obstacles, "extra": {"family": family},
+        "obstacles": obstacles, "extra": {"family": family, **(extra or {})},
     }
     if crowd is not None:
         doc["crowd"] = crowd
@@ -365,3 +375,122 @@ def _inside_len(p: np.ndarray, d: np.ndarray, size: float, margin: float) -> flo
         elif d[k] < -1e-9:
             t = min(t, (margin - p[k]) / d[k])
     return max(t, 0.0)
+
+
+def _eroded(occ: np.ndarray, res: float, r: float) -> np.ndarray:
+    """Cells where a disc of radius r stands clear of every occupied cell (and of the edge)."""
+    k = int(math.ceil(r / res))
+    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
+    disk = (xx ** 2 + yy ** 2) * res * res <= r * r
+    return ~ndimage.binary_dilation(np.pad(occ, k, constant_values=True), structure=disk)[k:-k, k:-k]
+
+
+def _route(free: np.ndarray, a_rc, b_rc) -> np.ndarray:
+    """An 8-connected shortest route (in steps) from a_rc to b_rc over ``free`` ((K, 2) cells):
+    a breadth-first wave grown by dilation, then the way back down it. Empty: not connected."""
+    dist = np.full(free.shape, -1, np.int64)
+    front = np.zeros(free.shape, bool)
+    front[a_rc] = True
+    seen = front.copy()
+    d = 0
+    while front.any() and not seen[b_rc]:
+        dist[front] = d
+        d += 1
+        grown = ndimage.binary_dilation(front, structure=np.ones((3, 3), bool)) & free & ~seen
+        seen |= grown
+        front = grown
+    if not seen[b_rc]:
+        return np.zeros((0, 2), np.int64)
+    dist[front] = d
+    path = [b_rc]
+    r, c = b_rc
+    H, W = free.shape
+    while dist[r, c] > 0:
+        best = None
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if 0 <= rr < H and 0 <= cc < W and dist[rr, cc] == dist[r, c] - 1:
+                    best = (rr, cc) if best is None or (dr == 0 or dc == 0) else best
+        r, c = best
+        path.append((r, c))
+    return np.array(path[::-1], np.int64)
+
+
+def _walk_len(free: np.ndarray, res: float, p: np.ndarray, d: np.ndarray, cap: float) -> float:
+    """How far from p (metres) along unit d a walker stays on ``free`` cells, up to ``cap``."""
+    t = 0.0
+    step = 0.5 * res
+    H, W = free.shape
+    while t + step <= cap:
+        q = p + (t + step) * d
+        r, c = int(q[1] / res), int(q[0] / res)
+        if not (0 <= r < H and 0 <= c < W and free[r, c]):
+            break
+        t += step
+    return t
+
+
+def _realmap(seed, rng, out_dir) -> Scenario:
+    """A real SLAM map (see the module doc): start and goal on its free space, connected for the
+    rover, the rover's heading random; walkers on straight legs through points of the rover's
+    shortest route, each leg on free floor, timed to meet the rover there."""
+    from rovernav.maps import load_map
+    name = REAL_MAPS[int(rng.integers(0, len(REAL_MAPS)))]
+    path = SHARED_MAPS / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"realmap family: {path} is absent (the real maps live in ../shared/maps)")
+    g = load_map(path)
+    occ, res, r = g.occupied, g.resolution, 0.3
+    stand = _eroded(occ, res, r + 0.15)              # start and goal with some room around
+    lab, n = ndimage.label(stand, structure=np.ones((3, 3)))
+    big = int(np.argmax(np.bincount(lab.ravel())[1:])) + 1
+    cells = np.argwhere(lab == big)
+    for _ in range(200):
+        a_rc, b_rc = (tuple(int(v) for v in cells[i]) for i in rng.integers(0, len(cells), 2))
+        a = (np.array([a_rc[1], a_rc[0]]) + 0.5) * res
+        b = (np.array([b_rc[1], b_rc[0]]) + 0.5) * res
+        if np.hypot(*(b - a)) < 6.0:
+            continue
+        route = _route(_eroded(occ, res, r + 0.5 * res + 0.01), a_rc, b_rc)
+        if len(route):
+            break
+    else:
+        raise RuntimeError(f"realmap seed {seed}: no start and goal in 200 attempts")
+    pts = (route[:, ::-1] + 0.5) * res                # (x, y) metres along the route
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    along = np.r_[0.0, np.cumsum(seg)]
+    walk = _eroded(occ, res, 0.3)
+    movers = []
+    for i in range(int(rng.integers(2, 6))):
+        pattern = PATTERNS[int(rng.integers(0, len(PATTERNS)))]
+        k = int(np.searchsorted(along, rng.uniform(0.3, 0.8) * along[-1]))
+        P = pts[k]
+        u = pts[min(k + 3, len(pts) - 1)] - pts[max(k - 3, 0)]
+        heading = math.atan2(u[1], u[0])
+        if pattern == "crossing":
+            ang = heading + rng.choice([-1, 1]) * rng.uniform(math.radians(60), math.radians(120))
+            speed = rng.uniform(0.3, 0.8)
+        elif pattern == "head_on":
+            ang = heading + math.pi + rng.uniform(-math.radians(15), math.radians(15))
+            speed = rng.uniform(0.3, 0.8)
+        else:
+            ang = heading + rng.uniform(-math.radians(10), math.radians(10))
+            speed = rng.uniform(0.2, 0.5)
+        d = np.array([math.cos(ang), math.sin(ang)])
+        t_p = along[k] / 0.8
+        back = _walk_len(walk, res, P, -d, speed * t_p if pattern != "overtaking" else 1.5)
+        ahead = _walk_len(walk, res, P, d, 8.0)
+        A, B = P - back * d, P + ahead * d
+        if back + ahead < 1.5 or np.hypot(*(A - a)) < 2.0:
+            continue                                   # no room to walk there, or on the start
+        delay = max(t_p - back / speed, 0.0) if pattern != "overtaking" else 0.0
+        # one walk, then the walker stands at its end as a person at a shelf does (walking the
+        # aisle to and fro for good, a walker who never gives way walked through a car that had
+        # no room to get out of its aisle, every lap)
+        movers.append({"id": f"{pattern}{i}", "radius_m": float(rng.uniform(0.25, 0.35)),
+                       "waypoints": [A.tolist(), B.tolist()], "speed": float(speed), "loop": False,
+                       "start_delay_s": float(delay)})
+    mp = _write_map(occ, res, out_dir / f"realmap_{seed}.txt", f"{name} (Nav2, map_server), seed {seed}")
+    return _scenario(f"realmap_{seed}", seed, out_dir, mp, a, b, movers, family="realmap",
+                     heading=float(rng.uniform(-math.pi, math.pi)), extra={"map": name})
