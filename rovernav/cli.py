@@ -232,13 +232,18 @@ def _dwa_overrides(items) -> tuple:
 
 def cmd_suite(args) -> int:
     from rovernav.suite import ABLATION, FREEZE, format_table, run_suite
-    from sitl.random_scenario import FAMILIES
+    from sitl.random_scenario import FAMILIES, SHARED_MAPS
     configs = {"all": ABLATION, "freeze": (FREEZE,), "evade": (ABLATION[-1], FREEZE)}.get(args.config) or \
         [c for c in ABLATION if c[1:3] == ("improved", args.config)]
     families = FAMILIES if args.family == "all" else tuple(args.family.split(","))
     for f in families:
         if f not in FAMILIES:
             raise SystemExit(f"rovernav suite: --family {f!r}: not one of {', '.join(FAMILIES)} (or all)")
+    if "realmap" in families and not (SHARED_MAPS / "depot.yaml").is_file():
+        if args.family != "all":
+            raise SystemExit(f"rovernav suite: --family realmap needs the real maps: {SHARED_MAPS / 'depot.yaml'} is absent")
+        families = tuple(f for f in families if f != "realmap")
+        print(f"(realmap skipped: {SHARED_MAPS / 'depot.yaml'} is absent)", file=sys.stderr)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     steering = ("skid", "car") if args.steering == "both" else (args.steering,)
     overrides = _dwa_overrides(args.dwa)
@@ -319,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="all: the four ablation rows; classic, paper, full: only the improved A* row with "
                         "that DWA; freeze: the full DWA without evasion; evade: full and freeze side by side")
     u.add_argument("--family", default="yard", metavar="F[,F...]|all",
-                   help="world generators (sitl.random_scenario): yard, narrow, edge, noreverse, stopgo, crowd")
+                   help="world generators (sitl.random_scenario): yard, narrow, edge, noreverse, stopgo, crowd, crowd_blind, realmap (Nav2's depot map: needs ../shared/maps)")
     u.add_argument("--steering", choices=("skid", "car", "both"), default="skid",
                    help="vehicle kinematics: skid-steer, car (Ackermann) or both (a row per kind)")
     u.add_argument("--sensor", default="detections", metavar="scan|detections[,...]",

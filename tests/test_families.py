@@ -12,13 +12,15 @@ import pytest
 
 from rovernav.maps import load_map
 from rovernav.sim import SimConfig, run
-from sitl.random_scenario import FAMILIES, free_space, random_scenario
+from sitl.random_scenario import FAMILIES, SHARED_MAPS, free_space, random_scenario
 from sitl.scenario import parse_scenario
 from sitl.world import World
 
 
 @pytest.mark.parametrize("family", FAMILIES)
 def test_every_family_is_seeded_and_valid(family, tmp_path):
+    if family == "realmap" and not (SHARED_MAPS / "depot.yaml").is_file():
+        pytest.skip("../shared/maps not present")
     a = random_scenario(7, tmp_path / "a", family=family)
     b = random_scenario(7, tmp_path / "b", family=family)
     c = random_scenario(8, tmp_path / "c", family=family)
@@ -51,6 +53,39 @@ def test_family_specifics(tmp_path):
         g = load_map(e.map_file)
         d = float(g.distance_field[g.world_to_cell(*e.goal)])
         assert d <= 0.3 + 0.4 + 0.15, (seed, d)
+
+
+def test_realmap_worlds_are_the_depot_with_walkers_on_its_floor(shared_maps, tmp_path):
+    """The realmap family: Nav2's depot as map_server reads it, start and goal on its free
+    space 6 m or more apart, headings of every kind, and walkers whose legs stay on free floor
+    (a disc of their radius clear of the shelves) and who walk them once."""
+    depot = load_map(shared_maps / "depot.yaml")
+    headings, walkers = [], 0
+    for seed in range(12):
+        scn = random_scenario(seed, tmp_path / str(seed), family="realmap")
+        g = load_map(scn.map_file)
+        assert g.resolution == depot.resolution and (g.occupied == depot.occupied).all()
+        assert math.dist(scn.rover.start[:2], scn.goal) >= 6.0 and scn.extra["map"] == "depot"
+        for p in (scn.rover.start[:2], scn.goal):
+            assert float(g.distance_field[g.world_to_cell(*p)]) >= scn.rover.radius_m
+        headings.append(scn.rover.start[2])
+        walkers += len(scn.obstacles)
+        assert all(not o.loop for o in scn.obstacles)
+        for o in scn.obstacles:
+            (ax, ay), (bx, by) = o.waypoints
+            for f in np.linspace(0.0, 1.0, 50):
+                x, y = ax + f * (bx - ax), ay + f * (by - ay)
+                assert float(g.distance_field[g.world_to_cell(x, y)]) >= o.radius_m - 0.1, (seed, o.id)
+    assert walkers >= 2 * 12 * 0.75                    # 2-5 drawn per world, a few rejected
+    assert max(headings) - min(headings) > math.pi      # the rover faces every way
+
+
+@pytest.mark.parametrize("steering", ["skid", "car"])
+def test_a_realmap_world_is_driven_through(shared_maps, steering, tmp_path):
+    from sitl.scenario import with_steering
+    scn = with_steering(random_scenario(1, tmp_path, family="realmap"), steering)
+    r = run(scn, SimConfig(record=False))
+    assert r.success and r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
 
 
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
