@@ -481,6 +481,9 @@ def _realmap(seed, rng, out_dir) -> Scenario:
         t_p = along[k] / 0.8
         back = _walk_len(walk, res, P, -d, speed * t_p if pattern != "overtaking" else 1.5)
         ahead = _walk_len(walk, res, P, d, 8.0)
+        while ahead > 0.0 and np.hypot(*(P + ahead * d - b)) < 2.0:
+            ahead = max(ahead - 0.1, 0.0)              # nobody stands on the goal (an overtaken
+                                                       # walker's leg along the route ended there)
         A, B = P - back * d, P + ahead * d
         if back + ahead < 1.5 or np.hypot(*(A - a)) < 2.0:
             continue                                   # no room to walk there, or on the start

@@ -70,6 +70,7 @@ def test_realmap_worlds_are_the_depot_with_walkers_on_its_floor(shared_maps, tmp
             assert float(g.distance_field[g.world_to_cell(*p)]) >= scn.rover.radius_m
         headings.append(scn.rover.start[2])
         walkers += len(scn.obstacles)
+        assert all(math.dist(o.waypoints[-1], scn.goal) >= 2.0 - 1e-9 for o in scn.obstacles)   # where they stand
         assert all(not o.loop for o in scn.obstacles)
         for o in scn.obstacles:
             (ax, ay), (bx, by) = o.waypoints
