@@ -262,10 +262,7 @@ def _edge(seed, rng, out_dir) -> Scenario:
 def _nearest_ok(occ, res, r, b):
     """The cell of the goal, or when the rover cannot stand on it the nearest cell within 0.3 m
     where it can (the goal's tolerance disc)."""
-    k = int(math.ceil(r / res))
-    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    from scipy import ndimage as _nd
-    free = ~_nd.binary_dilation(np.pad(occ, 1, constant_values=True), structure=(xx ** 2 + yy ** 2) * res * res <= r * r)[1:-1, 1:-1]
+    free = _eroded(occ, res, r)
     rc = _rc(b, res)
     if free[rc]:
         return rc

@@ -58,7 +58,7 @@ def test_family_specifics(tmp_path):
 def test_realmap_worlds_are_the_depot_with_walkers_on_its_floor(shared_maps, tmp_path):
     """The realmap family: Nav2's depot as map_server reads it, start and goal on its free
     space 6 m or more apart, headings of every kind, and walkers whose legs stay on free floor
-    (a disc of their radius clear of the shelves) and who walk them once."""
+    (a 0.3 m disc clear of the shelves) and who walk them once."""
     depot = load_map(shared_maps / "depot.yaml")
     headings, walkers = [], 0
     for seed in range(12):
