@@ -111,6 +111,9 @@ def test_gives_up_after_the_replan_budget():
     cmd, first, t_end, asked = _drive_into_trap(replace(fast, giveup_s=spent + 15.0))
     assert cmd.state == "failed" and "gave up after" in cmd.reason and "stuck because" in cmd.reason
     assert spent + 15.0 <= t_end - first < spent + 30.0 and asked > 2
+    # no replans allowed and no time: the first request is the give-up
+    cmd, first, t_end, asked = _drive_into_trap(replace(fast, max_replans=0))
+    assert cmd.state == "failed" and "gave up after 0 replans in 0 s" in cmd.reason and asked == 0
 
 
 def test_recovery_config_rejects_a_bad_giveup_time():

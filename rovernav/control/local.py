@@ -63,10 +63,10 @@ class RecoveryConfig:
     backup_m: float = 0.5
     backup_v: float = 0.15         # m/s, magnitude
     max_replans: int = 5
-    # ... and not before giveup_s since the first of them: a mover standing in the way of a
-    # car's turn near the goal made every recovery fail at once, and five replans went by in 5 s
-    # (car edge seed 140, which arrives when it keeps trying); a static blockage takes longer
-    # than this for its five rounds of recoveries anyway
+    # ... and not before giveup_s since the first replan was asked for: a mover standing in the
+    # way of a car's turn near the goal made every recovery fail at once, and five replans went
+    # by in 5 s (car edge seed 140, which arrives when it keeps trying); a static blockage takes
+    # longer than this for its five rounds of recoveries anyway. 0: the count alone
     giveup_s: float = 20.0
     # the final approach always ends: within approach_radius_m of the goal for approach_s (in all) without
     # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
@@ -151,7 +151,7 @@ class LocalController:
         self.state = "idle"
         self.reason = "no path"
         self.replans = 0
-        self._first_replan_t = 0.0
+        self._first_replan_t: float | None = None    # when the first replan of the goal was asked for
         self.history: list[tuple[float, str, str]] = []
         self._since = 0.0
         self._best_remaining = math.inf
@@ -269,6 +269,7 @@ class LocalController:
                 path_xy, self.sharp_corners = round_corners(path_xy, self.limits.min_turn_radius * 1.1, **kw)
         if not replanned:
             self.replans = 0
+            self._first_replan_t = None
             self._approach = None
         self._best_remaining = math.inf
         self._best_t = t
@@ -747,6 +748,8 @@ class LocalController:
     def _give_up(self, t: float, why: str, ev) -> bool:
         """The replan budget is spent: ``max_replans`` replans, the first ``giveup_s`` ago or
         more. Then the controller fails with the reason (and the caller stops the rover)."""
+        if self._first_replan_t is None:
+            self._first_replan_t = t        # the budget's time runs from the first request
         if self.replans < self.rc.max_replans or t - self._first_replan_t < self.rc.giveup_s:
             return False
         self._go(t, "failed", f"gave up after {self.replans} replans in {t - self._first_replan_t:.0f} s; "
@@ -754,9 +757,8 @@ class LocalController:
         return True
 
     def _count_replan(self, t: float) -> str:
-        """Count one more replan; its label for the state's reason."""
-        if self.replans == 0:
-            self._first_replan_t = t
+        """Count one more replan (after :meth:`_give_up` said no); its label for the state's
+        reason."""
         self.replans += 1
         if self.replans <= self.rc.max_replans:
             return f"replan {self.replans}/{self.rc.max_replans}"
