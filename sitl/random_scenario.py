@@ -35,11 +35,9 @@ PATTERNS = ("crossing", "head_on", "overtaking")
 
 
 def _free_connected(occ: np.ndarray, res: float, r: float, a_rc, b_rc) -> bool:
-    """Start and goal cells connected in the free space eroded by the rover radius."""
-    k = int(math.ceil(r / res))
-    yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
-    disk = (xx ** 2 + yy ** 2) * res * res <= r * r
-    free = ~ndimage.binary_dilation(occ, structure=disk)
+    """Start and goal cells connected in the free space eroded by the rover radius (beyond the
+    map's edge counts as free here: the generators draw their own border walls)."""
+    free = _eroded(occ, res, r, edge=False)
     if not (free[a_rc] and free[b_rc]):
         return False
     lab, _ = ndimage.label(free, structure=np.ones((3, 3)))
@@ -374,11 +372,14 @@ def _inside_len(p: np.ndarray, d: np.ndarray, size: float, margin: float) -> flo
     return max(t, 0.0)
 
 
-def _eroded(occ: np.ndarray, res: float, r: float) -> np.ndarray:
-    """Cells where a disc of radius r stands clear of every occupied cell (and of the edge)."""
+def _eroded(occ: np.ndarray, res: float, r: float, edge: bool = True) -> np.ndarray:
+    """Cells where a disc of radius r stands clear of every occupied cell (and, with ``edge``,
+    of the map's edge)."""
     k = int(math.ceil(r / res))
     yy, xx = np.mgrid[-k:k + 1, -k:k + 1]
     disk = (xx ** 2 + yy ** 2) * res * res <= r * r
+    if not edge:
+        return ~ndimage.binary_dilation(occ, structure=disk)
     return ~ndimage.binary_dilation(np.pad(occ, k, constant_values=True), structure=disk)[k:-k, k:-k]
 
 
