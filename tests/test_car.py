@@ -587,3 +587,56 @@ def test_a_car_stop_keeps_its_arc_unless_coasting_straight_is_clearer():
     occ2 = np.zeros((200, 200), bool)
     occ2[int(4.3 / res):int(5.7 / res), int(6.0 / res):int(6.5 / res)] = True  # a wall straight ahead
     assert ctl._stop_curvature(st, OccupancyGrid(occ2, res, (0.0, 0.0))) == pytest.approx(0.9)
+
+
+# realmap seed 39 (car, lidar scans) at 30 s: the rover's path rounded for a car, from the
+# follower. Its end hooks round the goal: a 7 m loop of radius 1 m west and south of the goal
+# (a corner too tight for one arc, planned as a Dubins approach), then a sharp corner into it
+_LOOPED_END = [
+    [9.45, 1.93], [4.02, 2.25], [3.76, 2.3], [3.52, 2.42], [3.32, 2.6], [3.1, 2.8], [2.83, 2.92],
+    [2.53, 2.96], [2.24, 2.9], [1.97, 2.77], [1.76, 2.56], [1.62, 2.29], [1.57, 2.0], [1.61, 1.7],
+    [1.73, 1.43], [1.93, 1.21], [2.18, 1.05], [2.47, 0.98], [2.77, 1.0], [3.05, 1.11], [3.28, 1.29],
+    [3.45, 1.54], [3.54, 1.82], [3.54, 2.12], [3.53, 2.27], [3.53, 2.48], [3.88, 2.82]]
+
+
+@pytest.mark.parametrize("start", [(6.0, 2.1, 3.12), (5.0, 2.2, 3.12), (4.5, 2.26, 3.12)])
+def test_a_car_turned_toward_a_goal_inside_its_circle_drives_straight_at_it(start):
+    """The goal 0.7-2 m ahead and to the right, inside the turning circle, and the path's end a
+    loop round it. The turn for the goal used to end "facing the path" (its aim was the loop's
+    next leg), the car followed the loop, the goal fell inside its circle again: 55-106 turns
+    in 22-37 s here (the approach rule ended the real run as "goal blocked"). Now the turn aims
+    at the goal, and facing it (the straight line clear) the car drives straight to it."""
+    from dataclasses import replace as _replace
+    from rovernav.control.local import LocalController, RecoveryConfig
+    from rovernav.maps.grid import OccupancyGrid
+    rover = Rover(_replace(_spec(steering="car", min_turn_radius_m=0.9, start=start)))
+    grid = OccupancyGrid(np.zeros((60, 110), bool), 0.1, (0.0, 0.0))
+    ctl = LocalController(RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9),
+                          recovery=RecoveryConfig(hybrid=False))
+    ctl.set_path(np.array(_LOOPED_END), 0.0, pose=start)     # no grid: the loop stays as it is
+    t = 0.0
+    while t < 40.0:
+        cmd = ctl.step(t, RobotState(rover.x, rover.y, rover.yaw, rover.v, rover.w), grid, None)
+        if cmd.state in ("arrived", "failed"):
+            break
+        rover.command(cmd.v, cmd.w)
+        for _ in range(5):
+            rover.step(0.02)
+        t += 0.1
+    assert cmd.state == "arrived", ctl.history[-5:]
+    turns = [e for e in ctl.history if e[2].startswith("goal inside the turning circle")]
+    assert len(turns) == 1 and t < 15.0, (len(turns), t)
+    assert any(e[2] == "facing the goal: straight to it" for e in ctl.history)
+    assert ctl.follower.length < 2.5          # the straight approach, not the 12.8 m loop
+
+
+def test_the_straight_approach_to_a_goal_needs_a_clear_line():
+    from rovernav.control.local import LocalController
+    from rovernav.maps.grid import OccupancyGrid
+    occ = np.zeros((40, 40), bool)
+    ctl = LocalController(RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9))
+    st = RobotState(1.0, 2.0, 0.0)
+    assert ctl._straight_clear(st, (3.0, 2.0), OccupancyGrid(occ, 0.1, (0.0, 0.0)))
+    occ[10:30, 20] = True                   # a wall across the line at x = 2.0 m
+    assert not ctl._straight_clear(st, (3.0, 2.0), OccupancyGrid(occ, 0.1, (0.0, 0.0)))
+    assert not ctl._straight_clear(st, (3.0, 2.0), None)

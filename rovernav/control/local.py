@@ -15,6 +15,10 @@ grown by ``min_progress_m`` for ``stuck_after_s``:
    (each leg turns the nose toward the carrot), each leg only while admissible and for at most
    ``turn_leg_m``, until the heading is within ``turn_done_rad`` of the carrot, no leg is
    admissible any more, or ``turn_s`` ran out. Without reverse (``v_min = 0``) only forward legs.
+   The same turn runs, outside the ladder, for a car whose goal (or path ahead) lies inside its
+   turning circle; for the goal it aims at the goal, and ends facing it with the goal out of the
+   circle. Then, where the straight line to the goal is clear of the map's obstacles, the car
+   drives that line instead of the path's remainder (which can loop round the goal).
 3. ``backup``: reverse straight for ``backup_m`` if reversing is allowed and admissible.
 4. ``replan``: the command asks the caller for a new global plan from where the rover is.
 
@@ -34,7 +38,7 @@ from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState,
                                   arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout,
                                   sample_trajectory, separation_speed, window_samples)
 from rovernav.control import _local_kernel as _lk
-from rovernav.control.follow import FollowState, PathFollower, round_corners
+from rovernav.control.follow import FollowState, PathFollower, _clear, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar, with_discs
@@ -159,6 +163,7 @@ class LocalController:
         self._backup_from: tuple[float, float] | None = None
         self._stuck_why = ""
         self._stuck_kind = ""
+        self._turn_to_goal = False            # a goal turn (stuck kind "goal_turn") is for the goal itself
         self._wait_start = 0.0
         self.nudge_m = 0.0
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
@@ -513,6 +518,7 @@ class LocalController:
                     continue
                 if self._goal_needs_turn(st, target):
                     self._leg, self._legs, self._stuck_kind = 0, 0, "goal_turn"
+                    self._turn_to_goal = what == "goal"
                     self._go(t, "three_point", f"{what} inside the turning circle: turning toward it", ev)
                     break
         if self.state == "driving":
@@ -790,12 +796,18 @@ class LocalController:
         path two turning radii ahead of the rover's projection, not the far carrot: a car stuck
         beside its path (it could not turn onto it in time) faces the carrot already, and must
         reverse and turn to get back onto the path."""
-        aim = self.follower.point_at(fs.progress_m + 2.0 * self.limits.min_turn_radius)
+        goal_turn = self._stuck_kind == "goal_turn" and self._turn_to_goal
+        # a turn for the goal aims at the goal: near its end a path can hook round it (a path
+        # planned for a disc, approaching the goal from its far side), and a car facing the
+        # hook's next leg still had the goal inside its circle (it re-entered the turn every
+        # period and crept round the goal until the approach rule ended the run)
+        aim = self.follower.goal if goal_turn else \
+            self.follower.point_at(fs.progress_m + 2.0 * self.limits.min_turn_radius)
         err = wrap_angle(math.atan2(aim[1] - st.y, aim[0] - st.x) - st.yaw)
         lim = self.limits
         why = None
-        if abs(err) <= self.rc.turn_done_rad:
-            why = "facing the path"
+        if abs(err) <= self.rc.turn_done_rad and not (goal_turn and self._goal_needs_turn(st, aim)):
+            why = "facing the goal" if goal_turn else "facing the path"
         elif t - self._since > self.rc.turn_s:
             why = f"three-point turn took longer than {self.rc.turn_s:.0f} s"
         elif self._legs > self.rc.turn_max_legs:
@@ -830,12 +842,21 @@ class LocalController:
                     return Command(v, math.copysign(lim.w_max, w), "three_point", self.reason, fs, res, events=ev)
             why = "no room for a turning leg"
         self._leg = 0
-        if why == "facing the path" and (self._turns_done < 2 or self._stuck_kind == "goal_turn"):
+        if why in ("facing the path", "facing the goal") and (self._turns_done < 2 or self._stuck_kind == "goal_turn"):
             # the turn did its job: drive on (the stuck timer starts again); a third stuck
             # round in a row goes on down the ladder instead
             self._turns_done += self._stuck_kind != "goal_turn"
             self._best_t = t
             self._faced_at = (st.x, st.y)
+            if goal_turn and self._straight_clear(st, aim, grid):
+                # facing a goal inside reach: drive straight at it. The path's remainder can loop
+                # round the goal (a corner rounded into a circle for a car, a hook planned for
+                # a disc): following it turned the car away, the goal fell inside its circle
+                # again, and it turned back, a cycle of 3 s until the approach rule ended it
+                self.path = np.array([[st.x, st.y], [float(aim[0]), float(aim[1])]])
+                self.follower = PathFollower(self.path, self.lookahead_m)
+                fs = self.follower.update(st.x, st.y)
+                why = "facing the goal: straight to it"
             self._go(t, "driving", why, ev)
             res = dwa_step(st, fs.carrot, self.follower.goal, grid, self.limits, self.dwa, obstacles,
                            self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0))
@@ -846,6 +867,15 @@ class LocalController:
             self._stuck_why = f"three-point turn: {why}"
         self._go(t, "backup", why, ev)
         return None
+
+    def _straight_clear(self, st: RobotState, xy, grid) -> bool:
+        """The straight line from the rover to ``xy`` keeps the footprint, with a car's line
+        margin, off the static obstacles of ``grid`` (the map's edge counts as one)."""
+        if grid is None:
+            return False
+        pts = _resample(np.array([[st.x, st.y], [float(xy[0]), float(xy[1])]]), 0.5 * grid.resolution)
+        return _clear(pts, grid.distance_field, grid.origin, grid.resolution,
+                      self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
 
     def _settle(self, t: float, obstacles):
         """Mark parked tracks (and predict them standing); forget anchors of vanished tracks."""
