@@ -89,6 +89,19 @@ def test_a_realmap_world_is_driven_through(shared_maps, steering, tmp_path):
     assert r.success and r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
 
 
+def test_a_car_with_a_lidar_reaches_a_goal_its_path_loops_round(shared_maps, tmp_path):
+    """realmap seed 39, car, lidar scans: after a replan the car's path (rounded for a car)
+    ends in a loop round the goal. Its turn for the goal ended "facing the path", and it
+    cycled at the goal from 30 s until the approach rule ended the run as "goal blocked" at
+    73 s. Now the turn faces the goal and the car drives the clear straight line to it."""
+    from sitl.scenario import with_sensor, with_steering
+    scn = with_sensor(with_steering(random_scenario(39, tmp_path, family="realmap"), "car"), "scan")
+    r = run(scn, SimConfig(record=False))
+    assert r.success and r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
+    turns = [e for e in r.recoveries if e[2].startswith("goal inside the turning circle")]
+    assert len(turns) <= 2 and r.time_s < 50.0, (len(turns), r.time_s)
+
+
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
     """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
     (measured on the map: runs of free cells through a wall)."""
