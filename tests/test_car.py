@@ -606,10 +606,9 @@ def test_a_car_turned_toward_a_goal_inside_its_circle_drives_straight_at_it(star
     next leg), the car followed the loop, the goal fell inside its circle again: 55-106 turns
     in 22-37 s here (the approach rule ended the real run as "goal blocked"). Now the turn aims
     at the goal, and facing it (the straight line clear) the car drives straight to it."""
-    from dataclasses import replace as _replace
     from rovernav.control.local import LocalController, RecoveryConfig
     from rovernav.maps.grid import OccupancyGrid
-    rover = Rover(_replace(_spec(steering="car", min_turn_radius_m=0.9, start=start)))
+    rover = Rover(_spec(steering="car", min_turn_radius_m=0.9, start=start))
     grid = OccupancyGrid(np.zeros((60, 110), bool), 0.1, (0.0, 0.0))
     ctl = LocalController(RobotLimits(v_min=-0.3, steering="car", min_turn_radius=0.9),
                           recovery=RecoveryConfig(hybrid=False))

@@ -78,7 +78,9 @@ class PathFollower:
         return np.array([self.point_at(v) for v in s]).reshape(-1, 2)
 
 
-def _clear(pts: np.ndarray, df: np.ndarray, origin, resolution: float, clearance: float) -> bool:
+def points_clear(pts: np.ndarray, df: np.ndarray, origin, resolution: float, clearance: float) -> bool:
+    """Every point (N, 2) lies inside the map, in a cell whose distance-field value is at least
+    ``clearance``."""
     col = np.floor((pts[:, 0] - origin[0]) / resolution).astype(np.int64)
     row = np.floor((pts[:, 1] - origin[1]) / resolution).astype(np.int64)
     H, W = df.shape
@@ -102,7 +104,7 @@ def _cut_tight_corners(p: np.ndarray, radius: float, df, origin, resolution: flo
         if need > avail:
             n = max(int(math.ceil(math.hypot(*(c - a)) / (0.5 * resolution))), 1)
             line = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (c - a)
-            if _clear(line, df, origin, resolution, clearance):
+            if points_clear(line, df, origin, resolution, clearance):
                 del p[i]
                 i = max(i - 1, 1)
                 continue
@@ -204,7 +206,7 @@ def round_corners(path: np.ndarray, radius: float, distance_field: np.ndarray | 
     n = len(p)
     if n < 3:
         return p, 0
-    clear = (lambda pts: _clear(pts, distance_field, origin, resolution, clearance)) \
+    clear = (lambda pts: points_clear(pts, distance_field, origin, resolution, clearance)) \
         if distance_field is not None else (lambda pts: True)
     out = [p[0]]
     cur = p[0]
