@@ -88,6 +88,13 @@ def points_clear(pts: np.ndarray, df: np.ndarray, origin, resolution: float, cle
     return bool(ok.all() and (df[row, col] >= clearance).all())
 
 
+def line_clear(a, b, df: np.ndarray, origin, resolution: float, clearance: float) -> bool:
+    """The straight line from ``a`` to ``b``, sampled every half cell, is :func:`points_clear`."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = max(int(math.ceil(math.hypot(*(b - a)) / (0.5 * resolution))), 1)
+    return points_clear(a + np.linspace(0.0, 1.0, n + 1)[:, None] * (b - a), df, origin, resolution, clearance)
+
+
 def _cut_tight_corners(p: np.ndarray, radius: float, df, origin, resolution: float, clearance: float) -> np.ndarray:
     """Drop a vertex whose corner is too tight for an arc of ``radius`` between its neighbouring
     segments (a short zig-zag, a path that starts behind the rover) when the straight line
@@ -102,9 +109,7 @@ def _cut_tight_corners(p: np.ndarray, radius: float, df, origin, resolution: flo
         avail = min(l1 * (1.0 if i == 1 else 0.5), l2 * (1.0 if i == len(p) - 2 else 0.5))
         need = radius * math.tan(theta / 2) if theta < math.pi - 1e-6 else math.inf
         if need > avail:
-            n = max(int(math.ceil(math.hypot(*(c - a)) / (0.5 * resolution))), 1)
-            line = a + np.linspace(0.0, 1.0, n + 1)[:, None] * (c - a)
-            if points_clear(line, df, origin, resolution, clearance):
+            if line_clear(a, c, df, origin, resolution, clearance):
                 del p[i]
                 i = max(i - 1, 1)
                 continue

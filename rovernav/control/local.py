@@ -38,7 +38,7 @@ from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState,
                                   arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout,
                                   sample_trajectory, separation_speed, window_samples)
 from rovernav.control import _local_kernel as _lk
-from rovernav.control.follow import FollowState, PathFollower, points_clear, round_corners
+from rovernav.control.follow import FollowState, PathFollower, line_clear, round_corners
 from rovernav.geometry import wrap_angle
 from rovernav.maps.grid import OccupancyGrid
 from rovernav.planning.hybrid import DrivePath, HybridConfig, hybrid_astar, with_discs
@@ -873,9 +873,8 @@ class LocalController:
         margin, off the static obstacles of ``grid`` (the map's edge counts as one)."""
         if grid is None:
             return False
-        pts = _resample(np.array([[st.x, st.y], [float(xy[0]), float(xy[1])]]), 0.5 * grid.resolution)
-        return points_clear(pts, grid.distance_field, grid.origin, grid.resolution,
-                      self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
+        return line_clear((st.x, st.y), xy, grid.distance_field, grid.origin, grid.resolution,
+                          self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
 
     def _settle(self, t: float, obstacles):
         """Mark parked tracks (and predict them standing); forget anchors of vanished tracks."""
