@@ -353,7 +353,7 @@ class NavCore:
         self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
         self._speed_rule(t, ev)
         ctl = self.ctl
-        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w), self.nav.local_grid,
+        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w, self.turn.rollout_w(st.v, st.w)), self.nav.local_grid,
                        None if self.cfg.blind else tracks)
         ev.extend((t_, "controller", f"{s}: {r}") for t_, s, r in cmd.events)
         pose = (x, y, yaw)

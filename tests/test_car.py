@@ -193,6 +193,57 @@ def test_turn_response_learns_a_cars_shortfall_and_flags_a_mismatch():
     assert not TurnResponse(RobotLimits()).warnings()
 
 
+def test_a_stop_from_full_lock_is_predicted_with_the_demand_beyond_the_lock():
+    """Near the limit a car's yaw-rate demand is sent saturated (w_max: full lock whatever the
+    gain), and ArduPilot ramps its own demand back at ATC_STR_ACC_MAX: after a stop from full
+    lock the firmware-calibrated car keeps turning until that demand is back at the lock. The
+    stop rollout from the demand the turn response tracks (``RobotState.w_ramp``) ends where
+    the car does; from the measured yaw rate (the previous model) it straightened too early and
+    ended 0.1-0.2 m and 0.3-0.4 rad off (noreverse seed 143: the car stopped at full lock at
+    1 m/s 0.3 m from a wall, coasted into it, where the stop it chose was predicted clear)."""
+    from rovernav.control.local import stop_rollout
+    spec = replace(load_scenario(SCN / "probe_car.toml").rover, start=(0.0, 0.0, 0.0))
+    lim = RobotLimits(steering="car", v_max=spec.v_max, w_max=spec.w_max, dec_v=1.5, acc_w=spec.acc_w,
+                      dec_w=spec.dec_w, min_turn_radius=spec.min_turn_radius_m, stop_lag_s=0.7)
+    for v in (1.0, 0.6):
+        car, tr, t = Rover(spec), TurnResponse(lim), 0.0
+        for i in range(300):                       # 6 s at v, full-lock demand, poses at 10 Hz
+            car.command(v, lim.w_max)
+            car.step(0.02)
+            t += 0.02
+            if i % 5 == 4:
+                tr.observe(t, v, lim.w_max, car.v, car.w)
+        assert tr.demand == pytest.approx(lim.w_max)
+        st = RobotState(car.x, car.y, car.yaw, car.v, car.w, tr.rollout_w(car.v, car.w))
+        assert st.w_ramp is not None and st.w_ramp > car.w + 0.5
+        while abs(car.v) > 0.05:                  # the stop, sent as (0, 0)
+            car.command(0.0, 0.0)
+            car.step(0.02)
+        errs = {}
+        for name, s in (("demand", st), ("measured", replace(st, w_ramp=None))):
+            e = stop_rollout(s, None, lim, 0.1)[-1]
+            errs[name] = (math.hypot(e[0] - car.x, e[1] - car.y), abs(e[2] - car.yaw))
+        assert errs["demand"][0] < 0.06 and errs["demand"][1] < 0.08, (v, errs)
+        assert errs["measured"][0] > 0.08 and errs["measured"][1] > 0.25, (v, errs)    # the premise
+
+
+def test_the_demand_beyond_the_lock_is_only_a_cars_at_full_lock():
+    tr = TurnResponse(CAR)
+    for k in range(20):
+        tr.observe(0.1 * k, 1.0, CAR.w_max, 1.0, 1.0 / CAR.min_turn_radius)
+    lock = 1.0 / CAR.min_turn_radius
+    assert tr.rollout_w(1.0, lock) == pytest.approx(lock + CAR.w_max - lock)   # nothing learned: gain 1
+    assert tr.rollout_w(1.0, 0.5 * lock) is None           # not at full lock: the measured rate
+    assert tr.rollout_w(1.0, -lock) is None                # turning the other way
+    assert tr.rollout_w(0.0, 0.0) is None
+    skid = TurnResponse(RobotLimits())
+    skid.observe(0.0, 1.0, 1.5, 1.0, 1.0)
+    skid.observe(1.0, 1.0, 1.5, 1.0, 1.0)
+    assert skid.rollout_w(1.0, 1.0) is None
+    assert RobotState(0.0, 0.0, 0.0, 1.0, 0.4).w0 == 0.4
+    assert RobotState(0.0, 0.0, 0.0, 1.0, 0.4, 0.9).w0 == 0.9
+
+
 def test_stub_car_coasts_to_a_stop_with_its_own_lag_when_reversing():
     """The firmware's car stops sooner from reverse than from forward (the probe: 0.32-0.36 m
     from 0.5 m/s against about 0.45 m forward); the stub has a lag for each."""

@@ -102,6 +102,19 @@ def test_a_car_with_a_lidar_reaches_a_goal_its_path_loops_round(shared_maps, tmp
     assert len(turns) <= 2 and r.time_s < 50.0, (len(turns), r.time_s)
 
 
+def test_a_firmware_like_car_stopped_at_full_lock_keeps_off_the_wall(tmp_path):
+    """noreverse seed 143, car with the firmware's fitted response: at 26 s the car, at full
+    lock at 1 m/s 0.3 m from a wall, found nothing admissible and stopped; its rollouts had
+    straightened its wheels from the measured yaw rate, but the autopilot's demand stood at
+    w_max beyond the lock and kept the car turning 0.3 s longer: it coasted into the wall at
+    0.48 m/s (26.7 s). Rolled out from the demand it no longer gets there. (30 s of the run.)"""
+    from dataclasses import replace
+    from sitl.scenario import with_dynamics, with_steering
+    scn = with_dynamics(with_steering(random_scenario(143, tmp_path, family="noreverse"), "car"), "firmware")
+    r = run(replace(scn, duration_s=30.0), SimConfig(record=False))
+    assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
+
+
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
     """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
     (measured on the map: runs of free cells through a wall)."""

@@ -49,6 +49,49 @@ def test_the_firmware_ramps_its_turn_rate_demand_as_the_stub_models_it(frame):
     assert rms < 0.5 * yaw_rate_rms(replace(spec, acc_w=1e3, dec_w=1e3), trace)
 
 
+def test_a_firmware_car_stopped_at_full_lock_turns_on_as_its_stop_is_predicted():
+    """Near the limit the service sends a car's yaw-rate demand saturated at w_max (full lock
+    whatever the gain), beyond the lock's rate, and ArduPilot ramps its own demand back at
+    ATC_STR_ACC_MAX after a stop: the firmware's car goes on turning. The stop rollout from the
+    demand the turn response tracks from the commands sent (``RobotState.w_ramp``) predicts the
+    turn the firmware makes during the stop (two runs: 0.40 / 0.29 rad predicted against
+    0.49-0.51 / 0.29 rad turned at 1.0 / 0.6 m/s); from the measured yaw rate (the model
+    before) it predicted 0.20 / 0.07 rad. The rest at 1 m/s is the speed: the firmware's
+    overshoots its demand and rolls further than the navigator's stop model."""
+    from dataclasses import replace
+
+    import numpy as np
+    from rovernav.control.dwa import RobotLimits, RobotState
+    from rovernav.control.kinematics import TurnResponse
+    from rovernav.control.local import stop_rollout
+    from sitl.probe import on_firmware, steer_trace
+    from sitl.scenario import load_scenario, probe_scenario
+    spec = load_scenario(probe_scenario("car")).rover
+    lim = RobotLimits(steering="car", v_max=2.0, w_max=1.5, dec_v=1.5, acc_w=spec.acc_w, dec_w=spec.dec_w,
+                      min_turn_radius=0.9, stop_lag_s=0.7)
+    speeds = (1.0, 0.6)
+    seq = tuple(leg for v in speeds for leg in ((v, lim.w_max, 4.0), (0.0, 0.0, 3.0)))
+    tr = np.array(on_firmware("car", 4.0, lambda gcs: steer_trace(gcs, seq)))   # t, v, w sent, yaw rate
+    starts = [i for i in range(1, len(tr)) if tr[i, 1] == 0.0 and tr[i - 1, 1] > 0.0]
+    assert len(starts) == 2
+    for v, i0 in zip(speeds, starts):
+        resp = TurnResponse(lim)
+        for t, sv, sw, _ in tr[:i0]:
+            resp.observe(t, sv, sw, 0.0, 0.0)       # the demand it tracks is the commands' alone
+        w0 = float(tr[i0 - 1, 3])
+        assert abs(w0) == pytest.approx(v / 0.9, rel=0.15)            # at full lock
+        t0 = tr[i0, 0]
+        leg = tr[(tr[:, 0] >= t0) & (tr[:, 0] < t0 + 3.0)]
+        turned = float(np.sum(np.diff(leg[:, 0]) * leg[:-1, 3]))     # the firmware's turn during the stop
+        st = RobotState(0.0, 0.0, 0.0, v, w0, resp.rollout_w(v, w0))
+        assert st.w_ramp is not None and st.w_ramp > w0 + 0.3, (resp.demand, st)
+        new = stop_rollout(st, None, lim, 0.1)[-1, 2]
+        old = stop_rollout(replace(st, w_ramp=None), None, lim, 0.1)[-1, 2]
+        print(f"v {v}: the firmware turned {turned:.3f} rad, predicted {new:.3f} (from the measured rate {old:.3f})")
+        assert turned - old > 0.2, (v, turned, new, old)            # the premise: the old model fell short
+        assert abs(new - turned) < 0.15 and abs(new - turned) < 0.5 * (turned - old), (v, turned, new, old)
+
+
 def test_the_firmware_cars_yaw_rate_gain_goes_with_the_speed_below_1_mps():
     """What the service's yaw-rate compensation models (control/kinematics.py): below
     MOT_SPD_SCA_BASE the car's achieved / demanded yaw rate is proportional to the speed; the

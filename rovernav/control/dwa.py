@@ -192,6 +192,14 @@ class RobotState:
     yaw: float
     v: float = 0.0
     w: float = 0.0
+    # the yaw rate the rollouts' ramps start from where it is not ``w`` (None: w): a car held
+    # at full lock by an autopilot demand beyond it (``TurnResponse.rollout_w``)
+    w_ramp: float | None = None
+
+    @property
+    def w0(self) -> float:
+        """The yaw rate a rollout's ramp starts from."""
+        return self.w if self.w_ramp is None else self.w_ramp
 
 
 @dataclass
@@ -295,7 +303,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 _commit(np.where(ramp, np.maximum(np.abs(V), abs(state.v)), V), limits, cfg) if commit
                 else np.full(S, np.inf), float(cfg.clearance_cap_m), ttc,
                 commit, float(cfg.fault_cos),
-                ramp, float(state.v), float(state.w), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
+                ramp, float(state.v), float(state.w0), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
                 float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
@@ -393,7 +401,7 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
     target at the limits (:func:`ramp_step`), then an exact arc at them. With the limits'
     ``stop_lag_s`` the ramped speed is the demand, and while slowing down the vehicle's speed
     lags it (first order; speeding up it is taken at the demand, the conservative side)."""
-    return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v), float(state.w),
+    return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v), float(state.w0),
                            float(v_t), float(w_t), int(n_t), float(step), float(limits.acc_v), float(limits.dec_v),
                            float(limits.acc_w), float(limits.dec_w), float(limits.w_max),
                            float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.stop_lag_s))

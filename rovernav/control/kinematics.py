@@ -69,6 +69,7 @@ class TurnResponse:
         self.samples = [0] * (len(BANDS) - 1)
         self._held = _Held()
         self._lag_w = 0.0                 # the sent yaw rate through the vehicle's response lag
+        self.demand = 0.0                 # the autopilot's own yaw-rate demand (ramped; :meth:`rollout_w`)
         self._last_t: float | None = None
         self._no_turn_since: float | None = None
         self._tight_since: float | None = None
@@ -90,21 +91,29 @@ class TurnResponse:
         its slow turns asked for -0.4 rad/s at 0.5 m/s and got -0.18 (narrow seed 3 with the
         firmware's response: it ran wide in a bend toward the wall). Off by default
         (``CoreConfig.yaw_rate_pool``): not proven on the firmware."""
-        b = self._band(v)
         if not self.compensate or abs(v) < BANDS[0] or w == 0.0:
             return w
+        g = self._learned_gain(v, self.pool)
+        if g is None:
+            return w
+        return max(min(w / g, self.limits.w_max), -self.limits.w_max)
+
+    def _learned_gain(self, v: float, pooled: bool) -> float | None:
+        """The gain at speed v, within [1 / max_boost, 1]: its band's where learned, else with
+        ``pooled`` (below SCALE_BASE) the learned bands' gain per m/s weighted by their
+        samples; None where neither is."""
+        b = self._band(v)
         if self.samples[b] >= self.min_samples:
             g = self._gain_at(b, abs(v))
-        elif self.pool and BANDS[b + 1] <= SCALE_BASE:
+        elif pooled and BANDS[b + 1] <= SCALE_BASE:
             pool = [i for i in range(len(self.gain)) if BANDS[i + 1] <= SCALE_BASE and self.samples[i] >= self.min_samples]
             if not pool:
-                return w
+                return None
             n = sum(self.samples[i] for i in pool)
             g = sum(self.gain[i] * self.samples[i] for i in pool) / n * abs(v)
         else:
-            return w
-        g = min(max(g, 1.0 / self.max_boost), 1.0)
-        return max(min(w / g, self.limits.w_max), -self.limits.w_max)
+            return None
+        return min(max(g, 1.0 / self.max_boost), 1.0)
 
     def _gain_at(self, b: int, speed: float) -> float:
         """The learned gain of band ``b`` at ``speed`` (below SCALE_BASE it goes with the speed)."""
@@ -119,6 +128,11 @@ class TurnResponse:
         lim = self.limits
         dt = 0.0 if self._last_t is None else min(max(t - self._last_t, 0.0), 0.5)
         self._last_t = t
+        # ArduPilot ramps its turn-rate demand toward the one sent at ATC_STR_ACC_MAX (the
+        # navigator's acc_w / dec_w, read at link-up)
+        up = abs(sent_w) > abs(self.demand) and sent_w * self.demand >= 0
+        m = (lim.acc_w if up else lim.dec_w) * dt
+        self.demand += min(max(sent_w - self.demand, -m), m)
         self._lag_w += (sent_w - self._lag_w) * (1.0 - math.exp(-dt / self.settle_s * 2.0))
         # the gain: measured yaw rate against the sent one seen through the response lag, where
         # the car moves, turns one way, and its steering is not at full lock (there the
@@ -151,6 +165,30 @@ class TurnResponse:
                                  f"than min_turn_radius_m = {lim.min_turn_radius}: it looks skid-steer")
         else:
             self._tight_since = None
+
+    def rollout_w(self, v: float, w: float) -> float | None:
+        """The yaw rate a car's rollouts start their ramp from, where it is not the measured
+        ``w`` (None otherwise): a car at full lock whose autopilot demand is beyond the lock
+        (near the limit the demand sent saturates at w_max, see ``LocalController._steer``)
+        keeps the lock until its demand, ramped at dec_w, has come back down to the lock, so a
+        rollout that straightens starts from the measured rate plus that headroom. The lock's
+        demand is the lock's yaw rate over the gain (learned, or the pooled gain per m/s below
+        SCALE_BASE; 1 where nothing is learned). The real firmware's car, stopped from full
+        lock at 1.0 / 0.6 m/s with 1.5 rad/s demanded, turned on by 0.49-0.51 / 0.29 rad; rolled
+        out from this, 0.40 / 0.29 rad, from the measured rate 0.20 / 0.07 rad
+        (tests/test_firmware.py). The stub with the firmware's response, stopped so in noreverse
+        seed 143 0.3 m from a wall by a stop predicted clear, coasted into it."""
+        lim = self.limits
+        if not lim.is_car or abs(v) < BANDS[0] or w * self.demand <= 0.0:
+            return None
+        lock = abs(v) / lim.min_turn_radius
+        if abs(w) < 0.9 * lock:
+            return None
+        g = self._learned_gain(v, True) or 1.0
+        headroom = abs(self.demand) - min(lock / g, lim.w_max)
+        if headroom <= 0.0:
+            return None
+        return math.copysign(abs(w) + headroom, w)
 
     def warnings(self) -> list[str]:
         return [self.mismatch] if self.mismatch else []

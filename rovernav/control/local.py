@@ -967,10 +967,13 @@ STOP_LAG_FLOOR_S = 0.4   # a stop's roll is predicted with at least this lag (th
 
 def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step: float, n_max: int = 100) -> np.ndarray:
     """(n, 3) poses of a car's stop from ``st`` until it is slower than 0.05 m/s: the demand
-    ramps down at dec_v, the speed follows with the stop lag (at least ``STOP_LAG_FLOOR_S``);
-    with ``kappa`` the yaw rate keeps that curvature (w = kappa v), without it the wheels
-    straighten (the yaw rate falls at dec_w)."""
-    x, y, yaw, v, w = st.x, st.y, st.yaw, st.v, st.w
+    ramps down at dec_v, the speed follows with the stop lag (at least ``STOP_LAG_FLOOR_S``).
+    The yaw-rate demand ramps (acc_w / dec_w) from ``st.w0`` toward the curvature ``kappa``'s
+    (kappa v), or toward 0 without it (the wheels straighten); the yaw rate is the demand
+    within the lock at the speed (|v| / R_min): a demand beyond full lock (``st.w_ramp``)
+    keeps the lock until it has come back down to it."""
+    x, y, yaw, v = st.x, st.y, st.yaw, st.v
+    wd = st.w0
     lag_a = step / (max(limits.stop_lag_s, STOP_LAG_FLOOR_S) + step)
     vd = v
     out = [(x, y, yaw)]
@@ -979,7 +982,11 @@ def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step:
             break
         vd = math.copysign(max(abs(vd) - limits.dec_v * step, 0.0), vd)
         v = v + (vd - v) * lag_a
-        w = kappa * v if kappa is not None else math.copysign(max(abs(w) - limits.dec_w * step, 0.0), w)
+        target = kappa * v if kappa is not None else 0.0
+        m = (limits.acc_w if (wd * target >= 0.0 and abs(target) > abs(wd)) else limits.dec_w) * step
+        wd += min(max(target - wd, -m), m)
+        lock = abs(v) / limits.min_turn_radius
+        w = min(max(wd, -lock), lock)
         x, y, yaw = arc_step(x, y, yaw, v, w, step)
         out.append((x, y, yaw))
     return np.array(out)
