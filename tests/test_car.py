@@ -199,7 +199,7 @@ def test_a_stop_from_full_lock_is_predicted_with_the_demand_beyond_the_lock():
     lock the firmware-calibrated car keeps turning until that demand is back at the lock. The
     stop rollout from the demand the turn response tracks (``RobotState.w_ramp``) ends where
     the car does; from the measured yaw rate (the previous model) it straightened too early and
-    ended 0.1-0.2 m and 0.3-0.4 rad off (noreverse seed 143: the car stopped at full lock at
+    ended 0.09-0.22 m and 0.29-0.40 rad off (noreverse seed 143: the car stopped at full lock at
     1 m/s 0.3 m from a wall, coasted into it, where the stop it chose was predicted clear)."""
     from rovernav.control.local import stop_rollout
     spec = replace(load_scenario(SCN / "probe_car.toml").rover, start=(0.0, 0.0, 0.0))

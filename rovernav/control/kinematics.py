@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rovernav.control.dwa import RobotLimits, stoppable_speed
+from rovernav.control.dwa import RobotLimits, ramp_step, stoppable_speed
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
 # s: a measured stop lag up to this (plus the monitor's margin) is not warned about unconfigured
@@ -130,9 +130,7 @@ class TurnResponse:
         self._last_t = t
         # ArduPilot ramps its turn-rate demand toward the one sent at ATC_STR_ACC_MAX (the
         # navigator's acc_w / dec_w, read at link-up)
-        up = abs(sent_w) > abs(self.demand) and sent_w * self.demand >= 0
-        m = (lim.acc_w if up else lim.dec_w) * dt
-        self.demand += min(max(sent_w - self.demand, -m), m)
+        _, self.demand = ramp_step(0.0, self.demand, 0.0, sent_w, lim, dt)
         self._lag_w += (sent_w - self._lag_w) * (1.0 - math.exp(-dt / self.settle_s * 2.0))
         # the gain: measured yaw rate against the sent one seen through the response lag, where
         # the car moves, turns one way, and its steering is not at full lock (there the

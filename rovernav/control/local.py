@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout,
+                                  arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout, ramp_step,
                                   sample_trajectory, separation_speed, window_samples)
 from rovernav.control import _local_kernel as _lk
 from rovernav.control.follow import FollowState, PathFollower, line_clear, round_corners
@@ -982,9 +982,7 @@ def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step:
             break
         vd = math.copysign(max(abs(vd) - limits.dec_v * step, 0.0), vd)
         v = v + (vd - v) * lag_a
-        target = kappa * v if kappa is not None else 0.0
-        m = (limits.acc_w if (wd * target >= 0.0 and abs(target) > abs(wd)) else limits.dec_w) * step
-        wd += min(max(target - wd, -m), m)
+        _, wd = ramp_step(v, wd, v, kappa * v if kappa is not None else 0.0, limits, step)
         lock = abs(v) / limits.min_turn_radius
         w = min(max(wd, -lock), lock)
         x, y, yaw = arc_step(x, y, yaw, v, w, step)
