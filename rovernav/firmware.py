@@ -8,7 +8,8 @@ YAML origin is shifted so that the rover's start is map (0, 0)). An operator sen
 goals over Zenoh one after the other; a perception node that sees nothing publishes empty
 detections (otherwise the service rightly limits the speed to ``safety.safe_speed``).
 
-Judged from the firmware's own LOCAL_POSITION_NED (read by the ground station): the goal
+Judged from where the simulated vehicle truly was (the firmware's SIMSTATE, read by the ground
+station; its EKF's LOCAL_POSITION_NED where the firmware sends no SIMSTATE): the goal
 reached (within the tolerance, the service in ``arrived``), the smallest clearance between the
 rover's disc and the map's wall cells (exact squares; below 0 = a wall entered), the time taken
 (vehicle seconds from the goal to arrival) and the path length driven.
@@ -32,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from rovernav.demo import ROOT, _wait_port, free_port, stop_processes, write_service_config
+from rovernav.geometry import latlon_to_ned, yaw_ned_to_enu
 
 DEPOT = ROOT.parent / "shared" / "maps" / "depot.yaml"
 START_IN_DEPOT = (4.0, 8.0)          # depot map coordinates of the EKF origin (the rover's start)
@@ -91,6 +93,10 @@ class Drive:
     walker_contacts_moving: int = 0    # the rover drove into a walker (its speed toward them > 0.05 m/s)
     walker_contacts_stopped: int = 0   # a walker walked into the standing (or retreating) rover
     min_walker_gap_m: float | None = None
+    # the figures above are judged on the simulator's true positions (SIMSTATE) where the firmware
+    # sends them, else on its EKF's (LOCAL_POSITION_NED); this is the EKF's largest distance from
+    # the truth over the drive (None: no truth recorded)
+    ekf_error_m: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -134,14 +140,19 @@ def shifted_map(work: Path, src: Path = DEPOT, start=START_IN_DEPOT) -> Path:
 
 class _Station(threading.Thread):
     """The ground station's one reader thread: keeps SERIAL0 drained, sends GCS heartbeats,
-    records LOCAL_POSITION_NED (vehicle time, map-frame x = east, y = north)."""
+    records LOCAL_POSITION_NED (vehicle time, map-frame x = east, y = north) and, for the record
+    beside it, the simulator's true pose (SIMSTATE, relative to ``origin``) with the EKF's yaw
+    (ATTITUDE): (vehicle time, true x, true y, true yaw, EKF yaw), ENU, radians."""
 
-    def __init__(self, gcs) -> None:
+    def __init__(self, gcs, origin=None) -> None:
         super().__init__(daemon=True, name="gcs")
         self.gcs = gcs
+        self.origin = origin
         self.stop = threading.Event()
         self.lock = threading.Lock()
         self.track: list[tuple[float, float, float]] = []
+        self.truth: list[tuple[float, float, float, float, float]] = []
+        self._ekf_yaw = math.nan
         self.reached: list[int] = []          # MISSION_ITEM_REACHED seen (forwarded by the autopilot)
         self.new = threading.Condition(self.lock)
 
@@ -151,8 +162,16 @@ class _Station(threading.Thread):
             if time.monotonic() >= next_hb:
                 self.gcs.heartbeat()
                 next_hb = time.monotonic() + 1.0
-            msg = self.gcs.recv(["LOCAL_POSITION_NED", "MISSION_ITEM_REACHED"], timeout=0.5)
-            if msg is not None and msg.get_type() == "MISSION_ITEM_REACHED":
+            msg = self.gcs.recv(["LOCAL_POSITION_NED", "MISSION_ITEM_REACHED", "ATTITUDE", "SIMSTATE"],
+                                timeout=0.5)
+            kind = msg.get_type() if msg is not None else None
+            if kind == "ATTITUDE":
+                self._ekf_yaw = yaw_ned_to_enu(msg.yaw)
+            elif kind == "SIMSTATE" and self.origin is not None and self.track:
+                north, east = latlon_to_ned(msg.lat / 1e7, msg.lng / 1e7, self.origin)
+                with self.lock:
+                    self.truth.append((self.track[-1][0], east, north, yaw_ned_to_enu(msg.yaw), self._ekf_yaw))
+            elif msg is not None and msg.get_type() == "MISSION_ITEM_REACHED":
                 with self.lock:
                     self.reached.append(int(msg.seq))
             elif msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
@@ -163,6 +182,10 @@ class _Station(threading.Thread):
     def last(self):
         with self.lock:
             return self.track[-1] if self.track else None
+
+    def truth_since(self, t: float):
+        with self.lock:
+            return [p for p in self.truth if p[0] >= t]
 
     def since(self, i: int):
         with self.lock:
@@ -213,14 +236,15 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         fw.start()
         gcs = GroundStation(fw.url(0))
         gcs.stream(32, 20.0)
+        gcs.stream(30, 10.0)        # ATTITUDE and SIMSTATE: the EKF's yaw and the true pose, recorded
+        gcs.stream(164, 10.0)
         gcs.arm_guided()
-        if fence or mission:
-            origin = gcs.ekf_origin()
+        origin = gcs.ekf_origin()
         if fence:
             gcs.upload_fence(_fence_items(fence, origin))
         if mission:
             gcs.upload_mission([_latlon(x, y, origin) for _, (x, y) in drives])
-        station = _Station(gcs)
+        station = _Station(gcs, origin)
         station.start()
         car = frame == "car"
         write_service_config(
@@ -257,9 +281,12 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             with lock:
                 track_log.write(sample.payload.to_string() + "\n")
 
+        path_log = open(work / "paths.jsonl", "w")
+
         def on_path(sample):
             with lock:
                 plans.append(json.loads(sample.payload.to_string()))
+                path_log.write(sample.payload.to_string() + "\n")
 
         subs = [session.declare_subscriber("rovernav/rover1/status", on_status),
                 session.declare_subscriber("rovernav/rover1/cmd", on_cmd),
@@ -331,7 +358,12 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             # let the rover come to rest, then judge everything driven since the goal
             if not mission:
                 station.wait_vehicle_time((station.last() or (0.0,))[0] + 2.0, 10.0)
+            # judged on where the simulated vehicle truly was (the EKF's estimate beside it)
             track = station.since(i0)
+            truth = station.truth_since(track[0][0]) if track else []
+            ekf_err = _ekf_error(track, truth) if len(truth) > 1 else None
+            if len(truth) > 1:
+                track = [(p[0], p[1], p[2]) for p in truth]
             xy = np.array([(p[1], p[2]) for p in track]) if track else np.zeros((0, 2))
             clear = min((judge.distance(x, y) for x, y in xy[::2]), default=math.inf) - ROBOT_RADIUS
             length = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
@@ -351,7 +383,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                 n = len(plans) - n_plans
             results.append(Drive(frame, name, tuple(goal), state == "arrived", state,
                                  final["reason"] if final else "time limit", t_arr, round(length, 2),
-                                 round(clear, 3), round(err, 3), n, bad, [], *met))
+                                 round(clear, 3), round(err, 3), n, bad, [], *met,
+                                 None if ekf_err is None else round(ekf_err, 3)))
             if progress:
                 progress(f"{frame}: {name}: {state} ({results[-1].reason}) time {t_arr} s, "
                          f"path {length:.1f} m, wall clearance {clear:.2f} m"
@@ -364,9 +397,14 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         status_log.close()
         cmd_log.close()
         track_log.close()
+        path_log.close()
         with open(work / "track.jsonl", "w") as f:
             for p in station.since(0):
                 f.write(json.dumps(p) + "\n")
+        with open(work / "truth.jsonl", "w") as f:
+            with station.lock:
+                for p in station.truth:
+                    f.write(json.dumps(p) + "\n")
         if walkers:
             # to replay them beside the track: their clock starts at each drive's goal
             (work / "walkers.json").write_text(json.dumps({"walkers": [asdict(w) for w in walkers],
@@ -383,6 +421,18 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             session.close()
         fw.close()
     return results
+
+
+def _ekf_error(track, truth) -> float:
+    """The EKF's largest distance from the true position (each truth sample against the EKF
+    position of the same vehicle time)."""
+    t = np.array([p[0] for p in track])
+    e = np.array([(p[1], p[2]) for p in track])
+    worst = 0.0
+    for p in truth:
+        i = min(int(np.searchsorted(t, p[0])), len(t) - 1)
+        worst = max(worst, math.dist(e[i], (p[1], p[2])))
+    return worst
 
 
 def judge_walkers(track, walkers, t0: float) -> tuple[int, int, float | None]:
@@ -476,13 +526,14 @@ def _plot(grid, track, drives, frame, out: Path, paths) -> None:
 
 def format_table(rows: list[Drive]) -> str:
     walk = any(d.min_walker_gap_m is not None for d in rows)
-    hdr = f"{'frame':6s} {'drive':36s} {'result':9s} {'time s':>7s} {'path m':>7s} {'wall clear. m':>13s} {'plans':>5s}" \
+    hdr = f"{'frame':6s} {'drive':36s} {'result':9s} {'time s':>7s} {'path m':>7s} {'wall clear. m':>13s} {'plans':>5s} {'EKF err m':>9s}" \
         + (f" {'walker gap m':>12s} {'moving':>6s} {'stopped':>7s}" if walk else "")
     out = [hdr, "-" * len(hdr)]
     for d in rows:
         out.append(f"{d.frame:6s} {d.name[:36]:36s} {('ok' if d.ok else d.final_state):9s} "
                    f"{(f'{d.time_s:.1f}' if d.time_s is not None else '-'):>7s} {d.path_length_m:7.2f} "
-                   f"{d.min_wall_clearance_m:13.2f} {d.plans:5d}"
+                   f"{d.min_wall_clearance_m:13.2f} {d.plans:5d} "
+                   f"{d.ekf_error_m if d.ekf_error_m is not None else math.nan:9.2f}"
                    + (f" {d.min_walker_gap_m if d.min_walker_gap_m is not None else math.nan:12.2f} "
                       f"{d.walker_contacts_moving:6d} {d.walker_contacts_stopped:7d}" if walk else ""))
     return "\n".join(out)
@@ -496,7 +547,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--plot-dir", metavar="DIR", help="write the map with the driven track per frame here")
     ap.add_argument("--workdir", metavar="DIR", help="keep the service's config, log and the recorded "
-                    "status, commands, tracks and track (jsonl) here, one subdirectory per frame")
+                    "status, commands, tracks, paths, track and the simulator's true pose (jsonl) here, one "
+                    "subdirectory per frame")
     ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
     ap.add_argument("--walker", action="store_true",
