@@ -605,16 +605,20 @@ def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_
     The DWA's speed margin to the map (``DWAConfig.wall_margin_s``) keeps the car from such a
     stop in this world (and, in a scan of narrow car worlds 0-72 with the firmware's response and
     ``stop_arc`` off, the margin's first version, on every check, let none touch a wall), so the
-    stop arc is the second line: tested with the margin off, where the world is a threat."""
+    stop arc is the second line: tested with the margin off, where the world is a threat. So is
+    the pursuit's map check over the car's stop (``pursuit_stop_slack_s``): with it the car keeps
+    to the pursuit in this bend and does not stop there, so it is checked over the whole horizon
+    here, as when this world was found."""
     from sitl.random_scenario import random_scenario
     from sitl.scenario import with_dynamics
     scn = with_dynamics(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), "firmware")
     no_margin = (("wall_margin_s", 0.0),)
-    kept = run(scn, SimConfig(record=False, dwa_overrides=no_margin))
+    whole = ("pursuit_stop_slack_s", 99.0)
+    kept = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(whole,)))
     assert kept.success and kept.collisions_static == 0, kept.summary()
-    straight = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(("stop_arc", False),)))
+    straight = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(("stop_arc", False), whole)))
     assert straight.collisions_static >= 1, straight.summary()      # the world is a real threat
-    margin = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
+    margin = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False), whole)))
     assert margin.success and margin.collisions_static == 0, margin.summary()   # the margin alone
 
 
@@ -690,3 +694,53 @@ def test_the_straight_approach_to_a_goal_needs_a_clear_line():
     occ[10:30, 20] = True                   # a wall across the line at x = 2.0 m
     assert not ctl._straight_clear(st, (3.0, 2.0), OccupancyGrid(occ, 0.1, (0.0, 0.0)))
     assert not ctl._straight_clear(st, (3.0, 2.0), None)
+
+
+@pytest.mark.parametrize("start", [(10.4, -0.73, 0.07), (10.5, -0.72, 0.05), (10.2, -0.75, 0.11)])
+def test_a_cars_pursuit_is_checked_against_the_map_over_its_stop_not_the_whole_horizon(start, tmp_path):
+    """The firmware's depot (``rovernav firmware``, third drive): the path runs east along an
+    aisle between a shelf and two posts, and the car comes onto it at 1 m/s 0.3 m to its left,
+    heading a little away from it (recorded on ardurover, 4 of 30 runs). Every constant arc of
+    the DWA's 3 s reaches a post or the shelf there; with the pursuit's command checked over all
+    of it, the DWA took over, and on the firmware it turned the car away into the next aisle at
+    1 m/s (a 2.9 m deviation, a replan, 70 s and 3 plans for a 28 s drive). Checked over the time
+    the car takes to stop (+ ``pursuit_stop_slack_s``), the pursuit keeps the car on its path.
+    The stub car here has the firmware's fitted response."""
+    from rovernav.control import RecoveryConfig
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.firmware import shifted_map
+    from rovernav.planning.hybrid import DrivePath
+    grid = load_map(shifted_map(tmp_path))
+    # the firmware car's limits as the service has them (ATC_* read at link-up; its measured stop lag)
+    lim = RobotLimits(v_min=-0.5, v_max=1.0, w_max=1.5, acc_v=1.0, dec_v=1.0, acc_w=2.094, dec_w=2.094, radius=0.35,
+                      steering="car", min_turn_radius=0.9, min_speed=0.1, separation_lag_s=0.36)
+    x = np.arange(8.7, 15.3 + 1e-9, 0.05)
+    pts = np.stack([x, np.linspace(-1.06, -1.0, len(x))], axis=1)       # the recorded path's last piece
+    spec = replace(load_scenario(SCN / "probe_car.toml").rover, start=start, radius_m=0.35)
+    out = {}
+    for slack in (RecoveryConfig().pursuit_stop_slack_s, 99.0):            # 99: the whole horizon (the old rule)
+        core = NavCore(grid, CoreConfig(limits=lim, dwa=DWAConfig(control_dt=0.05, goal_tolerance_m=0.5),
+                                        recovery=RecoveryConfig(pursuit_stop_slack_s=slack)))
+        ctl = core.ctl
+        ctl.set_path(pts, 0.0, grid=core.nav.local_grid,
+                     drive=DrivePath(pts, np.zeros(len(pts)), np.ones(len(pts), np.int8), clearance_m=0.5))
+        r = Rover(spec)
+        r.v = r.v_ref = r.cmd_v = 1.0
+        r.w = r.w_dem = r.cmd_w = -0.25
+        r.steer = r.steer_cmd = -0.25 / 1.0 * spec.min_turn_radius_m
+        dwa_periods, clear = 0, math.inf
+        for k in range(80):                                              # 4 s at 20 Hz
+            cmd = ctl.step(0.05 * k, RobotState(r.x, r.y, r.yaw, r.v, r.w), core.nav.local_grid)
+            assert cmd.state == "driving"
+            dwa_periods += cmd.dwa is not None and cmd.dwa.samples > 1      # the DWA's, not the pursuit's
+            r.command(cmd.v, cmd.w)
+            for _ in range(2):
+                r.step(0.025)
+            row, col = grid.world_to_cell(r.x, r.y)
+            clear = min(clear, float(grid.distance_field[row, col]) - lim.radius)
+        out[slack] = (dwa_periods, clear, abs(r.y + 1.03), r.x)
+    new, old = out[RecoveryConfig().pursuit_stop_slack_s], out[99.0]
+    assert new[0] == 0 and old[0] >= 30, out                 # the pursuit drives; before, the DWA did
+    assert new[1] > 0.35 and new[2] < 0.1 and new[3] > 12.5, out    # wide of the posts, on the path
+    assert old[1] < 0.3, out                                  # the DWA passed the posts at 0.25 m
+

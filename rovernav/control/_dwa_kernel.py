@@ -80,7 +80,7 @@ def field_bound(df, x, y, ox, oy, res, row, col, enough):
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
-             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin):
+             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin, n_static):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -118,6 +118,8 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     its speed (``v0``) asks for, no step may lack more; where it is within the bound already, the
     rule is "no closer than now" without a margin. The clearance critic (``clear``) is the bound
     without it.
+    ``n_static``: the map is checked over the first ``n_static`` steps only (``n_t``: all of
+    them); the tracks over all ``n_t``.
     ``ttc`` (full mode): the first time a moving obstacle's inflated disc is predicted to reach
     the rover, over the horizon and the extension (+inf: never); the critic scores a later
     contact better than an earlier one.
@@ -279,7 +281,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 else:
                     x = x0 + v / w * (sn - s0)
                     y = y0 - v / w * (c - c0)
-            if i >= skip_to:
+            if i >= skip_to and i <= n_static:
                 col = int(math.floor((x - ox) / res))
                 row = int(math.floor((y - oy) / res))
                 if row < 0 or row >= H or col < 0 or col >= Wd:

@@ -262,13 +262,15 @@ def evaluate_kept(state: RobotState, V, W, goal, grid, limits: RobotLimits, cfg:
 
 def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid: OccupancyGrid,
                      limits: RobotLimits, cfg: DWAConfig, obstacles=None, commit: bool = False,
-                     ramp: np.ndarray | None = None, margin: bool = True) -> SampleEval:
+                     ramp: np.ndarray | None = None, margin: bool = True,
+                     static_horizon_s: float | None = None) -> SampleEval:
     """Roll out and check every (V[i], W[i]) over the horizon (see ``_dwa_kernel``). With
     ``commit``, a predicted contact with a moving track rules a sample out only within its
     braking time (:func:`_commit`), not over the whole horizon. ``ramp`` (per sample): (V, W)
     is a target reached at the acceleration limits from the present velocities (see
     :func:`ramp_rollout`), not an arc held from the start. ``margin=False``: against the map
-    the bare bound, without ``cfg.wall_margin_s``."""
+    the bare bound, without ``cfg.wall_margin_s``. ``static_horizon_s``: the map is checked over
+    that much of the horizon only (the tracks over all of it)."""
     V = np.ascontiguousarray(V, float)
     W = np.ascontiguousarray(W, float)
     ramp = np.zeros(len(V), np.bool_) if ramp is None else np.ascontiguousarray(ramp, np.bool_)
@@ -279,6 +281,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
         # demand's ramp with the vehicle's speed lagging it while it slows down
         ramp = np.ones(len(V), np.bool_)
     n_t = int(round(cfg.horizon_s / cfg.step_s))
+    n_static = n_t if static_horizon_s is None else min(n_t, max(int(math.ceil(static_horizon_s / cfg.step_s - 1e-9)), 1))
     S = len(V)
     obst = obstacles if obstacles is not None and len(obstacles.pos) else None
     if obst is not None:
@@ -305,7 +308,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 commit, float(cfg.fault_cos),
                 ramp, float(state.v), float(state.w0), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
-                float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0)
+                float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0, n_static)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 

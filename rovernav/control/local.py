@@ -112,6 +112,15 @@ class RecoveryConfig:
     hybrid_tight_margins_m: tuple = (0.05,)
     maneuver_lookahead_m: float = 0.6
     maneuver_horizon_s: float = 1.0      # admissibility horizon of a maneuver command
+    # a car's pursuit command is checked against the map over the time it takes to stop (the
+    # stop lag + |v| / dec_v) plus ``pursuit_stop_slack_s``, but over ``pursuit_min_arc_m`` of
+    # its arc at least, not over the DWA's whole horizon (the tracks: over all of it). At 1 m/s
+    # in the firmware depot's aisle every 3 s arc met a post or a shelf; the DWA took over and
+    # turned the car away into the next aisle. At a walking pace the whole horizon stays (a
+    # second of arc let the car turn into a corner it could not steer out of; README). A slack
+    # as long as the horizon: over all of it
+    pursuit_stop_slack_s: float = 0.3
+    pursuit_min_arc_m: float = 1.5
     cusp_tolerance_m: float = 0.15
     presteer_s: float = 0.8              # at a cusp before a forward piece: steer while standing
     maneuver_deviation_m: float = 0.6    # cross-track error that makes a maneuver replan
@@ -737,14 +746,21 @@ class LocalController:
         # a car's steering lags: for a while it keeps the curvature it has. A command is used
         # only if the arc it asks for and the arc the car is on are both admissible (the car's
         # real path lies between the two); slower first (a slower arc brakes within less), and
-        # the DWA only when the path's arc is not admissible at any of these speeds
+        # the DWA only when the path's arc is not admissible at any of these speeds. Against the
+        # map, an arc is checked over the time the car takes to stop from it (the pursuit
+        # re-decides every period, and past the carrot it follows the path, not the arc), and
+        # over ``pursuit_min_arc_m`` of it at least (so that it does not lead into a corner)
+        lag = max(lim.stop_lag_s, lim.separation_lag_s)
         for f in (1.0, 0.6, 0.35):
             vf = max(v * f, min(0.08, v)) if f < 1.0 else v
             if f < 1.0 and vf < st.v - lim.dec_v * dt - 1e-9:
                 break                                       # cannot slow down that much now
             w, w_sent = self._steer(vf, kappa)
             w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
-            ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles)
+            h_map = max(self.rc.maneuver_horizon_s, lag + abs(vf) / lim.dec_v + self.rc.pursuit_stop_slack_s,
+                        self.rc.pursuit_min_arc_m / max(abs(vf), 1e-3))
+            ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles,
+                                   static_horizon_s=h_map)
             if ev_.admissible.all() and vf > 0.0:
                 traj = sample_trajectory(st, vf, w, ev_.n_t, cfg.step_s, lim)
                 return DWAResult(vf, w_sent, "ok", traj, {}, 1, 1,
