@@ -605,20 +605,18 @@ def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_
     The DWA's speed margin to the map (``DWAConfig.wall_margin_s``) keeps the car from such a
     stop in this world (and, in a scan of narrow car worlds 0-72 with the firmware's response and
     ``stop_arc`` off, the margin's first version, on every check, let none touch a wall), so the
-    stop arc is the second line: tested with the margin off, where the world is a threat. So is
-    the pursuit's map check over the car's stop (``pursuit_stop_slack_s``): with it the car keeps
-    to the pursuit in this bend and does not stop there, so it is checked over the whole horizon
-    here, as when this world was found."""
+    stop arc is the second line: tested with the margin off, where the world is a threat. (With
+    ``RecoveryConfig.pursuit_stop_horizon`` on, off by default, the car keeps to the pursuit in
+    this bend and does not stop there.)"""
     from sitl.random_scenario import random_scenario
     from sitl.scenario import with_dynamics
     scn = with_dynamics(with_steering(random_scenario(seed, tmp_path, family="narrow"), "car"), "firmware")
     no_margin = (("wall_margin_s", 0.0),)
-    whole = ("pursuit_stop_slack_s", 99.0)
-    kept = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(whole,)))
+    kept = run(scn, SimConfig(record=False, dwa_overrides=no_margin))
     assert kept.success and kept.collisions_static == 0, kept.summary()
-    straight = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(("stop_arc", False), whole)))
+    straight = run(scn, SimConfig(record=False, dwa_overrides=no_margin, recovery_overrides=(("stop_arc", False),)))
     assert straight.collisions_static >= 1, straight.summary()      # the world is a real threat
-    margin = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False), whole)))
+    margin = run(scn, SimConfig(record=False, recovery_overrides=(("stop_arc", False),)))
     assert margin.success and margin.collisions_static == 0, margin.summary()   # the margin alone
 
 
@@ -704,8 +702,9 @@ def test_a_cars_pursuit_is_checked_against_the_map_over_its_stop_not_the_whole_h
     the DWA's 3 s reaches a post or the shelf there; with the pursuit's command checked over all
     of it, the DWA took over, and on the firmware it turned the car away into the next aisle at
     1 m/s (a 2.9 m deviation, a replan, 70 s and 3 plans for a 28 s drive). Checked over the time
-    the car takes to stop (+ ``pursuit_stop_slack_s``), the pursuit keeps the car on its path.
-    The stub car here has the firmware's fitted response."""
+    the car takes to stop (+ ``pursuit_stop_slack_s``, ``RecoveryConfig.pursuit_stop_horizon``,
+    off by default: README), the pursuit keeps the car on its path. The stub car here has the
+    firmware's fitted response."""
     from rovernav.control import RecoveryConfig
     from rovernav.core import CoreConfig, NavCore
     from rovernav.firmware import shifted_map
@@ -718,9 +717,9 @@ def test_a_cars_pursuit_is_checked_against_the_map_over_its_stop_not_the_whole_h
     pts = np.stack([x, np.linspace(-1.06, -1.0, len(x))], axis=1)       # the recorded path's last piece
     spec = replace(load_scenario(SCN / "probe_car.toml").rover, start=start, radius_m=0.35)
     out = {}
-    for slack in (RecoveryConfig().pursuit_stop_slack_s, 99.0):            # 99: the whole horizon (the old rule)
+    for on in (True, False):                                              # False: the whole horizon (the default)
         core = NavCore(grid, CoreConfig(limits=lim, dwa=DWAConfig(control_dt=0.05, goal_tolerance_m=0.5),
-                                        recovery=RecoveryConfig(pursuit_stop_slack_s=slack)))
+                                        recovery=RecoveryConfig(pursuit_stop_horizon=on)))
         ctl = core.ctl
         ctl.set_path(pts, 0.0, grid=core.nav.local_grid,
                      drive=DrivePath(pts, np.zeros(len(pts)), np.ones(len(pts), np.int8), clearance_m=0.5))
@@ -738,8 +737,8 @@ def test_a_cars_pursuit_is_checked_against_the_map_over_its_stop_not_the_whole_h
                 r.step(0.025)
             row, col = grid.world_to_cell(r.x, r.y)
             clear = min(clear, float(grid.distance_field[row, col]) - lim.radius)
-        out[slack] = (dwa_periods, clear, abs(r.y + 1.03), r.x)
-    new, old = out[RecoveryConfig().pursuit_stop_slack_s], out[99.0]
+        out[on] = (dwa_periods, clear, abs(r.y + 1.03), r.x)
+    new, old = out[True], out[False]
     assert new[0] == 0 and old[0] >= 30, out                 # the pursuit drives; before, the DWA did
     assert new[1] > 0.35 and new[2] < 0.1 and new[3] > 12.5, out    # wide of the posts, on the path
     assert old[1] < 0.3, out                                  # the DWA passed the posts at 0.25 m

@@ -112,13 +112,15 @@ class RecoveryConfig:
     hybrid_tight_margins_m: tuple = (0.05,)
     maneuver_lookahead_m: float = 0.6
     maneuver_horizon_s: float = 1.0      # admissibility horizon of a maneuver command
-    # a car's pursuit command is checked against the map over the time it takes to stop (the
-    # stop lag + |v| / dec_v) plus ``pursuit_stop_slack_s``, but over ``pursuit_min_arc_m`` of
-    # its arc at least, not over the DWA's whole horizon (the tracks: over all of it). At 1 m/s
-    # in the firmware depot's aisle every 3 s arc met a post or a shelf; the DWA took over and
-    # turned the car away into the next aisle. At a walking pace the whole horizon stays (a
-    # second of arc let the car turn into a corner it could not steer out of; README). A slack
-    # as long as the horizon: over all of it
+    # with ``pursuit_stop_horizon``, a car's pursuit command is checked against the map over the
+    # time it takes to stop (the stop lag + |v| / dec_v) plus ``pursuit_stop_slack_s``, and over
+    # ``pursuit_min_arc_m`` of its arc at least, not over the DWA's whole horizon (the tracks:
+    # over all of it). On the real firmware it removes the depot drive's turn into the wrong
+    # aisle (at 1 m/s every 3 s arc met a post or a shelf, the DWA took over and turned the car
+    # away: 10 of 36 runs, 0 of 14 with it); in the firmware-like suite it cost 5 of 6 families
+    # (stopgo's contacts while moving 4 -> 10, narrow's static ones 2 -> 4). Off until that is
+    # understood (README, "The car's turn into the wrong aisle")
+    pursuit_stop_horizon: bool = False
     pursuit_stop_slack_s: float = 0.3
     pursuit_min_arc_m: float = 1.5
     cusp_tolerance_m: float = 0.15
@@ -746,10 +748,11 @@ class LocalController:
         # a car's steering lags: for a while it keeps the curvature it has. A command is used
         # only if the arc it asks for and the arc the car is on are both admissible (the car's
         # real path lies between the two); slower first (a slower arc brakes within less), and
-        # the DWA only when the path's arc is not admissible at any of these speeds. Against the
-        # map, an arc is checked over the time the car takes to stop from it (the pursuit
-        # re-decides every period, and past the carrot it follows the path, not the arc), and
-        # over ``pursuit_min_arc_m`` of it at least (so that it does not lead into a corner)
+        # the DWA only when the path's arc is not admissible at any of these speeds. With
+        # ``pursuit_stop_horizon``, against the map an arc is checked over the time the car takes
+        # to stop from it (the pursuit re-decides every period, and past the carrot it follows the
+        # path, not the arc), and over ``pursuit_min_arc_m`` of it at least (so that it does not
+        # lead into a corner)
         lag = max(lim.stop_lag_s, lim.separation_lag_s)
         for f in (1.0, 0.6, 0.35):
             vf = max(v * f, min(0.08, v)) if f < 1.0 else v
@@ -758,7 +761,7 @@ class LocalController:
             w, w_sent = self._steer(vf, kappa)
             w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
             h_map = max(self.rc.maneuver_horizon_s, lag + abs(vf) / lim.dec_v + self.rc.pursuit_stop_slack_s,
-                        self.rc.pursuit_min_arc_m / max(abs(vf), 1e-3))
+                        self.rc.pursuit_min_arc_m / max(abs(vf), 1e-3)) if self.rc.pursuit_stop_horizon else None
             ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles,
                                    static_horizon_s=h_map)
             if ev_.admissible.all() and vf > 0.0:
