@@ -237,7 +237,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         gcs = GroundStation(fw.url(0))
         gcs.stream(32, 20.0)
         gcs.stream(30, 10.0)        # ATTITUDE and SIMSTATE: the EKF's yaw and the true pose, recorded
-        gcs.stream(164, 10.0)
+        gcs.stream(164, 20.0)       # (the judge reads every other sample, as it read the EKF's)
         gcs.arm_guided()
         origin = gcs.ekf_origin()
         if fence:
