@@ -171,10 +171,10 @@ class _Station(threading.Thread):
                 north, east = latlon_to_ned(msg.lat / 1e7, msg.lng / 1e7, self.origin)
                 with self.lock:
                     self.truth.append((self.track[-1][0], east, north, yaw_ned_to_enu(msg.yaw), self._ekf_yaw))
-            elif msg is not None and msg.get_type() == "MISSION_ITEM_REACHED":
+            elif kind == "MISSION_ITEM_REACHED":
                 with self.lock:
                     self.reached.append(int(msg.seq))
-            elif msg is not None and msg.get_type() == "LOCAL_POSITION_NED":
+            elif kind == "LOCAL_POSITION_NED":
                 with self.new:
                     self.track.append((msg.time_boot_ms / 1000.0, msg.y, msg.x))
                     self.new.notify_all()

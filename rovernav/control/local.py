@@ -753,14 +753,14 @@ class LocalController:
         # to stop from it (the pursuit re-decides every period, and past the carrot it follows the
         # path, not the arc), and over ``pursuit_min_arc_m`` of it at least (so that it does not
         # lead into a corner)
-        lag = max(lim.stop_lag_s, lim.separation_lag_s)
+        stop_lag = max(lim.stop_lag_s, lim.separation_lag_s)
         for f in (1.0, 0.6, 0.35):
             vf = max(v * f, min(0.08, v)) if f < 1.0 else v
             if f < 1.0 and vf < st.v - lim.dec_v * dt - 1e-9:
                 break                                       # cannot slow down that much now
             w, w_sent = self._steer(vf, kappa)
             w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
-            h_map = max(self.rc.maneuver_horizon_s, lag + abs(vf) / lim.dec_v + self.rc.pursuit_stop_slack_s,
+            h_map = max(self.rc.maneuver_horizon_s, stop_lag + abs(vf) / lim.dec_v + self.rc.pursuit_stop_slack_s,
                         self.rc.pursuit_min_arc_m / max(abs(vf), 1e-3)) if self.rc.pursuit_stop_horizon else None
             ev_ = evaluate_samples(st, np.array([vf, vf]), np.array([w, w_now]), goal, grid, lim, cfg, obstacles,
                                    static_horizon_s=h_map)
