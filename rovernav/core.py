@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control import Command, DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.dwa import _path_clearance, creeping
+from rovernav.control.dwa import _path_clearance, creeping, demand_speed
 from rovernav.control.kinematics import StopResponse, TurnResponse
 from rovernav.errors import PlanningError
 from rovernav.maps import OccupancyGrid
@@ -353,7 +353,10 @@ class NavCore:
         self.turn.observe(t, self._sent[0], self._sent[1], st.v, st.w)
         self._speed_rule(t, ev)
         ctl = self.ctl
-        cmd = ctl.step(t_ctl, RobotState(x, y, yaw, st.v, st.w, self.turn.rollout_w(st.v, st.w)), self.nav.local_grid,
+        # (the speed demand is the last command sent: a vehicle whose speed lags it is windowed
+        # and rolled out from it, :func:`rovernav.control.dwa.demand_speed`)
+        now = RobotState(x, y, yaw, st.v, st.w, self.turn.rollout_w(st.v, st.w), self._sent[0])
+        cmd = ctl.step(t_ctl, now, self.nav.local_grid,
                        None if self.cfg.blind else tracks)
         ev.extend((t_, "controller", f"{s}: {r}") for t_, s, r in cmd.events)
         pose = (x, y, yaw)
@@ -404,7 +407,7 @@ class NavCore:
             return self._out(0.0, 0.0, ev, cmd, tracks,
                              self.request_plan(t, pose, f"deviated {cmd.follow.cross_track_m:.1f} m from the path"))
         v = cmd.v
-        if v != 0.0 and creeping(v, st.v, ctl.limits, ctl.dwa.control_dt):
+        if v != 0.0 and creeping(v, demand_speed(now, ctl.limits), ctl.limits, ctl.dwa.control_dt):
             # a creep the vehicle does not hold (limits.min_speed; a recovery's or the car's own
             # low-speed command): a stop instead
             v = 0.0

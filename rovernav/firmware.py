@@ -205,7 +205,8 @@ class _Station(threading.Thread):
 
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
-              vehicle: dict | None = None, fence=(), mission: bool = False, walkers=()) -> list[Drive]:
+              vehicle: dict | None = None, fence=(), mission: bool = False, walkers=(),
+              limits: dict | None = None) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
     ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
     frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
@@ -213,7 +214,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
     goals are uploaded as a mission of NAV_WAYPOINTs instead, and the service is asked (Zenoh
     command) to follow it: each drive is then judged as the service drives to that waypoint.
     ``walkers``: :class:`Walker` s on every drive, their clock starting at its goal, judged
-    against the firmware's positions (contacts while the rover moved toward them, and not)."""
+    against the firmware's positions (contacts while the rover moved toward them, and not).
+    ``vehicle``, ``limits``: overrides of those sections of the service config."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -252,10 +254,12 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9,
                      "response_time_s": 0.4 if car else 0.25, **(vehicle or {})},
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
-            # limits.stop_lag_s unset: configured with the car's measured 0.4 s, the car drove closer
-            # to the walls here and ended drive 3 in a wall in 2 of 2 runs (README)
+            # limits.stop_lag_s unset (``limits`` / --limits to tell it): told the car's 0.4 s, its
+            # window and rollouts started from the demand, it kept off the walls and out of the
+            # depot's wrong aisle in 8 of 8 runs, but behind the walker who turns back it yielded
+            # until the drive's time ran out in 2 of 4 (README, "The demand the window starts from")
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
-            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5},
+            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, **(limits or {})},
             dwa={"goal_tolerance_m": TOLERANCE})
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
@@ -551,6 +555,8 @@ def main(argv=None) -> int:
                     "subdirectory per frame")
     ap.add_argument("--vehicle", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
+    ap.add_argument("--limits", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [limits] key of the service config (TOML value), e.g. stop_lag_s=0.7")
     ap.add_argument("--walker", action="store_true",
                     help="instead of the wall drives: the first drive with a walker ahead on the route who turns back")
     ap.add_argument("--walker-phase", type=float, default=0.0, metavar="S",
@@ -564,11 +570,12 @@ def main(argv=None) -> int:
     rows = []
     for frame in args.steering.split(","):
         import tomllib
-        over = {k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in args.vehicle)}
+        over, lims = ({k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in pairs)}
+                      for pairs in (args.vehicle, args.limits))
         more = {"drives": WALKER_DRIVES, "walkers": tuple(replace(w, phase_s=args.walker_phase) for w in WALKERS)} \
             if args.walker else {}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print, **more,
-                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over,
+                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over, limits=lims,
                           workdir=Path(args.workdir) / frame.strip() if args.workdir else None)
     if args.json:
         print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))

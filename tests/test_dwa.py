@@ -316,6 +316,42 @@ def test_with_a_stop_lag_every_rollout_coasts_as_the_vehicle_does(steering):
     assert ev.end[0, 0] > ev0.end[0, 0]              # the lagged speed stays above v_lo longer
 
 
+@pytest.mark.parametrize("steering", ["skid", "car"])
+def test_a_lagging_vehicle_brakes_from_its_demand_not_from_its_speed(steering):
+    """With a stop lag the vehicle is faster than its demand while it slows down. The window's
+    speeds are reached from the demand (the last command sent), and the rollouts' ramp starts
+    at it: a window around the measured speed sent, every period, one period's deceleration
+    below the lagging speed, and the demand never fell faster than the speed did (the
+    firmware-fitted car into a wall of the narrow world). Without a lag the demand is not
+    used (eq. 5's window around the measured speed)."""
+    from rovernav.control.dwa import demand_speed, evaluate_samples, ramp_rollout, speed_window
+    lim = RobotLimits(steering=steering, stop_lag_s=0.7)
+    cfg = DWAConfig(mode="full")
+    slowing = RobotState(10.0, 10.0, 0.0, 0.74, 0.0, v_demand=0.45)
+    assert demand_speed(slowing, lim) == 0.45
+    assert demand_speed(slowing, RobotLimits(steering=steering)) == 0.74
+    assert demand_speed(RobotState(10.0, 10.0, 0.0, 0.74, 0.0), lim) == 0.74     # no demand known
+    v_lo, _ = speed_window(demand_speed(slowing, lim), lim, cfg.control_dt)
+    assert v_lo == pytest.approx(0.45 - lim.dec_v * cfg.control_dt)
+    # the stop rolled out from the demand: the speed still lags, from 0.74 m/s, but the demand
+    # ramps down from 0.45 m/s, so it stops shorter than from a demand at the measured speed
+    n_t = int(round(cfg.horizon_s / cfg.step_s))
+    stop = ramp_rollout(slowing, 0.0, 0.0, n_t, cfg.step_s, lim)
+    late = ramp_rollout(replace(slowing, v_demand=None), 0.0, 0.0, n_t, cfg.step_s, lim)
+    assert stop[1, 0] - slowing.x == pytest.approx(late[1, 0] - slowing.x, abs=0.03)   # the same speed now
+    assert late[-1, 0] - stop[-1, 0] > 0.05
+    # the kernel rolls the window's samples out the same way
+    ev = evaluate_samples(slowing, np.array([0.0]), np.array([0.0]), (30.0, 10.0), open_map(160), lim, cfg, None)
+    assert np.allclose(ev.end[0, :2], stop[-1, :2], atol=1e-9)
+    # dwa_step: the command is within one period of the demand (0.45-0.7 m/s), where the
+    # window around the measured speed held 0.75-1.0 m/s
+    occ = np.zeros((40, 160), bool)
+    occ[:, 150:] = True
+    st_ = RobotState(10.0, 2.0, 0.0, 0.9, 0.0, v_demand=0.6)
+    res = dwa_step(st_, (14.0, 2.0), (14.0, 2.0), OccupancyGrid(occ, 0.1), lim, cfg)
+    assert res.reason == "ok" and 0.45 - 1e-9 <= res.v <= 0.7 + 1e-9, res
+
+
 def test_with_a_stop_lag_the_goal_approach_slows_down_earlier():
     from rovernav.control.dwa import top_speed
     cfg = DWAConfig(mode="full")

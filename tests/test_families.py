@@ -115,6 +115,19 @@ def test_a_firmware_like_car_stopped_at_full_lock_keeps_off_the_wall(tmp_path):
     assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
 
 
+def test_a_firmware_like_car_brakes_from_its_demand_and_keeps_off_the_wall(tmp_path):
+    """narrow seed 148, car with the firmware's fitted response: from 5.1 s the car, at
+    0.8 m/s toward a wall, braked, but each period's command was one period's deceleration
+    below its measured speed, which lagged its demand: the demand fell at 0.3 m/s^2 where every
+    rollout assumed 1.5, and the car hit the wall at 6.1 s at 0.36 m/s. With the window and
+    the rollouts started from the demand it stops clear. (10 s of the run.)"""
+    from dataclasses import replace
+    from sitl.scenario import with_dynamics, with_steering
+    scn = with_dynamics(with_steering(random_scenario(148, tmp_path, family="narrow"), "car"), "firmware")
+    r = run(replace(scn, duration_s=10.0), SimConfig(record=False))
+    assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
+
+
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
     """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
     (measured on the map: runs of free cells through a wall)."""

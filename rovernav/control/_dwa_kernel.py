@@ -80,7 +80,7 @@ def field_bound(df, x, y, ox, oy, res, row, col, enough):
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
-             ramp, v0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin, n_static):
+             ramp, v0, vd0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin, n_static):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -102,7 +102,8 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     the bearing below -fault_cos), or the rover stands; the obstacle's disc grows by
     ``growth`` per second of prediction there (its velocity is an estimate).
     ``ramp`` (per sample): (V, W) is a target the rover reaches at its acceleration limits
-    (``acc_v``/``dec_v``, ``acc_w``/``dec_w``) from its present (``v0``, ``w0``), each step an
+    (``acc_v``/``dec_v``, ``acc_w``/``dec_w``) from its present (``v0``, ``w0``; the speed
+    demand from ``vd0``, the demand it follows, which is ``v0`` without a lag), each step an
     exact arc at the step's velocities (a car's yaw rate held to |v| / ``car_r``); otherwise the
     arc is held from the start (the dynamic window's samples). ``lag`` > 0 (s): in a ramp the
     limited velocity is the speed demand, and while it slows down the vehicle's speed follows it
@@ -201,7 +202,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         ca = math.cos(w * step)
         sa = math.sin(w * step)
         straight = abs(w) < 1e-9
-        vbound = max(abs(v), abs(v0)) if rs else abs(v)    # the speed is between v0 and v
+        vbound = max(abs(v), abs(v0), abs(vd0)) if rs else abs(v)    # the speed is between v0, vd0 and v
         reach_s = vbound * horizon
         half_step = 0.5 * vbound * step
         floor = 0.0
@@ -209,7 +210,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
         skip_to = 0
         step_len = vbound * step
         cv = v0
-        cr = v0           # the speed demand (= cv without a lag)
+        cr = vd0          # the speed demand (= cv without a lag)
         cw = w0
         we = 0.0
         pw = 1e30
@@ -616,14 +617,14 @@ def ramp_vw(v, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, dt):
 
 
 @njit(cache=True, nogil=True)
-def ramp_rollout(x, y, yaw, v, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag):
+def ramp_rollout(x, y, yaw, v, vd, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag):
     """See :func:`rovernav.control.dwa.ramp_rollout` (the same operations in the same order;
     ``car_r`` > 0: a car's turning radius)."""
     out = np.empty((n_t + 1, 3))
     out[0, 0] = x
     out[0, 1] = y
     out[0, 2] = yaw
-    vr = v
+    vr = vd
     lag_a = step / (lag + step)
     for i in range(1, n_t + 1):
         vr, w = ramp_vw(vr, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, step)

@@ -195,11 +195,32 @@ class RobotState:
     # the yaw rate the rollouts' ramps start from where it is not ``w`` (None: w): a car held
     # at full lock by an autopilot demand beyond it (``TurnResponse.rollout_w``)
     w_ramp: float | None = None
+    # the speed demand the vehicle follows: the last command sent (None: not known, ``v``).
+    # Where the vehicle's speed lags its demand (``RobotLimits.stop_lag_s`` > 0), the dynamic
+    # window and the rollouts' ramps start from it (:func:`demand_speed`)
+    v_demand: float | None = None
 
     @property
     def w0(self) -> float:
         """The yaw rate a rollout's ramp starts from."""
         return self.w if self.w_ramp is None else self.w_ramp
+
+
+def demand_speed(state: RobotState, limits: "RobotLimits") -> float:
+    """The speed demand the window's speeds are reached from and the rollouts' ramps start at.
+
+    A vehicle whose speed follows its demand with a lag (``limits.stop_lag_s`` > 0: ArduPilot's
+    car coasts, 0.7 s) is still faster than its demand while it slows down. A window around its
+    measured speed then sends, every period, a demand one period's deceleration below that
+    speed, and never lower: the demand followed the lagging speed down at a fraction of
+    ``dec_v`` (0.3 m/s^2 where the rollouts assumed 1.5; the firmware-fitted car drove into a
+    wall of the narrow world at 0.36 m/s that way, every braking rollout admissible). From the
+    demand the window reaches what the autopilot is told, and the rollouts' ramp is the stop
+    the vehicle makes. Without a lag (or without a known demand) it is the measured speed, as
+    eq. 5 has it."""
+    if limits.stop_lag_s > 0.0 and state.v_demand is not None:
+        return float(state.v_demand)
+    return float(state.v)
 
 
 @dataclass
@@ -280,6 +301,7 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
         # a vehicle that coasts: no sample holds a lower speed from the start, every one is the
         # demand's ramp with the vehicle's speed lagging it while it slows down
         ramp = np.ones(len(V), np.bool_)
+    vd = demand_speed(state, limits)
     n_t = int(round(cfg.horizon_s / cfg.step_s))
     n_static = n_t if static_horizon_s is None else min(n_t, max(int(math.ceil(static_horizon_s / cfg.step_s - 1e-9)), 1))
     S = len(V)
@@ -303,10 +325,10 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 max(cfg.clearance_cap_m, cfg.dynamic_cap_m), cfg.extend_s,
                 clear_len, float(goal[0]), float(goal[1]),
                 adm, clear, dyn, endx, endy, endyaw, goal_d,
-                _commit(np.where(ramp, np.maximum(np.abs(V), abs(state.v)), V), limits, cfg) if commit
+                _commit(np.where(ramp, np.maximum(np.abs(V), max(abs(state.v), abs(vd))), V), limits, cfg) if commit
                 else np.full(S, np.inf), float(cfg.clearance_cap_m), ttc,
                 commit, float(cfg.fault_cos),
-                ramp, float(state.v), float(state.w0), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
+                ramp, float(state.v), vd, float(state.w0), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
                 float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0, n_static)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
@@ -368,7 +390,7 @@ def crowd_step(state: RobotState, carrot, grid: OccupancyGrid, limits: RobotLimi
     n_t = ev.n_t
     if ramp[k]:
         traj = ramp_rollout(state, float(Vx[k]), float(Wx[k]), n_t, cfg.step_s, limits)
-        v, w = ramp_step(as_stopped(state.v, float(Vx[k]), limits), state.w, float(Vx[k]), float(Wx[k]), limits,
+        v, w = ramp_step(as_stopped(demand_speed(state, limits), float(Vx[k]), limits), state.w, float(Vx[k]), float(Wx[k]), limits,
                          cfg.control_dt)
         if limits.is_car:
             w = min(max(w, -limits.w_limit(v)), limits.w_limit(v))
@@ -403,8 +425,10 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
     """(n_t + 1, 3) poses of a ramp toward (v_t, w_t): each step the velocities move toward the
     target at the limits (:func:`ramp_step`), then an exact arc at them. With the limits'
     ``stop_lag_s`` the ramped speed is the demand, and while slowing down the vehicle's speed
-    lags it (first order; speeding up it is taken at the demand, the conservative side)."""
-    return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v), float(state.w0),
+    lags it (first order; speeding up it is taken at the demand, the conservative side), the
+    demand starting at :func:`demand_speed`."""
+    return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v),
+                           demand_speed(state, limits), float(state.w0),
                            float(v_t), float(w_t), int(n_t), float(step), float(limits.acc_v), float(limits.dec_v),
                            float(limits.acc_w), float(limits.dec_w), float(limits.w_max),
                            float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.stop_lag_s))
@@ -505,7 +529,7 @@ def window_samples(state: RobotState, limits: RobotLimits, cfg: DWAConfig, v_lo:
     # (compiled: the same values in the same order as the numpy code it replaced, which
     # tests/test_local_kernels.py keeps as the reference)
     return _k.window_samples(float(v_lo), float(v_hi), int(cfg.n_v), float(w_lo), float(w_hi), int(cfg.n_w),
-                             float(state.v), float(state.w), float(limits.min_speed),
+                             demand_speed(state, limits), float(state.w), float(limits.min_speed),
                              0.75 * limits.acc_v * cfg.control_dt - 1e-12,
                              float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.w_max))
 
@@ -618,7 +642,7 @@ def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, 
     # in a crowd standing is no safe choice (the tracks walk into a standing rover), so the
     # separation rule's distance to stop in is moot there and only its separation time counts
     v_top = top_speed(state, goal, limits, cfg, obstacles, stop_rule=not crowd)
-    v_lo, v_hi = speed_window(state.v, limits, dt, v_top)
+    v_lo, v_hi = speed_window(demand_speed(state, limits), limits, dt, v_top)
     V, W = window_samples(state, limits, cfg, v_lo, v_hi)
     d_carrot = math.hypot(carrot[0] - state.x, carrot[1] - state.y)
     final = d_goal < cfg.slow_radius_m and math.hypot(carrot[0] - goal[0], carrot[1] - goal[1]) < 1e-6

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
-                                  arc_step, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout, ramp_step,
+                                  arc_step, demand_speed, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout, ramp_step,
                                   sample_trajectory, separation_speed, window_samples)
 from rovernav.control import _local_kernel as _lk
 from rovernav.control.follow import FollowState, PathFollower, line_clear, round_corners
@@ -424,8 +424,9 @@ class LocalController:
             return cmd
         lim, cfg = self.limits, self.dwa
         dt = cfg.control_dt
-        v_lo = max(lim.v_min, st.v - lim.dec_v * dt)
-        v_hi = min(lim.v_max, st.v + lim.acc_v * dt)
+        v_d = demand_speed(st, lim)
+        v_lo = max(lim.v_min, v_d - lim.dec_v * dt)
+        v_hi = min(lim.v_max, v_d + lim.acc_v * dt)
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
         ev_ = evaluate_kept(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
         if ev_.admissible.any():
@@ -743,7 +744,8 @@ class LocalController:
             v = min(v, separation_speed(st.x, st.y, st.yaw, obstacles, lim, cfg.separation_time_s, directional=False,
                                           reaction_s=cfg.separation_reaction_s))
         dt = cfg.control_dt
-        v = min(max(v, st.v - lim.dec_v * dt), st.v + lim.acc_v * dt, lim.v_max)
+        v_d = demand_speed(st, lim)       # the demand the window is reached from
+        v = min(max(v, v_d - lim.dec_v * dt), v_d + lim.acc_v * dt, lim.v_max)
         v = max(v, 0.0) if st.v >= 0 else v
         # a car's steering lags: for a while it keeps the curvature it has. A command is used
         # only if the arc it asks for and the arc the car is on are both admissible (the car's
@@ -756,7 +758,7 @@ class LocalController:
         stop_lag = max(lim.stop_lag_s, lim.separation_lag_s)
         for f in (1.0, 0.6, 0.35):
             vf = max(v * f, min(0.08, v)) if f < 1.0 else v
-            if f < 1.0 and vf < st.v - lim.dec_v * dt - 1e-9:
+            if f < 1.0 and vf < v_d - lim.dec_v * dt - 1e-9:
                 break                                       # cannot slow down that much now
             w, w_sent = self._steer(vf, kappa)
             w_now = min(max(st.w, -lim.w_limit(vf)), lim.w_limit(vf)) if abs(st.v) > 0.05 else 0.0
@@ -986,7 +988,8 @@ STOP_LAG_FLOOR_S = 0.4   # a stop's roll is predicted with at least this lag (th
 
 def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step: float, n_max: int = 100) -> np.ndarray:
     """(n, 3) poses of a car's stop from ``st`` until it is slower than 0.05 m/s: the demand
-    ramps down at dec_v, the speed follows with the stop lag (at least ``STOP_LAG_FLOOR_S``).
+    ramps down at dec_v (from :func:`demand_speed`), the speed follows with the stop lag (at
+    least ``STOP_LAG_FLOOR_S``).
     The yaw-rate demand ramps (acc_w / dec_w) from ``st.w0`` toward the curvature ``kappa``'s
     (kappa v), or toward 0 without it (the wheels straighten); the yaw rate is the demand
     within the lock at the speed (|v| / R_min): a demand beyond full lock (``st.w_ramp``)
@@ -994,7 +997,7 @@ def stop_rollout(st: RobotState, kappa: float | None, limits: RobotLimits, step:
     x, y, yaw, v = st.x, st.y, st.yaw, st.v
     wd = st.w0
     lag_a = step / (max(limits.stop_lag_s, STOP_LAG_FLOOR_S) + step)
-    vd = v
+    vd = demand_speed(st, limits)
     out = [(x, y, yaw)]
     for _ in range(n_max):
         if abs(v) < 0.05:
