@@ -316,20 +316,22 @@ def test_with_a_stop_lag_every_rollout_coasts_as_the_vehicle_does(steering):
     assert ev.end[0, 0] > ev0.end[0, 0]              # the lagged speed stays above v_lo longer
 
 
-@pytest.mark.parametrize("steering", ["skid", "car"])
-def test_a_lagging_vehicle_brakes_from_its_demand_not_from_its_speed(steering):
+def test_a_lagging_car_brakes_from_its_demand_not_from_its_speed():
     """With a stop lag the vehicle is faster than its demand while it slows down. The window's
     speeds are reached from the demand (the last command sent), and the rollouts' ramp starts
     at it: a window around the measured speed sent, every period, one period's deceleration
     below the lagging speed, and the demand never fell faster than the speed did (the
     firmware-fitted car into a wall of the narrow world). Without a lag the demand is not
-    used (eq. 5's window around the measured speed)."""
+    used (eq. 5's window around the measured speed), nor for a skid-steer rover (measured
+    worse on the firmware-like skid rover: see :func:`demand_speed`)."""
     from rovernav.control.dwa import demand_speed, evaluate_samples, ramp_rollout, speed_window
+    steering = "car"
     lim = RobotLimits(steering=steering, stop_lag_s=0.7)
     cfg = DWAConfig(mode="full")
     slowing = RobotState(10.0, 10.0, 0.0, 0.74, 0.0, v_demand=0.45)
     assert demand_speed(slowing, lim) == 0.45
     assert demand_speed(slowing, RobotLimits(steering=steering)) == 0.74
+    assert demand_speed(slowing, RobotLimits(steering="skid", stop_lag_s=0.7)) == 0.74
     assert demand_speed(RobotState(10.0, 10.0, 0.0, 0.74, 0.0), lim) == 0.74     # no demand known
     v_lo, _ = speed_window(demand_speed(slowing, lim), lim, cfg.control_dt)
     assert v_lo == pytest.approx(0.45 - lim.dec_v * cfg.control_dt)

@@ -196,8 +196,8 @@ class RobotState:
     # at full lock by an autopilot demand beyond it (``TurnResponse.rollout_w``)
     w_ramp: float | None = None
     # the speed demand the vehicle follows: the last command sent (None: not known, ``v``).
-    # Where the vehicle's speed lags its demand (``RobotLimits.stop_lag_s`` > 0), the dynamic
-    # window and the rollouts' ramps start from it (:func:`demand_speed`)
+    # Where a car's speed lags its demand (``RobotLimits.stop_lag_s`` > 0), the dynamic window
+    # and the rollouts' ramps start from it (:func:`demand_speed`)
     v_demand: float | None = None
 
     @property
@@ -216,9 +216,12 @@ def demand_speed(state: RobotState, limits: "RobotLimits") -> float:
     ``dec_v`` (0.3 m/s^2 where the rollouts assumed 1.5; the firmware-fitted car drove into a
     wall of the narrow world at 0.36 m/s that way, every braking rollout admissible). From the
     demand the window reaches what the autopilot is told, and the rollouts' ramp is the stop
-    the vehicle makes. Without a lag (or without a known demand) it is the measured speed, as
-    eq. 5 has it."""
-    if limits.stop_lag_s > 0.0 and state.v_demand is not None:
+    the vehicle makes. A car only: the firmware-like skid-steer rover (a 0.25 s brake lag,
+    its speed close behind its demand) windowed this way touched a mover while moving in 2 of
+    150 suite runs, against none from its measured speed (not understood; applying it only
+    while slowing down brought the car's wall contacts back). Without a lag, or without a known
+    demand, it is the measured speed, as eq. 5 has it."""
+    if limits.stop_lag_s > 0.0 and limits.is_car and state.v_demand is not None:
         return float(state.v_demand)
     return float(state.v)
 
