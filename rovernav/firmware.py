@@ -256,7 +256,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
             # limits.stop_lag_s unset (``limits`` / --limits to tell it): told the car's 0.4 s, its
             # window and rollouts started from the demand, it kept off the walls and out of the
-            # depot's wrong aisle in 8 of 8 runs, but behind the walker who turns back it yielded
+            # depot's wrong aisle in 6 of 6 runs, but behind the walker who turns back it yielded
             # until the drive's time ran out in 2 of 4 (README, "The demand the window starts from")
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, **(limits or {})},
