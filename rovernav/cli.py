@@ -140,7 +140,8 @@ def cmd_sim(args) -> int:
         if view.port is not None:
             print(f"Foxglove live view on ws://127.0.0.1:{view.port} (real time)", file=sys.stderr, flush=True)
     try:
-        res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa), seed=args.seed, view=view,
+        res = run(scn, SimConfig(planner=args.planner, dwa_mode=args.dwa, response_time_s=args.response_time),
+                  seed=args.seed, view=view,
                   pace=1.0 if args.foxglove is not None else 0.0)
     finally:
         if view is not None:
@@ -148,7 +149,8 @@ def cmd_sim(args) -> int:
     free = None
     if args.free_space:
         from sitl.random_scenario import free_space
-        free = run(free_space(scn), SimConfig(planner=args.planner, dwa_mode=args.dwa, record=False), seed=args.seed)
+        free = run(free_space(scn), SimConfig(planner=args.planner, dwa_mode=args.dwa, record=False,
+                                              response_time_s=args.response_time), seed=args.seed)
     if args.trace:
         keys = ("t", "x", "y", "yaw", "v", "w", "cmd_v", "cmd_w", "sent_w", "state")
         with open(args.trace, "w") as f:
@@ -310,6 +312,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one JSON object per control tick: t, x, y, yaw, v, w (true pose and motion, map "
                         "frame), cmd_v, cmd_w (the controller's command), sent_w (after yaw-rate "
                         "compensation), state")
+    m.add_argument("--response-time", type=float, default=0.0, metavar="S",
+                   help="as the service's vehicle.response_time_s: the navigator plans from the pose predicted this "
+                        "far ahead (the firmware harness gives a car 0.4 s)")
     m.add_argument("--free-space", action="store_true",
                    help="also run the world without its movers and crowd, and report the time ratio")
     m.add_argument("--json", action="store_true", help="print one JSON object")

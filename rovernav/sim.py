@@ -39,10 +39,13 @@ class SimConfig:
     recovery_overrides: tuple = ()   # (("field", value), ...) applied to RecoveryConfig
     replan_deviation_m: float = 2.0  # as the service's planner.replan_deviation_m
     record_inputs: bool = False
+    response_time_s: float = 0.0     # as the service's vehicle.response_time_s: the core plans from the pose this far ahead
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"planner must be one of {PLANNERS}, got {self.planner!r}")
+        if not (math.isfinite(self.response_time_s) and 0.0 <= self.response_time_s <= 2.0):
+            raise ValueError(f"response_time_s must be within 0-2 s (as vehicle.response_time_s), got {self.response_time_s}")
 
 
 @dataclass
@@ -172,7 +175,7 @@ def run(scn: Scenario, cfg: SimConfig = SimConfig(), seed: int | None = None, pr
         if tick:
             pose = world.pose()
         x, y, yaw, v, w = pose
-        out = core.step(t, RobotState(x, y, yaw, v, w))
+        out = core.step(t, RobotState(x, y, yaw, v, w), cfg.response_time_s)
         if out.plan is not None:
             core.accept(core.plan(out.plan), t)
         world.command(out.v, out.sent_w)

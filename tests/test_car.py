@@ -595,8 +595,9 @@ def test_a_car_service_loads_its_drivable_path_search_before_the_link_comes_up()
 # (seed 19 also was such a world until the stub ramped its turn-rate demand and the DWA's static
 # bound read the four cell centres around the rover: it no longer collides either way; seed 22
 # was, until the window and the rollouts started from the demand: of narrow 0-199, without the
-# margin and the stop arc, 65 and 131 still touch a wall, both clear with the stop arc)
-@pytest.mark.parametrize("seed", [65])
+# margin and the stop arc, 65 and 131 still touched a wall, both clear with the stop arc; 65 no
+# longer does since the nudge tapers and evasions stop seeking gaps beyond 0.5 m)
+@pytest.mark.parametrize("seed", [131])
 def test_a_car_that_stops_in_a_bend_keeps_its_arc_and_misses_the_wall(seed, tmp_path):
     """A stop sent as (0, 0) straightens a car's wheels: in these narrow worlds, with the
     firmware's fitted response, the car stopped at 0.9 m/s in a bend (nothing admissible left)

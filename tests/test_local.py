@@ -245,3 +245,57 @@ def test_a_slow_roll_is_a_stop_to_reverse_from():
     assert speed_window(-0.08, car, 0.1)[1] == pytest.approx(0.1)
     assert speed_window(0.3, car, 0.1) == pytest.approx((0.25, 0.4))        # a real roll: unchanged
     assert as_stopped(0.06, -0.5, car) == 0.0 and as_stopped(0.06, 0.5, car) == 0.06
+
+
+def test_a_nudge_closed_on_its_side_shifts_less_and_never_onto_the_track_course():
+    """A walker comes head-on along the path, its course 0.6 m right of it; a wall 1.2 m left of
+    the path leaves room for only part of the full left shift. The nudge shifts left as far as the
+    wall allows along the walker's course, and back to the path beyond: the rover passes clear of
+    the walker's disc. (It used to mirror the full
+    left shift to the right when the left was not free, 1 m right: onto the walker's course, which
+    made the firmware car weave and stop in the walker's way.)"""
+    from types import SimpleNamespace
+
+    from rovernav.control.local import _nudge_candidates, nudge
+    from rovernav.maps import OccupancyGrid
+    res = 0.05
+    occ = np.zeros((200, 400), bool)
+    occ[int(6.2 / res):, :] = True                      # the wall: 1.2 m left of the path (y = 5)
+    grid = OccupancyGrid(occ, res)
+    path = np.array([[1.0, 5.0], [19.0, 5.0]])
+    walker = SimpleNamespace(ids=np.array([7]), pos=np.array([[8.0, 4.4]]), vel=np.array([[-0.4, 0.0]]),
+                             radius=np.array([0.3]), pos_cov=np.eye(2)[None] * 0.01)
+    r, margin = 0.35, 0.5
+    sides: dict = {}
+    moved, carrot, shift = nudge(path, (3.0, 5.0), walker, grid, r, 7.0, 2.0, margin, 2.0, sides, (2.0, 5.0), 0.25)
+    full = 0.3 + r + 2.0 * 0.1 + margin - 0.6           # the shift that clears the walker by the margin
+    assert sides == {7: 1.0}                            # the rover is left of the walker: it passes on the left
+    assert 0.0 < shift < full                           # left, less than in the open (the wall)
+    course = (moved[:, 0] >= 8.0 - 0.4 * 7.0) & (moved[:, 0] <= 8.0)
+    assert np.all(moved[course, 1] > 4.4 + 0.3 + r)     # clear of the walker's course: no contact
+    assert moved[-1, 1] == pytest.approx(5.0)           # and back on the path past it (the taper)
+    assert grid.distance_field[grid.world_to_cell(*carrot)] > r
+    # the same walker in the open: the full shift
+    _, _, open_shift = nudge(path, (3.0, 5.0), walker, OccupancyGrid(np.zeros_like(occ), res), r, 7.0, 2.0, margin,
+                             2.0, {}, (2.0, 5.0), 0.25)
+    assert open_shift == pytest.approx(full)
+    # the other side is tried with its own shift, past the far side of the course, never a
+    # mirrored one that ends on it
+    cands = _nudge_candidates(full, -0.6, full + 0.6, 0.3 + r, 2.0)
+    assert all(c > 0.0 or c <= -(0.6 + 0.3 + r) + 1e-9 for c in cands)
+
+
+def test_an_evasion_takes_a_gap_that_is_enough_with_the_most_room_not_the_fastest_flight():
+    """Of the admissible samples, the evasion wants the largest predicted gap to the tracks, but
+    only up to EVADE_GAP_M: beyond it the one clearest of the map wins, then the slowest. (The
+    largest gap alone was the fastest flight: 1 m/s toward a post on the firmware.)"""
+    from types import SimpleNamespace
+
+    from rovernav.control.local import EVADE_GAP_M, _evasion_pick
+    V = np.array([1.0, 0.3, -0.2, 0.5, 0.0])
+    ev = SimpleNamespace(admissible=np.array([True, True, True, True, False]),
+                         dynamic=np.array([1.4, EVADE_GAP_M + 0.1, EVADE_GAP_M, 0.9, 3.0]),
+                         clearance=np.array([0.05, 0.3, 0.3, 0.3, 0.3]))
+    assert _evasion_pick(ev, V) == 2        # enough gap, the most room, the slowest (not the inadmissible 4)
+    ev.dynamic = np.array([0.2, 0.35, 0.3, 0.1, 3.0])
+    assert _evasion_pick(ev, V) == 1        # none gets enough: the largest gap

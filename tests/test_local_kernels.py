@@ -8,7 +8,7 @@ import numpy as np
 from rovernav.control import _local_kernel as lk
 from rovernav.control.dwa import RobotLimits, RobotState, arc_step, ramp_rollout
 from rovernav.control.follow import PathFollower
-from rovernav.control.local import _resample, nudge, visible_carrot
+from rovernav.control.local import _nudge_candidates, _nudge_profile, _resample, nudge, visible_carrot
 from rovernav.maps.grid import OccupancyGrid
 
 
@@ -137,12 +137,13 @@ def _ref_nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r
             side = sides.setdefault(tid, side)
         want = side * min(max(need + side * lateral, 0.0), max_shift)
         if abs(want) > abs(shift):
-            shift = want
+            shift, of, rel, who = want, (lateral, need, float(rad[k]) + robot_r), rov_lat - obs_lat, k
     if shift == 0.0:
         return path, carrot, 0.0
     df = grid.distance_field
-    for cand in (shift, -shift):
-        moved = pts + cand * nrm
+    profile = _nudge_profile(pts, P[who], D[who], float(need_all[who]))
+    for cand in _nudge_candidates(shift, *of, max_shift, other=math.copysign(1.0, shift) * rel <= 0.3):
+        moved = pts + (cand * profile)[:, None] * nrm
         col = np.floor((moved[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
         row = np.floor((moved[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
         ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)

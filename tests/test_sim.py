@@ -264,3 +264,19 @@ def test_cli_sim_reports_contacts_of_every_kind_and_the_free_space_time(capsys):
     for k in ("collisions_moving", "collisions_stopped", "collisions_static", "collisions_in_motion"):
         assert out[k] == 0
     assert out["time_free_s"] > 0 and out["time_ratio"] >= 1.0
+
+
+def test_a_walker_pacing_in_the_only_lane_is_planned_around_not_waited_for():
+    """configs/scenarios/pace.toml: a walker paces up and down the 2 m lane on the rover's way
+    and never gives way; there is no room to pass him in it. With no progress for
+    ``patrol_after_s`` while he keeps it from getting on, the controller plans around where he
+    walks (his trail as keep-out discs: the 2 m way round north), says so, and arrives; waiting
+    for him (the rule off) takes the recoveries' replans through the lane again and longer."""
+    scn = load_scenario(SCN / "pace.toml")
+    r = run(scn, SimConfig(record=False))
+    assert r.success and r.collisions_moving == 0 and r.collisions_static == 0, r.summary()
+    why = [w for _, _, w in r.recoveries if "pacing on the way" in w]
+    assert why and "planning around where they walk" in why[0], r.recoveries
+    off = run(scn, SimConfig(record=False, recovery_overrides=(("patrol_after_s", 0.0),)))
+    assert not any("pacing" in w for _, _, w in off.recoveries)
+    assert off.time_s > r.time_s + 10.0, (r.summary(), off.summary())

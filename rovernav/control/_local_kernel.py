@@ -209,12 +209,14 @@ def project(path, cum, seg_len, lo, hi, x, y):
 def course_sides(pts, seg, nrm, P, V, D, imin, qx, qy, conflict, rx, ry, has_rover, look_s):
     """Per track in ``conflict``, as :func:`rovernav.control.local.nudge` judged it: whether it
     moves along the path (at 0.1 m/s or more, within 45 degrees of it), its course's lateral
-    offset at its closest approach, and the side the rover would take (+1 left)."""
+    offset at its closest approach, the side the rover would take (+1 left), and the rover's
+    lateral offset from the track (+ left of it)."""
     K = P.shape[0]
     n = pts.shape[0]
     along = np.zeros(K, np.bool_)
     lateral = np.zeros(K)
     side = np.zeros(K)
+    rel = np.zeros(K)
     rov_lat = 0.0
     if has_rover:
         rov_lat = (rx - pts[0, 0]) * nrm[0, 0] + (ry - pts[0, 1]) * nrm[0, 1]
@@ -238,19 +240,21 @@ def course_sides(pts, seg, nrm, P, V, D, imin, qx, qy, conflict, rx, ry, has_rov
                 best = d
                 j = q
         obs_lat = (P[k, 0] - pts[j, 0]) * nrm[j, 0] + (P[k, 1] - pts[j, 1]) * nrm[j, 1]
-        side[k] = 1.0 if rov_lat - obs_lat > 0.3 else -1.0
-    return along, lateral, side
+        rel[k] = rov_lat - obs_lat
+        side[k] = 1.0 if rel[k] > 0.3 else -1.0
+    return along, lateral, side, rel
 
 
 @njit(cache=True, nogil=True)
 def shifted_clear(pts, nrm, shift, df, ox, oy, res, need):
-    """Whether the path shifted sideways by ``shift`` stays on the map with the distance field
-    above ``need`` (compared in the field's precision, as numpy did) at every sample."""
+    """Whether the path shifted sideways by ``shift[i]`` at sample i stays on the map with the
+    distance field above ``need`` (compared in the field's precision, as numpy did) at every
+    sample."""
     H, W = df.shape
     need32 = df.dtype.type(need)
     for i in range(pts.shape[0]):
-        c = int(math.floor((pts[i, 0] + shift * nrm[i, 0] - ox) / res))
-        r = int(math.floor((pts[i, 1] + shift * nrm[i, 1] - oy) / res))
+        c = int(math.floor((pts[i, 0] + shift[i] * nrm[i, 0] - ox) / res))
+        r = int(math.floor((pts[i, 1] + shift[i] * nrm[i, 1] - oy) / res))
         if r < 0 or r >= H or c < 0 or c >= W or not df[r, c] > need32:
             return False
     return True

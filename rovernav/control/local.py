@@ -131,6 +131,18 @@ class RecoveryConfig:
     line_margin_m: float = 0.125
     nudge_clearance_m: float = 0.25
     evade: bool = True             # full DWA mode: step out of a track's way rather than stand in it
+    # a mover that keeps coming back to the way (a person pacing, a cart shuttling: tracked for
+    # patrol_min_s, walked patrol_min_walk_m or more within patrol_extent_m of one spot, and near
+    # the rover now): after patrol_after_s without progress while yielding to moving obstacles, a
+    # replan goes around where it walks (its trail of the last patrol_window_s as static discs;
+    # as for parked ones, a plan that finds no way around them ignores them). Without it the
+    # firmware car yielded for 80 s beside a walker pacing a 2.5 m line across its path, every
+    # restart between his turns cut short when he came back (0: off)
+    patrol_after_s: float = 12.0
+    patrol_window_s: float = 30.0
+    patrol_min_s: float = 10.0
+    patrol_min_walk_m: float = 2.0
+    patrol_extent_m: float = 3.0
 
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
@@ -182,6 +194,10 @@ class LocalController:
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
         self._parked_discs = np.zeros((0, 3))
         self._replanned_for: set = set()     # parked track ids a replan already went around
+        self._trails: dict = {}              # track id -> [(t, x, y, radius)], every 0.5 s over patrol_window_s
+        self._patrolled: set = set()         # track ids a replan went around as patrollers
+        self._progress_t = 0.0               # when the rover last got nearer the goal (restarts and replans do not count)
+        self._progress_best = math.inf       # ... its least path length to the goal since the goal was set
         self._leg = 0                        # three-point turn: +1 forward, -1 reverse
         self._leg_from: tuple[float, float] = (0.0, 0.0)
         self._legs = 0
@@ -287,8 +303,11 @@ class LocalController:
             self.replans = 0
             self._first_replan_t = None
             self._approach = None
+            self._patrolled.clear()
         self._best_remaining = math.inf
         self._best_t = t
+        if not replanned:
+            self._progress_t, self._progress_best = t, math.inf
         if self.segments:
             self.path = np.vstack([seg for seg, _ in self.segments])
             self._load_segment(0)
@@ -414,8 +433,9 @@ class LocalController:
     def _evade(self, t: float, st: RobotState, grid, obstacles, cmd: Command) -> Command:
         """Evade, don't freeze: a rover about to stand (a stop, a wait, a yield) where a track is
         predicted to walk into it moves out of the way instead: of the dynamic window's samples
-        (reversing included where allowed), the admissible one with the largest predicted gap to
-        the tracks; when none is contact-free, the DWA's crowd decision (:func:`crowd_step`:
+        (reversing included where allowed), an admissible one with the largest predicted gap to
+        the tracks, up to ``EVADE_GAP_M`` (of those that reach it, the one clearest of the map,
+        then the slowest: see :func:`_evasion_pick`); when none is contact-free, the DWA's crowd decision (:func:`crowd_step`:
         never into a track, the latest contact, toward the carrot). Only when standing is itself
         inadmissible (a predicted contact over the horizon, with the rover at rest)."""
         obstacles = self._settle_view(obstacles)
@@ -430,7 +450,7 @@ class LocalController:
         V, W = window_samples(st, lim, replace(cfg, n_v=9, n_w=15), v_lo, v_hi)
         ev_ = evaluate_kept(st, V, W, self.goal_xy, grid, lim, cfg, obstacles)
         if ev_.admissible.any():
-            k = int(np.argmax(np.where(ev_.admissible, ev_.dynamic, -np.inf)))
+            k = _evasion_pick(ev_, V)
             v, w = float(V[k]), float(W[k])
         elif cfg.mode == "full":
             carrot = cmd.follow.carrot if cmd.follow is not None else self.goal_xy
@@ -503,6 +523,9 @@ class LocalController:
             self._best_remaining = fs.remaining_m
             self._best_t = t
             self._turns_done = 0
+        if fs.remaining_m < self._progress_best - self.rc.min_progress_m:
+            # (kept across replans: a replan's new path is no progress, a restart neither)
+            self._progress_best, self._progress_t = fs.remaining_m, t
         ahead = self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0)
         # a car aims along lines with a margin: one that grazes a wall leads it to a place
         # where it cannot turn away (a skid-steer rover turns in place out of it)
@@ -556,6 +579,18 @@ class LocalController:
                 return Command(0.0, w_align, "driving", self.reason, fs, res, events=ev)
         stuck = res.reason != "ok" or t - self._best_t > self.rc.stuck_after_s
         self._ok_run = self._ok_run + 1 if res.reason == "ok" else 0
+        if self.rc.patrol_after_s > 0 and (stuck or self.state != "driving") and \
+                t - self._progress_t >= self.rc.patrol_after_s:
+            # movers keep the rover from getting on (restarts between them do not count as
+            # progress): one that paces about one spot keeps coming back, so plan around where
+            # it walks (a replan without such a mover cannot help, and waiting for it is endless)
+            who = [i for i in self._patrollers(st) if i not in self._patrolled]
+            if who:
+                self._patrolled.update(who)
+                self._progress_t = t
+                return self._request_replan(
+                    t, f"{len(who)} mover(s) pacing on the way, {self.rc.patrol_after_s:.0f} s without progress: "
+                       f"planning around where they walk", fs, ev)
         if self.state == "driving":
             if not stuck:
                 return Command(res.v, res.w, "driving", self.reason, fs, res, events=ev)
@@ -898,7 +933,9 @@ class LocalController:
                           self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
 
     def _settle(self, t: float, obstacles):
-        """Mark parked tracks (and predict them standing); forget anchors of vanished tracks."""
+        """Mark parked tracks (and predict them standing); forget anchors of vanished tracks;
+        keep each track's trail (for :meth:`_patrollers`)."""
+        self._trail(t, obstacles)
         if obstacles is None or not len(obstacles.pos):
             self._anchors.clear()
             self.parked = np.zeros(0, bool)
@@ -922,8 +959,49 @@ class LocalController:
 
     def parked_discs(self) -> np.ndarray:
         """The parked tracks of the last step as (x, y, radius) discs, for a replan to go around
-        them as static obstacles (radius + 2 sigma + the parked radius)."""
-        return self._parked_discs
+        them as static obstacles (radius + 2 sigma + the parked radius), and the trails of the
+        patrollers a replan went around (every 0.5 m, radius + the parked radius: the car's
+        Hybrid A* takes the parked radius off again)."""
+        live = [i for i in self._patrolled if i in self._trails]
+        if not live:
+            return self._parked_discs
+        return np.vstack([self._parked_discs] + [_trail_discs(self._trails[i], self.rc.parked_radius_m) for i in live])
+
+    def _trail(self, t: float, obstacles) -> None:
+        if self.rc.patrol_after_s <= 0:
+            return
+        keep = t - self.rc.patrol_window_s
+        seen = set()
+        if obstacles is not None and len(obstacles.pos):
+            for i, (px, py), r in zip(obstacles.ids.tolist(), obstacles.pos.tolist(), np.asarray(obstacles.radius).tolist()):
+                seen.add(i)
+                tr = self._trails.setdefault(i, [])
+                if not tr or t - tr[-1][0] >= 0.5:
+                    tr.append((t, px, py, r))
+                while tr and tr[0][0] < keep:
+                    tr.pop(0)
+        for i in [i for i in self._trails if i not in seen]:
+            del self._trails[i]
+        self._patrolled &= set(self._trails)
+
+    def _patrollers(self, st: RobotState) -> list:
+        """Ids of tracks that pace about one spot near the rover: tracked for patrol_min_s or
+        more over the window, walked patrol_min_walk_m or more, every trail point within
+        patrol_extent_m of the trail's centre, and a point within patrol_extent_m plus the
+        horizon's reach of the rover."""
+        rc = self.rc
+        reach = rc.patrol_extent_m + self.limits.v_max * self.dwa.horizon_s
+        out = []
+        for i, tr in self._trails.items():
+            if len(tr) < 3 or tr[-1][0] - tr[0][0] < rc.patrol_min_s:
+                continue
+            xy = np.array([(x, y) for _, x, y, _ in tr])
+            walked = float(np.hypot(*np.diff(xy, axis=0).T).sum())
+            c = xy.mean(axis=0)
+            if walked >= rc.patrol_min_walk_m and np.hypot(*(xy - c).T).max() <= rc.patrol_extent_m and \
+                    np.hypot(xy[:, 0] - st.x, xy[:, 1] - st.y).min() <= reach:
+                out.append(i)
+        return out
 
     def _parked_on_path(self, fs: FollowState, obstacles) -> int | None:
         """Id of a parked track (not replanned for yet) whose disc touches the path within the
@@ -1042,6 +1120,32 @@ def _point_along(poly: np.ndarray, s: float) -> tuple[float, float]:
     return float(poly[i, 0] + f * seg[i, 0]), float(poly[i, 1] + f * seg[i, 1])
 
 
+EVADE_GAP_M = 0.5    # an evasion's predicted gap to the tracks beyond which a larger one is not sought
+
+
+def _evasion_pick(ev, V: np.ndarray) -> int:
+    """The evasion's sample: of the admissible ones, those whose predicted gap to the tracks is
+    the largest, counted up to ``EVADE_GAP_M``; of those the clearest of the map (the capped
+    static clearance), then the slowest. (The largest gap alone is the fastest flight: the
+    firmware car fled a walker at 1 m/s toward the depot's post and brushed it.)"""
+    adm = ev.admissible
+    gap = np.where(adm, np.minimum(ev.dynamic, EVADE_GAP_M), -np.inf)
+    top = adm & (gap >= gap.max() - 1e-6)
+    clear = np.where(top, ev.clearance, -np.inf)
+    top &= clear >= clear.max() - 1e-6
+    return int(np.argmin(np.where(top, np.abs(V), np.inf)))
+
+
+def _trail_discs(trail, extra: float = 0.0) -> np.ndarray:
+    """(x, y, radius + ``extra``) discs along a track's trail [(t, x, y, radius)], one every 0.5 m."""
+    out, last = [], None
+    for _, x, y, r in trail:
+        if last is None or math.hypot(x - last[0], y - last[1]) >= 0.5:
+            out.append((x, y, r + extra))
+            last = (x, y)
+    return np.array(out, float).reshape(-1, 3)
+
+
 def _resample(poly: np.ndarray, step: float) -> np.ndarray:
     """Points at most ``step`` apart along a polyline, its vertices kept (vectorized: a car's
     drivable path has a vertex every few centimetres)."""
@@ -1058,11 +1162,18 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     the rover, within 45 degrees of the path direction) is predicted, over the next ``look_s``
     seconds at constant velocity, to come within its inflated radius plus ``margin`` of it.
     The side: the one the rover is already on relative to the obstacle, else to the right
-    (REP-103: -y in the path's frame); the other side if that one is not free in the distance
-    field. Crossing tracks are left to the DWA's dynamic critic (a sideways shift is the wrong
-    answer to them). ``sides`` (track id -> side) keeps the side chosen for a track while the
-    track exists, so that noise in a head-on track's lateral position cannot make the rover
-    weave. Returns (path, carrot, signed shift in metres; 0 when not nudged).
+    (REP-103: -y in the path's frame). Crossing tracks are left to the DWA's dynamic critic (a
+    sideways shift is the wrong answer to them). ``sides`` (track id -> side) keeps the side
+    chosen for a track while the track exists, so that noise in a head-on track's lateral
+    position cannot make the rover weave. Returns (path, carrot, signed shift in metres; 0 when
+    not nudged).
+
+    The shift holds along the track's predicted course (and ``TAPER_HOLD`` x the clearance it
+    needs beyond) and tapers back to the path over ``TAPER_M`` metres, so that a wall further
+    on does not close a shift that is only needed here. Where the full shift is not free in the
+    distance field, a smaller one on the same side that still clears the bare contact distance;
+    the other side only when the rover is not already clearly on the chosen one (see
+    :func:`_nudge_candidates`).
 
     This is what makes the rover step out of an oncoming obstacle's lane early; the DWA alone
     only sees the horizon, and slowing down pushes a head-on contact past it.
@@ -1083,25 +1194,78 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     # each course's closest approach to the path samples (compiled: all tracks x samples)
     dmin, imin, qx, qy = _lk.closest_on_courses(pts, P, D)
     conflict = dmin < need_all
-    along, lateral, side_k = _lk.course_sides(pts, seg, nrm, P, Vv, D, imin, qx, qy, conflict,
-                                              float(rover_xy[0]) if rover_xy is not None else 0.0,
-                                              float(rover_xy[1]) if rover_xy is not None else 0.0,
-                                              rover_xy is not None, float(look_s))
+    along, lateral, side_k, rel = _lk.course_sides(pts, seg, nrm, P, Vv, D, imin, qx, qy, conflict,
+                                                   float(rover_xy[0]) if rover_xy is not None else 0.0,
+                                                   float(rover_xy[1]) if rover_xy is not None else 0.0,
+                                                   rover_xy is not None, float(look_s))
+    who = -1
     for k in np.flatnonzero(along):
         side = float(side_k[k])                # > 0: left; kept per track while it exists
         if sides is not None:
             side = sides.setdefault(ids[k], side)
         want = side * min(max(need_all[k] + side * float(lateral[k]), 0.0), max_shift)
         if abs(want) > abs(shift):
-            shift = want
+            shift, who = want, int(k)
     if shift == 0.0:
         return path, carrot, 0.0
     df = grid.distance_field
     need = robot_r + max(grid.resolution, clearance or 0.0)
-    for cand in (shift, -shift):
-        if _lk.shifted_clear(pts, nrm, float(cand), df, float(grid.origin[0]), float(grid.origin[1]),
+    profile = _nudge_profile(pts, P[who], D[who], float(need_all[who]))
+    other = math.copysign(1.0, shift) * float(rel[who]) <= SIDE_CLEAR_M
+    for cand in _nudge_candidates(shift, float(lateral[who]), float(need_all[who]), float(rad[who]) + robot_r,
+                                  max_shift, other=other):
+        shifts = cand * profile
+        if _lk.shifted_clear(pts, nrm, shifts, df, float(grid.origin[0]), float(grid.origin[1]),
                              float(grid.resolution), float(need)):
-            moved = pts + cand * nrm
+            moved = pts + shifts[:, None] * nrm
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
+
+
+SIDE_CLEAR_M = 0.3     # the rover is clearly on one side of a track (as course_sides decides a side)
+TAPER_HOLD = 1.0       # the shift holds this many times a track's needed clearance past its course
+TAPER_M = 2.0          # ... then tapers back to the path over this length
+
+
+def _nudge_profile(pts: np.ndarray, p, d, need: float) -> np.ndarray:
+    """Per path sample, the fraction of the nudge's shift it takes: 1 up to the farther of the
+    samples nearest the track's position and its predicted course's end, and ``TAPER_HOLD``
+    ``need`` beyond, then down to 0 over ``TAPER_M`` (a car returns to its path in an S)."""
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+    i_end = max(int(np.argmin(np.hypot(*(pts - p).T))), int(np.argmin(np.hypot(*(pts - (p + d)).T))))
+    hold = cum[i_end] + TAPER_HOLD * need
+    return np.clip(1.0 - (cum - hold) / TAPER_M, 0.0, 1.0)
+
+
+def _nudge_candidates(shift: float, lateral: float, need: float, contact: float, max_shift: float,
+                      step: float = 0.1, other: bool = True) -> list[float]:
+    """The sideways shifts :func:`nudge` tries, in order, for a track whose course passes
+    ``lateral`` metres from the path (+ left): on the chosen side (the sign of ``shift``) from
+    the full shift down to the least that still clears the bare ``contact`` distance (radius
+    plus radius: a smaller shift where the full one is not free, a wall on that side); then,
+    with ``other``, the other side's own shifts, which pass the track on its other side. Not
+    with the rover clearly on the chosen side: the other one is across the track's course, in
+    front of it. (Mirroring the chosen shift put the rover onto the track's course: the
+    firmware car beside a walker who comes back along its route, the left side closed by a post
+    1 m off, nudged 1-1.7 m right, across the walker's line, and weaved as the shift came and
+    went.)"""
+    out: list[float] = []
+    sgn = math.copysign(1.0, shift)
+    sides = [(sgn, abs(shift))]
+    if other:
+        sides.append((-sgn, min(max(need - sgn * lateral, 0.0), max_shift)))
+    for s, full in sides:
+        least = contact + s * lateral          # the shift at which the rover just clears the track
+        if full <= 0.0 or (s != sgn and least > max_shift):
+            continue                           # (the other side only where it clears the track)
+        vals, a = [], full
+        while a >= max(least, step) - 1e-9:
+            vals.append(a)
+            a -= step
+        if not vals:
+            vals = [full]                      # the most there is, short of the contact distance
+        elif 0.0 < least < vals[-1] - 1e-6:
+            vals.append(least)
+        out += [s * v for v in vals]
+    return out
