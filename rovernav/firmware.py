@@ -44,6 +44,7 @@ DRIVES = (("north-east past a post", (8.5, 5.0)),
           ("turn around, south", (8.0, -6.0)),
           ("around the shelves into the aisle", (15.3, -1.0)))
 ROBOT_RADIUS = 0.35
+CAR_STOP_LAG_S = 0.4                 # the car's stop lag told to the service (limits.stop_lag_s)
 TOLERANCE = 0.5
 SENSOR_RANGE_M = 8.0
 
@@ -254,12 +255,15 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             vehicle={"allow_mode_change": False, "allow_arm": False, "steering": frame, "min_turn_radius_m": 0.9,
                      "response_time_s": 0.4 if car else 0.25, **(vehicle or {})},
             map={"robot_radius_m": ROBOT_RADIUS, "plan_margin_m": 0.3},
-            # limits.stop_lag_s unset (``limits`` / --limits to tell it): told the car's 0.4 s, its
-            # window and rollouts started from the demand, it kept off the walls and out of the
-            # depot's wrong aisle in 6 of 6 runs, but behind the walker who turns back it yielded
-            # until the drive's time ran out in 2 of 4 (README, "The demand the window starts from")
+            # the car is told its stop lag, 0.4 s (its stop measured at dec_v 1, tests/test_firmware.py),
+            # as an operator does on the service's warning: its window and rollouts start from the
+            # demand, and it keeps off the walls and out of the depot's wrong aisle (6 of 6 runs,
+            # 2 of 2 slow untold); behind the walker it arrives since the nudge and pacing fixes
+            # (6 of 6, 0 of 4 before; README, "Behind the walker, told the lag"). The skid is
+            # not told (0.3 s: no gain). ``limits`` / --limits override it (stop_lag_s=0: untold)
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
-            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5, **(limits or {})},
+            limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5,
+                    **({"stop_lag_s": CAR_STOP_LAG_S} if car else {}), **(limits or {})},
             dwa={"goal_tolerance_m": TOLERANCE})
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],

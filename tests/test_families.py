@@ -128,6 +128,23 @@ def test_a_firmware_like_car_brakes_from_its_demand_and_keeps_off_the_wall(tmp_p
     assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
 
 
+@pytest.mark.skipif(not (SHARED_MAPS / "depot.yaml").is_file(), reason="needs ../shared/maps (Nav2's depot)")
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_firmware_like_car_gets_past_the_walker_who_paces_its_route(seed):
+    """configs/scenarios/walker_depot.toml, the firmware walker drive in the stub: the car,
+    told its stop lag, with the service's 0.4 s response time, meets a walker who paces the
+    first 2.5 m of its route and comes back toward it, 0.6 m beside its path. It gets past
+    without any contact, in under 45 s (the code before: 46 and 78 s on these seeds; its nudge,
+    the wall on its chosen side closing the full shift, shifted onto the walker's course and
+    back each period, and the car stopped in his way)."""
+    from sitl.scenario import load_scenario, with_dynamics
+    scn = with_dynamics(load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+                                      / "walker_depot.toml"), "firmware")
+    r = run(scn, SimConfig(record=False, response_time_s=0.4), seed=seed)
+    assert r.success and r.collisions == 0, r.summary()
+    assert r.time_s < 45.0, r.summary()
+
+
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
     """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
     (measured on the map: runs of free cells through a wall)."""

@@ -183,12 +183,20 @@ def test_service_drives_the_firmware_around_walls(frame, tmp_path):
         i = text.find(line, at)
         assert i >= 0, (line, text[at:at + 2000])
         at = i
+    if frame == "car":
+        # told its stop lag, the car's window starts from its speed demand: it brakes in time
+        # and keeps to the aisle on drive 3 in one plan (untold it turned into the wrong aisle
+        # and needed a replan to back out in 2 of 2 runs, 10 of 36 the round before)
+        assert "the vehicle's stop lag is 0.40 s" in text, text[:3000]
+        assert drives[2].plans == 1, drives[2]
 
 
 def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path):
     """A person walks ahead of the car on its route, back and forth, and never gives way. The
-    car coasts to its stops (its speed loop), which the service measures and counts in the
-    distance it keeps; it arrives. It should never drive into the walker, nor into a wall:
+    car coasts to its stops (its speed loop), which the service is told (0.4 s) and measures and
+    counts in the distance it keeps; it arrives (told the lag, before the nudge kept to the
+    rover's side of the walker and the pacing rule, it yielded until the time ran out in 2 of 4
+    runs). It should never drive into the walker, nor into a wall:
     before the creep brake it did in 2-3 of 5 runs, with it in 0 of 5 (README, "With a
     walker"): too few runs to call it gone, so a contact is still reported as xfail, with its
     figures, not hidden."""

@@ -120,6 +120,12 @@ def test_recovery_config_rejects_a_bad_giveup_time():
     for bad in (-1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="giveup_s"):
             RecoveryConfig(giveup_s=bad)
+        with pytest.raises(ValueError, match="patrol_after_s"):
+            RecoveryConfig(patrol_after_s=bad)
+    for k in ("patrol_window_s", "patrol_min_s", "patrol_min_walk_m", "patrol_extent_m"):
+        with pytest.raises(ValueError, match=k):
+            RecoveryConfig(**{k: 0.0})
+    RecoveryConfig(patrol_after_s=0.0)             # 0: the pacing rule off
 
 
 def test_follower_progress_is_monotone_and_carrot_ahead():

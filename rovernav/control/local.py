@@ -133,11 +133,12 @@ class RecoveryConfig:
     evade: bool = True             # full DWA mode: step out of a track's way rather than stand in it
     # a mover that keeps coming back to the way (a person pacing, a cart shuttling: tracked for
     # patrol_min_s, walked patrol_min_walk_m or more within patrol_extent_m of one spot, and near
-    # the rover now): after patrol_after_s without progress while yielding to moving obstacles, a
-    # replan goes around where it walks (its trail of the last patrol_window_s as static discs;
-    # as for parked ones, a plan that finds no way around them ignores them). Without it the
-    # firmware car yielded for 80 s beside a walker pacing a 2.5 m line across its path, every
-    # restart between his turns cut short when he came back (0: off)
+    # the rover now): after patrol_after_s without progress toward the goal (restarts and replans
+    # do not count) while the rover is stuck or recovering, a replan goes around where it walks
+    # (its trail of the last patrol_window_s as static discs; as for parked ones, a plan that
+    # finds no way around them ignores them). Without it the firmware car yielded for 80 s beside
+    # a walker pacing a 2.5 m line across its path, every restart between his turns cut short
+    # when he came back (0: off)
     patrol_after_s: float = 12.0
     patrol_window_s: float = 30.0
     patrol_min_s: float = 10.0
@@ -146,14 +147,17 @@ class RecoveryConfig:
 
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
-                  "backup_v", "lookahead_m"):
+                  "backup_v", "lookahead_m", "patrol_window_s", "patrol_min_s", "patrol_min_walk_m",
+                  "patrol_extent_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{k} must be > 0, got {v}")
         if self.max_replans < 0:
             raise ValueError("max_replans must be >= 0")
-        if not (math.isfinite(self.giveup_s) and self.giveup_s >= 0):
-            raise ValueError(f"giveup_s must be finite and >= 0, got {self.giveup_s}")
+        for k in ("giveup_s", "patrol_after_s"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{k} must be finite and >= 0, got {v}")
 
 
 @dataclass

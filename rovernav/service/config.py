@@ -117,8 +117,8 @@ class LimitsConfig:
     # how far beyond v^2 / (2 dec_v) the vehicle rolls after a stop, per m/s (s): its speed loop's
     # lag (ArduPilot Rover's car with rover.parm: 0.36 at dec_v 1). The local planner's rollouts
     # lag every slow-down by it, and a car's window and rollouts start from the speed demand last
-    # sent (on the firmware's car 0.4 kept it clear of walls, but it yielded to a walker until
-    # its time ran out in 2 of 4 runs: README). The service measures it
+    # sent (on the firmware's car 0.4 keeps it clear of walls and out of the depot's wrong aisle;
+    # the firmware harness tells its car 0.4: README). The service measures it
     # on every stop (status kinematics.stop_lag_s) and warns when the vehicle stops later than
     # configured
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
