@@ -149,6 +149,8 @@ def _ref_nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r
         ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
         if ok.all() and (df[row, col] > robot_r + max(grid.resolution, clearance or 0.0)).all():
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
+            if sides is not None and cand * shift < 0.0:
+                sides[ids[who]] = math.copysign(1.0, cand)
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
 

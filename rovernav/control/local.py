@@ -194,6 +194,7 @@ class LocalController:
         self._wait_start = 0.0
         self.nudge_m = 0.0
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
+        self._nudged: list = [None]  # the track that set the last nudge (see ``nudge``)
         self._anchors: dict = {}    # track id -> (t, x, y): where and since when it stands
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
         self._parked_discs = np.zeros((0, 3))
@@ -542,7 +543,7 @@ class LocalController:
             ahead, carrot, self.nudge_m = nudge(ahead, carrot, obstacles, grid, self.limits.radius,
                                                 self.dwa.horizon_s + self.dwa.extend_s, self.dwa.sigma_k,
                                                 self.rc.nudge_margin_m, self.rc.nudge_max_m, self._sides,
-                                                (st.x, st.y), self.rc.nudge_clearance_m)
+                                                (st.x, st.y), self.rc.nudge_clearance_m, self._nudged)
         if self._faced_at is not None and \
                 math.hypot(st.x - self._faced_at[0], st.y - self._faced_at[1]) > 0.5 * self.limits.min_turn_radius:
             self._faced_at = None
@@ -1161,7 +1162,8 @@ def _resample(poly: np.ndarray, step: float) -> np.ndarray:
 
 def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: float, look_s: float,
           sigma_k: float, margin: float, max_shift: float, sides: dict | None = None,
-          rover_xy: tuple[float, float] | None = None, clearance: float | None = None):
+          rover_xy: tuple[float, float] | None = None, clearance: float | None = None,
+          chosen: list | None = None):
     """Shift the followed path sideways when a track moving along the path (head-on or ahead of
     the rover, within 45 degrees of the path direction) is predicted, over the next ``look_s``
     seconds at constant velocity, to come within its inflated radius plus ``margin`` of it.
@@ -1178,6 +1180,12 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     distance field, a smaller one on the same side that still clears the bare contact distance;
     the other side only when the rover is not already clearly on the chosen one (see
     :func:`_nudge_candidates`).
+
+    With several tracks along the path the shift is the one the track needing the most asks
+    for; ``chosen`` (a one-item list, kept by the caller) holds the track that set the last
+    shift, which keeps setting it while it needs one, unless another needs ``NUDGE_SWITCH_M``
+    more: two tracks on opposite sides whose needs crossed back and forth made the shift flip
+    sides from period to period.
 
     This is what makes the rover step out of an oncoming obstacle's lane early; the DWA alone
     only sees the horizon, and slowing down pushes a head-on contact past it.
@@ -1203,13 +1211,20 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
                                                    float(rover_xy[1]) if rover_xy is not None else 0.0,
                                                    rover_xy is not None, float(look_s))
     who = -1
+    wants = {}
     for k in np.flatnonzero(along):
         side = float(side_k[k])                # > 0: left; kept per track while it exists
         if sides is not None:
             side = sides.setdefault(ids[k], side)
         want = side * min(max(need_all[k] + side * float(lateral[k]), 0.0), max_shift)
+        wants[int(k)] = want
         if abs(want) > abs(shift):
             shift, who = want, int(k)
+    if chosen is not None:
+        kept = next((k for k in wants if ids[k] == chosen[0]), None)
+        if kept is not None and wants[kept] != 0.0 and abs(shift) < abs(wants[kept]) + NUDGE_SWITCH_M:
+            shift, who = wants[kept], kept
+        chosen[0] = ids[who] if shift != 0.0 else None
     if shift == 0.0:
         return path, carrot, 0.0
     df = grid.distance_field
@@ -1223,11 +1238,17 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
                              float(grid.resolution), float(need)):
             moved = pts + shifts[:, None] * nrm
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
+            if sides is not None and cand * shift < 0.0:
+                # the other side it is: kept as the track's side from now on (judged afresh
+                # each period, the rover about 0.3 m to one side of a stopping mover flipped
+                # the shift between 0.6 m left and 1.3 m right from period to period)
+                sides[ids[who]] = math.copysign(1.0, cand)
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
 
 
 SIDE_CLEAR_M = 0.3     # the rover is clearly on one side of a track (as course_sides decides a side)
+NUDGE_SWITCH_M = 0.3   # another track takes over the nudge when it needs this much more shift
 TAPER_HOLD = 1.0       # the shift holds this many times a track's needed clearance past its course
 TAPER_M = 2.0          # ... then tapers back to the path over this length
 
