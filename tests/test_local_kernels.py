@@ -142,15 +142,13 @@ def _ref_nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r
         return path, carrot, 0.0
     df = grid.distance_field
     profile = _nudge_profile(pts, P[who], D[who], float(need_all[who]))
-    for cand in _nudge_candidates(shift, *of, max_shift, other=math.copysign(1.0, shift) * rel <= 0.3):
+    for cand in _nudge_candidates(shift, *of, max_shift, other=math.copysign(1.0, shift) * rel <= 0.15):
         moved = pts + (cand * profile)[:, None] * nrm
         col = np.floor((moved[:, 0] - grid.origin[0]) / grid.resolution).astype(np.int64)
         row = np.floor((moved[:, 1] - grid.origin[1]) / grid.resolution).astype(np.int64)
         ok = (row >= 0) & (row < grid.height) & (col >= 0) & (col < grid.width)
         if ok.all() and (df[row, col] > robot_r + max(grid.resolution, clearance or 0.0)).all():
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
-            if sides is not None and cand * shift < 0.0:
-                sides[ids[who]] = math.copysign(1.0, cand)
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
 

@@ -1230,7 +1230,7 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     df = grid.distance_field
     need = robot_r + max(grid.resolution, clearance or 0.0)
     profile = _nudge_profile(pts, P[who], D[who], float(need_all[who]))
-    other = math.copysign(1.0, shift) * float(rel[who]) <= SIDE_CLEAR_M
+    other = math.copysign(1.0, shift) * float(rel[who]) <= OTHER_SIDE_M
     for cand in _nudge_candidates(shift, float(lateral[who]), float(need_all[who]), float(rad[who]) + robot_r,
                                   max_shift, other=other):
         shifts = cand * profile
@@ -1238,17 +1238,18 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
                              float(grid.resolution), float(need)):
             moved = pts + shifts[:, None] * nrm
             j = int(np.argmin(np.hypot(*(pts - np.asarray(carrot)).T)))
-            if sides is not None and cand * shift < 0.0:
-                # the other side it is: kept as the track's side from now on (judged afresh
-                # each period, the rover about 0.3 m to one side of a stopping mover flipped
-                # the shift between 0.6 m left and 1.3 m right from period to period)
-                sides[ids[who]] = math.copysign(1.0, cand)
             return moved, (float(moved[j, 0]), float(moved[j, 1])), float(cand)
     return path, carrot, 0.0
 
 
 SIDE_CLEAR_M = 0.3     # the rover is clearly on one side of a track (as course_sides decides a side)
 NUDGE_SWITCH_M = 0.3   # another track takes over the nudge when it needs this much more shift
+# the other side is tried only with the rover at most this far toward the chosen one: a rover
+# 0.2-0.37 m to the left of a stopping mover (the side's own threshold 0.3 m) flipped the shift
+# between 0.6 m left and 1.3 m right from period to period (stopgo 130, the firmware-like car).
+# (Keeping the other side as the track's side once taken fixed that too, but on the real
+# firmware it took the car across the pacing walker's line: 3 of 3 runs failed)
+OTHER_SIDE_M = 0.15
 TAPER_HOLD = 1.0       # the shift holds this many times a track's needed clearance past its course
 TAPER_M = 2.0          # ... then tapers back to the path over this length
 
