@@ -1178,8 +1178,8 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     needs beyond) and tapers back to the path over ``TAPER_M`` metres, so that a wall further
     on does not close a shift that is only needed here. Where the full shift is not free in the
     distance field, a smaller one on the same side that still clears the bare contact distance;
-    the other side only when the rover is not already clearly on the chosen one (see
-    :func:`_nudge_candidates`).
+    the other side only with the rover within ``OTHER_SIDE_M`` of the track's line toward the
+    chosen one (see :func:`_nudge_candidates`).
 
     With several tracks along the path the shift is the one the track needing the most asks
     for; ``chosen`` (a one-item list, kept by the caller) holds the track that set the last
@@ -1242,10 +1242,9 @@ def nudge(path: np.ndarray, carrot, obstacles, grid: OccupancyGrid, robot_r: flo
     return path, carrot, 0.0
 
 
-SIDE_CLEAR_M = 0.3     # the rover is clearly on one side of a track (as course_sides decides a side)
 NUDGE_SWITCH_M = 0.3   # another track takes over the nudge when it needs this much more shift
 # the other side is tried only with the rover at most this far toward the chosen one: a rover
-# 0.2-0.37 m to the left of a stopping mover (the side's own threshold 0.3 m) flipped the shift
+# 0.2-0.37 m to the left of a stopping mover (course_sides' own threshold for a side: 0.3 m) flipped the shift
 # between 0.6 m left and 1.3 m right from period to period (stopgo 130, the firmware-like car).
 # (Keeping the other side as the track's side once taken fixed that too, but on the real
 # firmware it took the car across the pacing walker's line: 3 of 3 runs failed)
