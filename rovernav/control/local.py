@@ -987,7 +987,8 @@ class LocalController:
                     tr.pop(0)
         for i in [i for i in self._trails if i not in seen]:
             del self._trails[i]
-        self._patrolled &= set(self._trails)
+        if self._patrolled:
+            self._patrolled &= self._trails.keys()
 
     def _patrollers(self, st: RobotState) -> list:
         """Ids of tracks that pace about one spot near the rover: tracked for patrol_min_s or
