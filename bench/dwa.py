@@ -91,7 +91,9 @@ def numpy_admissible(state, V, W, grid, obs, cfg, lim):
     def at(r, c):
         return df[np.clip(r, 0, grid.height - 1), np.clip(c, 0, grid.width - 1)]
     e = (1 - ty) * ((1 - tx) * at(r0, c0) + tx * at(r0, c0 + 1)) + ty * ((1 - tx) * at(r0 + 1, c0) + tx * at(r0 + 1, c0 + 1))
-    step_ok = (bound > floor) | ((floor < 0) & (e >= e[:, :1] - 1e-6) & inside)
+    # (the field escape holds only where the start itself is within the bound, not where it only
+    # lacks the speed margin: there a step may lack no more than the start)
+    step_ok = (bound > floor) | (~clear0 & (e >= e[:, :1] - 1e-6) & inside)
     ok = np.cumprod(step_ok, axis=1).astype(bool).all(axis=1)
     sigma = np.sqrt(np.linalg.eigvalsh(obs.pos_cov)[:, -1])
     pred = obs.pos[None] + times[:, None, None] * obs.vel[None]
