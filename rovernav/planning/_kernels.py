@@ -125,7 +125,7 @@ def _sift_down(hq, size, key):
 
 @njit(cache=True, nogil=True)
 def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, penalty, exclude, fallback,
-                 g, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
+                 gh, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
                  diagonal=SQRT2, corner_cutting=False):
     """8-connected A* on the padded flat cell-class grid ``cls`` (row length ``Wp``; index
     ``(row + 1) * Wp + col + 1`` for map cell (row, col)) from ``start`` to ``goal``.
@@ -152,10 +152,13 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     replaces the popped root in one sift. The order of expansion is the heap's own (keys are
     unique). ``hq`` is caller-owned; when it fills up the
     search returns HEAP_FULL with its progress in ``state``, and the caller calls again with a
-    larger one. ``g``, ``parent``, ``stamp`` are
+    larger one. ``gh``, ``parent``, ``stamp`` are
     per-cell work arrays reused across searches: a cell's g / parent are valid only while its
     stamp is one of this search's tags (3 sid: open, +1: closed, +2: kept aside), so nothing
-    per-cell is re-initialised between searches.
+    per-cell is re-initialised between searches. ``gh`` holds g and the (scaled) h of each open
+    cell side by side: h is computed once per cell and search, when the cell is first opened, and
+    read back when a better g reopens it (the weighted search improves g of nearly every cell
+    once on a maze; eq. 12 is the dearer part of a node's work).
 
     ``diagonal`` and ``corner_cutting`` exist to solve pyastar2d's problem in comparisons
     (diagonal steps of cost 1 that may pass between two blocked cells, with HEUR_CHEBYSHEV).
@@ -178,7 +181,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     phase = state[S_PHASE]
     nd = state[S_NDEFER]
     if size == 0 and expanded == 0:        # a new search (not a resumed one)
-        g[start] = 0.0
+        gh[start, 0] = 0.0
         parent[start] = -1
         stamp[start] = open_tag
         hq[0] = start
@@ -216,7 +219,9 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
                         stamp[m] = open_tag
                         r = m // Wp - 1
                         c = m % Wp - 1
-                        f = g[m] + _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
+                        hm = _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
+                        gh[m, 1] = hm
+                        f = gh[m, 0] + hm
                         _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
                         size += 1
                     nd = 0
@@ -242,7 +247,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             size += 1
             status = HEAP_FULL
             break
-        gn = g[n]
+        gn = gh[n, 0]
         r = n // Wp - 1
         c = n % Wp - 1
         cn = cost[n] if use_cost else 0.0
@@ -270,24 +275,27 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
                         if nd >= deferred.shape[0]:
                             continue       # (only while the map grows under a running search)
                         stamp[m] = defer_tag
-                        g[m] = ng
+                        gh[m, 0] = ng
                         parent[m] = n
                         deferred[nd] = m
                         nd += 1
-                    elif ng < g[m]:
-                        g[m] = ng
+                    elif ng < gh[m, 0]:
+                        gh[m, 0] = ng
                         parent[m] = n
                     continue
             ng = gn + step
             if sm == open_tag:
-                if ng >= g[m]:
+                if ng >= gh[m, 0]:
                     continue
+                hm = gh[m, 1]
             else:
                 generated += 1
-            g[m] = ng
+                hm = _heuristic(r + _DR[k], c + _DC[k], gr, gc, heur, improved, p_weight, sat, gcol) * scale
+                gh[m, 1] = hm
+            gh[m, 0] = ng
             parent[m] = n
             stamp[m] = open_tag
-            f = ng + _heuristic(r + _DR[k], c + _DC[k], gr, gc, heur, improved, p_weight, sat, gcol) * scale
+            f = ng + hm
             key = _heap_key(f, m, bits, buf, ibuf)
             if held < 0:
                 held = key                 # the best successor so far is held out of the heap

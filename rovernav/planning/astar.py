@@ -142,7 +142,7 @@ class PlanningMap:
     def _init_work(self) -> None:
         """The search's work arrays (nothing of the map in them)."""
         n = self.cls.shape[0]
-        self._g = np.empty(n, np.float64)
+        self._g = np.empty((n, 2), np.float64)          # g and h of each cell (K.astar_search)
         self._parent = np.empty(n, np.int32)
         self._stamp = np.zeros(n, np.int32)
         self._sid = 0
@@ -306,7 +306,7 @@ class PlanningMap:
                 "fallback": bool(state[K.S_FALLBACK]) or soft_from_start}
         if status != K.FOUND:
             return np.empty((0, 2), np.int32), info
-        info["cost"] = float(self._g[goal])
+        info["cost"] = float(self._g[goal, 0])
         return K.trace_path(self._parent, goal, self.Wp), info
 
 
