@@ -173,7 +173,8 @@ def _plain_heap_astar(pm, s, g, weighted, p_weight):
 
 @pytest.mark.parametrize("seed", range(12))
 def test_the_search_expands_in_the_order_of_a_plain_heap_a_star(seed):
-    """The kernel's bookkeeping (the 4-ary heap, stamps, the successor held out of the heap)
+    """The kernel's bookkeeping (the 4-ary heap, stamps, the successor held out of the heap,
+    the weighted search's entries moved up in place)
     must not change the search: on random maps it expands exactly the nodes of a plain heapq
     A* on the same keys, in number, and returns the same path (classic, and eq. 12 weighted)."""
     from rovernav.planning import _kernels as K

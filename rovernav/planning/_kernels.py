@@ -88,22 +88,28 @@ def _heap_key(f, node, bits, buf, ibuf):
 
 
 @njit(cache=True, inline="always")
-def _sift_up(hq, i, key):
+def _sift_up(hq, i, key, pos, mask, track):
+    """Move ``key`` from slot ``i`` up to its place; with ``track`` every moved entry's node
+    gets its new slot in ``pos`` (the node is the key's low bits, ``mask``)."""
     while i > 0:
         p = (i - 1) >> 2
         kp = hq[p]
         if key < kp:
             hq[i] = kp
+            if track:
+                pos[kp & mask] = i
             i = p
         else:
             break
     hq[i] = key
+    if track:
+        pos[key & mask] = i
 
 
 @njit(cache=True, inline="always")
-def _sift_down(hq, size, key):
+def _sift_down(hq, size, key, pos, mask, track):
     """Put ``key`` at the root of the heap of ``size`` entries (the root's old entry is dropped)
-    and let it sink to its place."""
+    and let it sink to its place (``pos``: as :func:`_sift_up`)."""
     i = 0
     while True:
         ch = 4 * i + 1
@@ -117,15 +123,19 @@ def _sift_down(hq, size, key):
                 kc = kq
         if kc < key:
             hq[i] = kc
+            if track:
+                pos[kc & mask] = i
             i = ch
         else:
             break
     hq[i] = key
+    if track:
+        pos[key & mask] = i
 
 
 @njit(cache=True, nogil=True)
 def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, penalty, exclude, fallback,
-                 gh, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state,
+                 gh, parent, stamp, sid, cost, cost_weight, hq, bits, deferred, state, pos,
                  diagonal=SQRT2, corner_cutting=False):
     """8-connected A* on the padded flat cell-class grid ``cls`` (row length ``Wp``; index
     ``(row + 1) * Wp + col + 1`` for map cell (row, col)) from ``start`` to ``goal``.
@@ -145,8 +155,16 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
 
     The open list is a 4-ary heap (half the levels of a binary one) of int64 keys that order by
     f, then node (:func:`_heap_key`; ties of f go to the node nearer the goal, as h is scaled by
-    1 + TIE), without decrease-key: a node whose g improves is pushed again and the stale entry
-    is skipped when it pops (its node is closed). The best successor of each expansion is held out
+    1 + TIE), without decrease-key for the plain heuristics: a node whose g improves is pushed
+    again and the stale entry is skipped when it pops (its node is closed). Under the weighted
+    heuristic (``improved``) nearly every cell of a maze gets a better g once while open (the
+    search runs ahead and fills in behind), so there the heap keeps each open cell's place in
+    ``pos`` and a better g moves its entry up in place: no stale entries, a smaller heap, the
+    same order of expansion (the live keys are the same; 13-25 % faster on the maze, the
+    warehouse and the scaled depot). The plain searches keep the stale entries: their
+    improvements are rarer and often the best successor, held out of the heap, and ``pos``
+    writes to cells all over a large map cost them more than the stale pops (+50 % on the
+    scaled depot). The best successor of each expansion is held out
     of the heap: if it beats the heap's root it is expanded next without a push and a pop (f falls
     by the tie-break along a free straight run, and by more under the weighted heuristic), else it
     replaces the popped root in one sift. The order of expansion is the heap's own (keys are
@@ -175,6 +193,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
     buf = np.empty(1, np.float64)
     ibuf = buf.view(np.int64)
     use_cost = cost_weight > 0.0
+    dk = improved
     size = state[S_SIZE]
     expanded = state[S_EXPANDED]
     generated = state[S_GENERATED]
@@ -185,6 +204,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
         parent[start] = -1
         stamp[start] = open_tag
         hq[0] = start
+        pos[start] = 0
         size = 1
         generated = 1
     strict = exclude and phase == 0
@@ -204,7 +224,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             held = -1
         elif held >= 0:
             n = hq[0] & mask               # pop the root and push the held key in one sift
-            _sift_down(hq, size, held)
+            _sift_down(hq, size, held, pos, mask, dk)
             held = -1
         else:
             if size == 0:
@@ -222,7 +242,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
                         hm = _heuristic(r, c, gr, gc, heur, improved, p_weight, sat, gcol) * scale
                         gh[m, 1] = hm
                         f = gh[m, 0] + hm
-                        _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf))
+                        _sift_up(hq, size, _heap_key(f, m, bits, buf, ibuf), pos, mask, dk)
                         size += 1
                     nd = 0
                     state[S_FALLBACK] = 1
@@ -231,7 +251,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             n = hq[0] & mask               # pop the root
             size -= 1
             if size > 0:
-                _sift_down(hq, size, hq[size])
+                _sift_down(hq, size, hq[size], pos, mask, dk)
         if stamp[n] == closed_tag:
             continue                       # a stale entry: the node was closed with a better g
         stamp[n] = closed_tag
@@ -243,7 +263,7 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             # no room for this node's successors: reopen it and let the caller grow the heap
             stamp[n] = open_tag
             expanded -= 1
-            _sift_up(hq, size, n)          # key n: f = 0, so it pops first on resuming
+            _sift_up(hq, size, n, pos, mask, dk)          # key n: f = 0, so it pops first on resuming
             size += 1
             status = HEAP_FULL
             break
@@ -288,6 +308,11 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
                 if ng >= gh[m, 0]:
                     continue
                 hm = gh[m, 1]
+                if dk:
+                    gh[m, 0] = ng
+                    parent[m] = n
+                    _sift_up(hq, pos[m], _heap_key(ng + hm, m, bits, buf, ibuf), pos, mask, dk)
+                    continue
             else:
                 generated += 1
                 hm = _heuristic(r + _DR[k], c + _DC[k], gr, gc, heur, improved, p_weight, sat, gcol) * scale
@@ -300,11 +325,11 @@ def astar_search(cls, Wp, start, goal, heur, improved, p_weight, sat, gcol, pena
             if held < 0:
                 held = key                 # the best successor so far is held out of the heap
             elif key < held:
-                _sift_up(hq, size, held)
+                _sift_up(hq, size, held, pos, mask, dk)
                 size += 1
                 held = key
             else:
-                _sift_up(hq, size, key)
+                _sift_up(hq, size, key, pos, mask, dk)
                 size += 1
     state[S_SIZE] = size
     state[S_EXPANDED] = expanded

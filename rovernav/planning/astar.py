@@ -143,6 +143,7 @@ class PlanningMap:
         """The search's work arrays (nothing of the map in them)."""
         n = self.cls.shape[0]
         self._g = np.empty((n, 2), np.float64)          # g and h of each cell (K.astar_search)
+        self._pos = np.empty(n, np.int32)               # an open cell's place in the heap (improved)
         self._parent = np.empty(n, np.int32)
         self._stamp = np.zeros(n, np.int32)
         self._sid = 0
@@ -298,7 +299,7 @@ class PlanningMap:
             status = K.astar_search(self.cls, self.Wp, start, goal, heur, improved, p_weight, self.sat,
                                     gcol, penalty, exclude, fallback, self._g, self._parent, self._stamp, sid,
                                     self.cost_flat, cost_weight, self._heap, self._key_bits,
-                                    self._deferred, state, diagonal, corner_cutting)
+                                    self._deferred, state, self._pos, diagonal, corner_cutting)
             if status != K.HEAP_FULL:
                 break
             self._heap = np.concatenate([self._heap, np.empty_like(self._heap)])
