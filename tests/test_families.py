@@ -128,6 +128,23 @@ def test_a_firmware_like_car_brakes_from_its_demand_and_keeps_off_the_wall(tmp_p
     assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
 
 
+def test_a_firmware_like_car_does_not_pass_in_front_of_a_walker_waiting_mid_crossing(tmp_path):
+    """stopgo seed 130, car with the firmware's fitted response: a walker stopped where he
+    crosses the route, 1 m beside it; the car passed in front of him at 0.3 m/s, he went on at
+    0.77 m/s (18.1 s) and walked into it (19.1 s; the tracker showed his velocity 0.6 s later,
+    and the car stops with a lag). The way ahead of a track that stopped mid-walk is kept out
+    (``RecoveryConfig.parked_resume_s``): the car goes round behind him. With the rule off the
+    contact comes back. (25 s of the run.)"""
+    from dataclasses import replace
+    from sitl.scenario import with_dynamics, with_steering
+    scn = with_dynamics(with_steering(random_scenario(130, tmp_path, family="stopgo"), "car"), "firmware")
+    scn = replace(scn, duration_s=25.0)
+    r = run(scn, SimConfig(record=False))
+    assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
+    off = run(scn, SimConfig(record=False, recovery_overrides=(("parked_resume_s", 0.0),)))
+    assert off.collisions_moving == 1, off.summary()
+
+
 @pytest.mark.skipif(not (SHARED_MAPS / "depot.yaml").is_file(), reason="needs ../shared/maps (Nav2's depot)")
 @pytest.mark.parametrize("seed", [1, 2])
 def test_the_firmware_like_car_gets_past_the_walker_who_paces_its_route(seed):

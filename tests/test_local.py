@@ -305,3 +305,51 @@ def test_an_evasion_takes_a_gap_that_is_enough_with_the_most_room_not_the_fastes
     assert _evasion_pick(ev, V) == 2        # enough gap, the most room, the slowest (not the inadmissible 4)
     ev.dynamic = np.array([0.2, 0.35, 0.3, 0.1, 3.0])
     assert _evasion_pick(ev, V) == 1        # none gets enough: the largest gap
+
+
+def _walk_then_stand(ctl, grid, path, stand_s=3.0, resume_s=None):
+    """A walker crosses at 0.8 m/s for 3 s toward +x, then stands at (7.4, 10); the rover, 4 m
+    away, holds still beside ``path``. Returns the commands of each 0.1 s period."""
+    from rovernav.tracking import Tracks
+    ctl.set_path(np.asarray(path, float), 0.0)
+    st = RobotState(path[0][0], path[0][1], -math.pi / 2, 0.0, 0.0)
+    cmds = []
+    for i in range(int((3.0 + stand_s) / 0.1)):
+        t = i * 0.1
+        x = 5.0 + 0.8 * min(t, 3.0)
+        v = 0.8 if t < 3.0 else 0.0
+        tr = Tracks(ids=np.array([7]), pos=np.array([[x, 10.0]]), vel=np.array([[v, 0.0]]),
+                    pos_cov=np.eye(2)[None] * 0.01, radius=np.array([0.3]), t=t)
+        cmds.append(ctl.step(t, st, grid, tr))
+    return cmds
+
+
+def test_a_walker_who_stopped_mid_crossing_keeps_the_way_ahead_of_him():
+    """A track that walked and stopped (parked) goes on the way it went, as a person waiting in
+    the middle of a crossing does: the stretch ahead of it it covers in ``parked_resume_s`` at its
+    pace before is kept out like the track itself. A path in front of him is replanned around
+    (the discs ahead are in ``parked_discs``), a path behind him is not; with the rule off the
+    path in front is not either (stopgo seed 130 in the firmware-like car suite: he walked into
+    the car that passed 1 m in front of him when he went on)."""
+    n = 80
+    text = "; resolution = 0.25\n" + "\n".join("#" * n if r in (0, n - 1) else "#" + "." * (n - 2) + "#"
+                                               for r in range(n))
+    grid = parse_text_grid(text)
+    front = [(9.0, 14.0), (9.0, 6.0)]          # 1.6 m east of where he stands: on his way
+    behind = [(5.8, 14.0), (5.8, 6.0)]         # 1.6 m west: where he came from
+    ctl = LocalController(LIM)
+    cmds = _walk_then_stand(ctl, grid, front)
+    discs = ctl.parked_discs()
+    assert len(discs) == 3                     # the track and two discs along his way
+    ahead = discs[1:]
+    assert np.allclose(ahead[:, 1], 10.0) and np.all(ahead[:, 0] > 7.4)
+    assert ahead[:, 0].max() == pytest.approx(7.4 + 0.8 * 1.5, abs=0.15)
+    assert any(c.replan and "parked obstacle 7" in c.reason for c in cmds)
+    cmds = _walk_then_stand(LocalController(LIM), grid, behind)
+    assert not any(c.replan and "parked obstacle" in c.reason for c in cmds)
+    off = LocalController(LIM, recovery=RecoveryConfig(parked_resume_s=0.0))
+    cmds = _walk_then_stand(off, grid, front)
+    assert len(off.parked_discs()) == 1
+    assert not any(c.replan and "parked obstacle" in c.reason for c in cmds)
+    with pytest.raises(ValueError, match="parked_resume_s"):
+        RecoveryConfig(parked_resume_s=-1.0)

@@ -86,6 +86,15 @@ class RecoveryConfig:
     parked_after_s: float = 2.0
     parked_radius_m: float = 0.4
     parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
+    # a track that walked before it stopped goes on the way it went, as a person waiting in the
+    # middle of a crossing does: the stretch it covers in parked_resume_s at its pace before it
+    # stopped (at most 1.5 m/s), ahead of it along its heading then, is kept out as the track is
+    # (``parked_discs``), while the trail still holds its walk (``patrol_window_s``; one that
+    # has stood longer is no longer taken to be crossing). Without it the stub's car passed 1 m
+    # in front of a walker who had stopped where he crossed its route, and he walked into it
+    # when he went on (stopgo seed 130: the tracker showed his new velocity 0.6 s later, and the
+    # car stops with a lag). 0: off
+    parked_resume_s: float = 1.5
     restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
     restart_cycles: int = 1        # ... or, in a crowd, this many admissible periods in a row (3 froze it longer: 11/12 vs 10/12 crowd seeds)
     narrow_clearance_m: float = 0.2   # skid: a path ahead closer than this to obstacles is a passage
@@ -154,7 +163,7 @@ class RecoveryConfig:
                 raise ValueError(f"{k} must be > 0, got {v}")
         if self.max_replans < 0:
             raise ValueError("max_replans must be >= 0")
-        for k in ("giveup_s", "patrol_after_s"):
+        for k in ("giveup_s", "patrol_after_s", "parked_resume_s"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be finite and >= 0, got {v}")
@@ -198,6 +207,7 @@ class LocalController:
         self._anchors: dict = {}    # track id -> (t, x, y): where and since when it stands
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
         self._parked_discs = np.zeros((0, 3))
+        self._resume: dict = {}              # parked track id -> its way ahead as (x, y, radius) discs
         self._replanned_for: set = set()     # parked track ids a replan already went around
         self._trails: dict = {}              # track id -> [(t, x, y, radius)], every 0.5 s over patrol_window_s
         self._patrolled: set = set()         # track ids a replan went around as patrollers
@@ -945,6 +955,7 @@ class LocalController:
             self._anchors.clear()
             self.parked = np.zeros(0, bool)
             self._parked_discs = np.zeros((0, 3))
+            self._resume = {}
             return obstacles
         parked = np.zeros(len(obstacles.pos), bool)
         anchors = {}
@@ -960,20 +971,45 @@ class LocalController:
         sig = position_sigma(obstacles.pos_cov[sel]) if sel.any() else np.zeros(0)
         self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
                                               + self.rc.parked_radius_m])
+        self._resume = {}
+        if self.rc.parked_resume_s > 0 and sel.any():
+            for k, disc in zip(np.flatnonzero(sel), self._parked_discs):
+                i = int(obstacles.ids[k])
+                way = self._way_ahead(i, self._anchors[i], disc)
+                if way is not None:
+                    self._resume[i] = way
         return self._settle_view(obstacles)
+
+    def _way_ahead(self, i: int, anchor, disc) -> np.ndarray | None:
+        """(2, 3) discs along the way a parked track went before it stopped (its trail over the
+        3 s before its anchor: 0.5 m or more in 0.5 s or more), ``parked_resume_s`` at that pace
+        ahead of it, at the parked disc's radius; None where it did not walk."""
+        t0, ax, ay = anchor
+        pre = [p for p in self._trails.get(i, ()) if t0 - 3.0 <= p[0] <= t0]
+        if not pre:
+            return None
+        dx, dy, dt = ax - pre[0][1], ay - pre[0][2], t0 - pre[0][0]
+        dist = math.hypot(dx, dy)
+        if dist < 0.5 or dt < 0.5:
+            return None
+        reach = min(dist / dt, 1.5) * self.rc.parked_resume_s
+        ux, uy = dx / dist, dy / dist
+        return np.array([(disc[0] + ux * f * reach, disc[1] + uy * f * reach, disc[2]) for f in (0.5, 1.0)])
 
     def parked_discs(self) -> np.ndarray:
         """The parked tracks of the last step as (x, y, radius) discs, for a replan to go around
-        them as static obstacles (radius + 2 sigma + the parked radius), and the trails of the
+        them as static obstacles (radius + 2 sigma + the parked radius), the way ahead of those that
+        walked before they stopped (``parked_resume_s``), and the trails of the
         patrollers a replan went around (every 0.5 m, radius + the parked radius: the car's
         Hybrid A* takes the parked radius off again)."""
         live = [i for i in self._patrolled if i in self._trails]
-        if not live:
+        if not live and not self._resume:
             return self._parked_discs
-        return np.vstack([self._parked_discs] + [_trail_discs(self._trails[i], self.rc.parked_radius_m) for i in live])
+        return np.vstack([self._parked_discs] + list(self._resume.values())
+                         + [_trail_discs(self._trails[i], self.rc.parked_radius_m) for i in live])
 
     def _trail(self, t: float, obstacles) -> None:
-        if self.rc.patrol_after_s <= 0:
+        if self.rc.patrol_after_s <= 0 and self.rc.parked_resume_s <= 0:
             return
         keep = t - self.rc.patrol_window_s
         seen = set()
@@ -1025,6 +1061,9 @@ class LocalController:
             d = np.hypot(samples[:, 0] - obstacles.pos[k, 0], samples[:, 1] - obstacles.pos[k, 1]).min()
             if d < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
                 return i
+            for x, y, _ in self._resume.get(i, ()):     # the way it will go on
+                if np.hypot(samples[:, 0] - x, samples[:, 1] - y).min() < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
+                    return i
         return None
 
     def _align(self, st: RobotState, fs: FollowState, grid, obstacles, ahead) -> float | None:
