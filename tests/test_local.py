@@ -327,16 +327,17 @@ def _walk_then_stand(ctl, grid, path, stand_s=3.0, resume_s=None):
 def test_a_walker_who_stopped_mid_crossing_keeps_the_way_ahead_of_him():
     """A track that walked and stopped (parked) goes on the way it went, as a person waiting in
     the middle of a crossing does: the stretch ahead of it it covers in ``parked_resume_s`` at its
-    pace before is kept out like the track itself. A path in front of him is replanned around
-    (the discs ahead are in ``parked_discs``), a path behind him is not; with the rule off the
-    path in front is not either (stopgo seed 130 in the firmware-like car suite: he walked into
+    pace before is kept out like the track itself, near the rover. A path in front of him is
+    replanned around (the discs ahead are in ``parked_discs``), a path behind him is not, nor one
+    in front of him 7 m from the rover; with the rule off the path in front is not either (stopgo seed 130 in the firmware-like car suite: he walked into
     the car that passed 1 m in front of him when he went on)."""
     n = 80
     text = "; resolution = 0.25\n" + "\n".join("#" * n if r in (0, n - 1) else "#" + "." * (n - 2) + "#"
                                                for r in range(n))
     grid = parse_text_grid(text)
-    front = [(9.0, 14.0), (9.0, 6.0)]          # 1.6 m east of where he stands: on his way
-    behind = [(5.8, 14.0), (5.8, 6.0)]         # 1.6 m west: where he came from
+    front = [(9.0, 12.0), (9.0, 6.0)]          # 1.6 m east of where he stands: on his way
+    behind = [(5.8, 12.0), (5.8, 6.0)]         # 1.6 m west: where he came from
+    far = [(9.0, 17.0), (9.0, 6.0)]            # on his way, but the rover still 7 m from it
     ctl = LocalController(LIM)
     cmds = _walk_then_stand(ctl, grid, front)
     discs = ctl.parked_discs()
@@ -351,5 +352,11 @@ def test_a_walker_who_stopped_mid_crossing_keeps_the_way_ahead_of_him():
     cmds = _walk_then_stand(off, grid, front)
     assert len(off.parked_discs()) == 1
     assert not any(c.replan and "parked obstacle" in c.reason for c in cmds)
-    with pytest.raises(ValueError, match="parked_resume_s"):
-        RecoveryConfig(parked_resume_s=-1.0)
+    # farther than parked_resume_near_m from the rover he will have gone on by the time it is there
+    ctl = LocalController(LIM)
+    cmds = _walk_then_stand(ctl, grid, far)
+    assert len(ctl.parked_discs()) == 1
+    assert not any(c.replan and "parked obstacle" in c.reason for c in cmds)
+    for k, bad in (("parked_resume_s", -1.0), ("parked_resume_near_m", 0.0)):
+        with pytest.raises(ValueError, match=k):
+            RecoveryConfig(**{k: bad})

@@ -95,6 +95,11 @@ class RecoveryConfig:
     # when he went on (stopgo seed 130: the tracker showed his new velocity 0.6 s later, and the
     # car stops with a lag). 0: off
     parked_resume_s: float = 1.5
+    # ... only where that way comes within this distance of the rover: farther off he will have
+    # gone on by the time the rover is there, and a way kept out far ahead closed the only
+    # opening of a narrow world's wall and sent the car round by another (narrow seed 42: 97 s
+    # without the rule, the time limit with it kept out anywhere)
+    parked_resume_near_m: float = 3.0
     restart_gap_m: float = 0.3     # predicted gap to tracks needed to drive on after a stop
     restart_cycles: int = 1        # ... or, in a crowd, this many admissible periods in a row (3 froze it longer: 11/12 vs 10/12 crowd seeds)
     narrow_clearance_m: float = 0.2   # skid: a path ahead closer than this to obstacles is a passage
@@ -157,7 +162,7 @@ class RecoveryConfig:
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
                   "backup_v", "lookahead_m", "patrol_window_s", "patrol_min_s", "patrol_min_walk_m",
-                  "patrol_extent_m"):
+                  "patrol_extent_m", "parked_resume_near_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{k} must be > 0, got {v}")
@@ -497,7 +502,7 @@ class LocalController:
 
     def _step(self, t: float, st: RobotState, grid: OccupancyGrid, obstacles=None) -> Command:
         ev: list = []
-        obstacles = self._settle(t, obstacles)
+        obstacles = self._settle(t, obstacles, st)
         if self.follower is None or self.state in ("idle", "failed", "arrived"):
             return Command(0.0, 0.0, self.state, self.reason, events=ev)
         fs = self.follower.update(st.x, st.y)
@@ -947,7 +952,7 @@ class LocalController:
         return line_clear((st.x, st.y), xy, grid.distance_field, grid.origin, grid.resolution,
                           self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
 
-    def _settle(self, t: float, obstacles):
+    def _settle(self, t: float, obstacles, st: RobotState | None = None):
         """Mark parked tracks (and predict them standing); forget anchors of vanished tracks;
         keep each track's trail (for :meth:`_patrollers`)."""
         self._trail(t, obstacles)
@@ -972,11 +977,12 @@ class LocalController:
         self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
                                               + self.rc.parked_radius_m])
         self._resume = {}
-        if self.rc.parked_resume_s > 0 and sel.any():
+        if self.rc.parked_resume_s > 0 and sel.any() and st is not None:
             for k, disc in zip(np.flatnonzero(sel), self._parked_discs):
                 i = int(obstacles.ids[k])
                 way = self._way_ahead(i, self._anchors[i], disc)
-                if way is not None:
+                if way is not None and np.hypot(way[:, 0] - st.x, way[:, 1] - st.y).min() \
+                        <= self.rc.parked_resume_near_m + way[0, 2]:
                     self._resume[i] = way
         return self._settle_view(obstacles)
 
