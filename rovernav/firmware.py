@@ -259,7 +259,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             # as an operator does on the service's warning: its window and rollouts start from the
             # demand, and it keeps off the walls and out of the depot's wrong aisle (6 of 6 runs,
             # 2 of 2 slow untold); behind the walker it arrives since the nudge and pacing fixes
-            # (9 of 9 with this round's code, 2 of 4 before; README, "Behind the walker, told the lag"). The skid is
+            # (12 of 12 with the last two rounds' code, 2 of 4 before; README, "Behind the walker, told the lag"). The skid is
             # not told (0.3 s: no gain). ``limits`` / --limits override it (stop_lag_s=0: untold)
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5,

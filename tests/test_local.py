@@ -307,7 +307,7 @@ def test_an_evasion_takes_a_gap_that_is_enough_with_the_most_room_not_the_fastes
     assert _evasion_pick(ev, V) == 1        # none gets enough: the largest gap
 
 
-def _walk_then_stand(ctl, grid, path, stand_s=3.0, resume_s=None):
+def _walk_then_stand(ctl, grid, path, stand_s=3.0):
     """A walker crosses at 0.8 m/s for 3 s toward +x, then stands at (7.4, 10); the rover, 4 m
     away, holds still beside ``path``. Returns the commands of each 0.1 s period."""
     from rovernav.tracking import Tracks

@@ -952,7 +952,7 @@ class LocalController:
         return line_clear((st.x, st.y), xy, grid.distance_field, grid.origin, grid.resolution,
                           self.limits.radius + self.rc.car_line_margin_m + 0.5 * grid.resolution)
 
-    def _settle(self, t: float, obstacles, st: RobotState | None = None):
+    def _settle(self, t: float, obstacles, st: RobotState):
         """Mark parked tracks (and predict them standing); forget anchors of vanished tracks;
         keep each track's trail (for :meth:`_patrollers`)."""
         self._trail(t, obstacles)
@@ -977,7 +977,7 @@ class LocalController:
         self._parked_discs = np.column_stack([obstacles.pos[sel], obstacles.radius[sel] + self.dwa.sigma_k * sig
                                               + self.rc.parked_radius_m])
         self._resume = {}
-        if self.rc.parked_resume_s > 0 and sel.any() and st is not None:
+        if self.rc.parked_resume_s > 0 and sel.any():
             for k, disc in zip(np.flatnonzero(sel), self._parked_discs):
                 i = int(obstacles.ids[k])
                 way = self._way_ahead(i, self._anchors[i], disc)
@@ -1064,11 +1064,10 @@ class LocalController:
             i = int(obstacles.ids[k])
             if i in self._replanned_for:
                 continue
-            d = np.hypot(samples[:, 0] - obstacles.pos[k, 0], samples[:, 1] - obstacles.pos[k, 1]).min()
-            if d < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
-                return i
-            for x, y, _ in self._resume.get(i, ()):     # the way it will go on
-                if np.hypot(samples[:, 0] - x, samples[:, 1] - y).min() < obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m:
+            touch = obstacles.radius[k] + self.limits.radius + self.rc.parked_radius_m
+            # where it stands, and the way it will go on (``_way_ahead``)
+            for x, y in [obstacles.pos[k]] + [d[:2] for d in self._resume.get(i, ())]:
+                if np.hypot(samples[:, 0] - x, samples[:, 1] - y).min() < touch:
                     return i
         return None
 
