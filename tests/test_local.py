@@ -116,6 +116,53 @@ def test_gives_up_after_the_replan_budget():
     assert cmd.state == "failed" and "gave up after 0 replans in 0 s" in cmd.reason and asked == 0
 
 
+def _two_walls_grid():
+    """Two walls across the way east (columns 40 and 52, x = 10 and 13 m), the goal behind both."""
+    n = 64
+    rows = [["."] * n for _ in range(n)]
+    for i in range(n):
+        rows[0][i] = rows[-1][i] = rows[i][0] = rows[i][-1] = "#"
+        rows[i][40] = rows[i][52] = "#"
+    return parse_text_grid("; resolution = 0.25\n" + "\n".join("".join(r) for r in rows))
+
+
+def _replans_until_given_up(rc: RecoveryConfig):
+    """The rover stuck at the first wall; its first replan puts it past it (as a way round
+    would), 3 m nearer the goal, where the second wall stops it again. The replans asked for
+    until the controller gave up, and its last command."""
+    grid = _two_walls_grid()
+    ctl = LocalController(LIM, recovery=rc)
+    goal = np.array([15.0, 8.0])
+    ctl.set_path(np.array([[6.0, 8.0], goal]), 0.0)
+    t, st, asked = 0.0, RobotState(9.0, 8.0, 0.0), 0
+    for _ in range(4000):
+        cmd = ctl.step(t, st, grid)
+        if cmd.replan:
+            asked += 1
+            if asked == 1:
+                st = RobotState(12.0, 8.0, 0.0)
+            ctl.set_path(np.array([[st.x, st.y], goal]), t, replanned=True)
+        if cmd.state == "failed":
+            break
+        t += 0.1
+    return asked, cmd
+
+
+def test_the_replan_budget_starts_over_after_progress():
+    """The budget is for being stuck: once the rover is replan_reset_m nearer the goal than at
+    the budget's first replan, it starts over (a long crowd crossing gave up while it still got
+    on); stuck again without progress, it is spent as before."""
+    fast = RecoveryConfig(stuck_after_s=2.0, wait_s=0.5, rotate_s=0.5, max_replans=2, giveup_s=0.0)
+    asked, cmd = _replans_until_given_up(replace(fast, replan_reset_m=0.0))
+    assert cmd.state == "failed" and "gave up after 2 replans" in cmd.reason and asked == 2
+    asked, cmd = _replans_until_given_up(fast)            # replan_reset_m = 2 m: 3 m gained
+    assert cmd.state == "failed" and "gave up after 2 replans" in cmd.reason and asked == 3
+    asked, cmd = _replans_until_given_up(replace(fast, replan_reset_m=4.0))   # 3 m is not enough
+    assert cmd.state == "failed" and asked == 2
+    with pytest.raises(ValueError, match="replan_reset_m"):
+        RecoveryConfig(replan_reset_m=-1.0)
+
+
 def test_recovery_config_rejects_a_bad_giveup_time():
     for bad in (-1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="giveup_s"):

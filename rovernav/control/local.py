@@ -24,7 +24,8 @@ grown by ``min_progress_m`` for ``stuck_after_s``:
 
 After ``max_replans`` replans for one goal, the first of them at least ``giveup_s`` ago, the
 controller gives up (state ``failed``) with the reason, and commands a stop until it gets a new
-path.
+path. The budget starts over whenever the rover gets ``replan_reset_m`` nearer the goal than it
+was at the budget's first replan (stuck is what it is for, not a long way with stops on it).
 """
 
 from __future__ import annotations
@@ -72,6 +73,13 @@ class RecoveryConfig:
     # by in 5 s (car edge seed 140, which arrives when it keeps trying); a static blockage takes
     # longer than this for its five rounds of recoveries anyway. 0: the count alone
     giveup_s: float = 20.0
+    # ... and the budget starts over once the rover is this much nearer the goal (its best
+    # remaining distance, kept across replans) than when the budget's first replan was asked
+    # for: the budget is for being stuck, not for a long way with stops on it. Without it a
+    # crossing of a dense crowd (80-110 s, a few replans between gains of 3-10 m) gave up after
+    # its fifth replan while it was still getting on (crowd seed 0, crowd_blind seed 43). 0: the
+    # budget holds for the whole goal
+    replan_reset_m: float = 2.0
     # the final approach always ends: within approach_radius_m of the goal for approach_s (in all) without
     # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
     # creeping around it), the controller stops with "goal blocked" and the closest approach
@@ -168,7 +176,7 @@ class RecoveryConfig:
                 raise ValueError(f"{k} must be > 0, got {v}")
         if self.max_replans < 0:
             raise ValueError("max_replans must be >= 0")
-        for k in ("giveup_s", "patrol_after_s", "parked_resume_s"):
+        for k in ("giveup_s", "patrol_after_s", "parked_resume_s", "replan_reset_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be finite and >= 0, got {v}")
@@ -196,7 +204,8 @@ class LocalController:
         self.state = "idle"
         self.reason = "no path"
         self.replans = 0
-        self._first_replan_t: float | None = None    # when the first replan of the goal was asked for
+        self._first_replan_t: float | None = None    # when the first replan of the budget was asked for
+        self._budget_from = math.inf          # ... and the rover's least path length to the goal then
         self.history: list[tuple[float, str, str]] = []
         self._since = 0.0
         self._best_remaining = math.inf
@@ -322,6 +331,7 @@ class LocalController:
         if not replanned:
             self.replans = 0
             self._first_replan_t = None
+            self._budget_from = math.inf
             self._approach = None
             self._patrolled.clear()
         self._best_remaining = math.inf
@@ -546,6 +556,9 @@ class LocalController:
         if fs.remaining_m < self._progress_best - self.rc.min_progress_m:
             # (kept across replans: a replan's new path is no progress, a restart neither)
             self._progress_best, self._progress_t = fs.remaining_m, t
+            if self.replans and self.rc.replan_reset_m > 0 and \
+                    self._progress_best < self._budget_from - self.rc.replan_reset_m:
+                self.replans, self._first_replan_t, self._budget_from = 0, None, math.inf
         ahead = self.follower.window(fs.progress_m - 0.5, fs.progress_m + self.lookahead_m + 1.0)
         # a car aims along lines with a margin: one that grazes a wall leads it to a place
         # where it cannot turn away (a skid-steer rover turns in place out of it)
@@ -832,6 +845,7 @@ class LocalController:
         more. Then the controller fails with the reason (and the caller stops the rover)."""
         if self._first_replan_t is None:
             self._first_replan_t = t        # the budget's time runs from the first request
+            self._budget_from = self._progress_best
         if self.replans < self.rc.max_replans or t - self._first_replan_t < self.rc.giveup_s:
             return False
         self._go(t, "failed", f"gave up after {self.replans} replans in {t - self._first_replan_t:.0f} s; "
