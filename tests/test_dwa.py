@@ -545,6 +545,45 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     from rovernav.service.config import DwaSection
     assert DwaSection().separation_reaction_s == DWAConfig().separation_reaction_s
     assert DwaSection().wall_margin_s == DWAConfig().wall_margin_s
+    assert DwaSection().follow_clear == DWAConfig().follow_clear
+
+
+@pytest.mark.parametrize("u", [0.4, 1.0])
+@pytest.mark.parametrize("gap", [1.0, 2.0, 4.0])
+@pytest.mark.parametrize("offset", [0.0, 0.4])
+def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, gap, offset):
+    """A skid-steer rover behind a track that walks away along its heading line: at the
+    separation speed it can stop should the track turn back, and still has the track's walk over
+    the time it needs to get out of its way (clear_time: a right-angle turn in place and the rest
+    of the contact distance plus FOLLOW_MARGIN_M) between them. A track off that line, one
+    walking toward the rover, and a car: the stopping rule alone."""
+    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, separation_speed
+    lim, r = RobotLimits(v_max=3.0), 0.3
+    ahead = obstacles([[lim.radius + r + gap, offset]], [[u, 0.0]], radius=r)
+    plain = separation_speed(0.0, 0.0, 0.0, ahead, lim, 1.5, reaction_s=0.3)
+    follow = separation_speed(0.0, 0.0, 0.0, ahead, lim, 1.5, reaction_s=0.3, follow=True)
+    assert follow < plain
+    reach = r + lim.radius + FOLLOW_MARGIN_M
+    room = u * float(clear_time(lim, [reach - offset])[0])
+    d = math.hypot(lim.radius + r + gap, offset)
+    g, cb = d - r - lim.radius, (lim.radius + r + gap) / d
+    c = (follow - 0.05) * cb                  # the speed toward the track (the cap is along the heading)
+    if g < u * 0.3 + room:
+        assert c == pytest.approx(0.0, abs=1e-9)     # no room for it at any speed: the rover stands
+    else:
+        left = _worst_case_gap(c, u, g, lim.dec_v, 0.0, 0.3)
+        assert room - 0.01 < left < room + 0.01 + 0.05 * 0.3     # tight: the stop binds here
+    aside = obstacles([[lim.radius + r + gap, reach + 0.05]], [[u, 0.0]], radius=r)
+    toward = obstacles([[lim.radius + r + gap, offset]], [[-u, 0.0]], radius=r)
+    for obs in (aside, toward):
+        assert separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3, follow=True) == \
+            separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3)
+    car = RobotLimits(v_max=3.0, steering="car")
+    assert separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3, follow=True) == \
+        separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3)
+    # the turn: ramped at acc_w up to w_max, then at w_max (a slower ramp takes longer)
+    assert float(clear_time(RobotLimits(), [0.0])[0]) == pytest.approx(0.5 + (math.pi / 2 - 0.375) / 1.5)
+    assert clear_time(RobotLimits(acc_w=1.0, dec_w=1.0), [0.5])[0] > clear_time(RobotLimits(), [0.5])[0]
 
 
 @pytest.mark.parametrize("age", [0.1, 0.45])

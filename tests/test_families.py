@@ -162,6 +162,24 @@ def test_the_firmware_like_car_gets_past_the_walker_who_paces_its_route(seed):
     assert r.time_s < 45.0, r.summary()
 
 
+@pytest.mark.skipif(not (SHARED_MAPS / "depot.yaml").is_file(), reason="needs ../shared/maps (Nav2's depot)")
+def test_the_skid_rover_behind_a_walker_keeps_room_to_get_out_of_his_way():
+    """configs/scenarios/walker_depot_away.toml, the firmware walker drive at the harness's
+    default phase: the walker sets off ahead of the rover along its route and turns back after
+    2.5 m. The skid-steer rover (the firmware's response) follows far enough behind to get out
+    of his line when he comes back (DWAConfig.follow_clear), and he never touches it; without
+    that it follows 1 m behind at his pace, stops when he turns, and he walks into it (as in
+    every real-firmware skid drive before)."""
+    from sitl.scenario import load_scenario, with_dynamics, with_steering
+    scn = with_dynamics(with_steering(load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+                                                    / "walker_depot_away.toml"), "skid"), "firmware")
+    # the response time the firmware harness tells its skid frame
+    r = run(scn, SimConfig(record=False, response_time_s=0.25), seed=2)
+    assert r.success and r.collisions == 0, r.summary()
+    off = run(scn, SimConfig(record=False, response_time_s=0.25, dwa_overrides=(("follow_clear", False),)), seed=2)
+    assert off.collisions_stopped >= 1 and off.collisions_moving == 0, off.summary()
+
+
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):
     """Every wall opening of the narrow family is 0.2-0.4 m wider than the rover's diameter
     (measured on the map: runs of free cells through a wall)."""

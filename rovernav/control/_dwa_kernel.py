@@ -560,13 +560,13 @@ def _stand_time(c, dec, lag, v_stand):
 
 
 @njit(cache=True, nogil=True)
-def separation_speed(x, y, yaw, pos, speed, rad, age, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
+def separation_speed(x, y, yaw, pos, speed, rad, age, extra, robot_r, sep_time, dec, lag, reaction, directional, v_stand):
     """See :func:`rovernav.control.dwa.separation_speed` (the speed along the heading; +inf:
     no cap). Per track the stopping rule is solved for the closing speed by bisection: the rover's
     reaction + stopping distance plus the track's walk until the rover stands is at most the gap
     (both increase with the closing speed). ``age``: per track, how far (s) its position is
     predicted on from its last measurement; ``speed``: per track, the speed it may turn at the
-    rover with."""
+    rover with; ``extra``: per track, more seconds of its walk the rover must leave room for."""
     K = pos.shape[0]
     ch = math.cos(yaw)
     sh = math.sin(yaw)
@@ -584,7 +584,7 @@ def separation_speed(x, y, yaw, pos, speed, rad, age, robot_r, sep_time, dec, la
             if cb <= 0.05:
                 continue
         u = speed[k]
-        walk = reaction + 2.0 * age[k]
+        walk = reaction + 2.0 * age[k] + extra[k]
         hi = gap / sep_time
         lo = 0.0
         if hi * reaction + hi * hi / (2.0 * dec) + hi * lag + u * (walk + _stand_time(hi, dec, lag, v_stand)) > gap:

@@ -136,6 +136,10 @@ class DWAConfig:
     # tracker's velocity estimate of a walker that turns back changes sign 0.36 s after the turn
     # (10 Hz detections, 0.05 m noise)
     separation_reaction_s: float = 0.3
+    # full mode, skid-steer: behind a track that walks away along a line through the rover,
+    # the separation rule also leaves room for the rover to get out of that line should the
+    # track turn back (:func:`separation_speed`'s ``follow``)
+    follow_clear: bool = True
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
     # is contact-free over the horizon (constant-velocity predictions of a crowd cover every arc
@@ -558,12 +562,14 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     sep_s = cfg.separation_time_s if stop_rule or cfg.crowd_separation_s is None else cfg.crowd_separation_s
     if cfg.mode == "full" and sep_s > 0 and obstacles is not None and len(obstacles.pos):
         v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, sep_s,
-                                            reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule))
+                                            reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule,
+                                            follow=cfg.follow_clear))
     return v_top
 
 
 def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLimits, separation_time_s: float,
-                     directional: bool = True, reaction_s: float = 0.0, stop_rule: bool = True) -> float:
+                     directional: bool = True, reaction_s: float = 0.0, stop_rule: bool = True,
+                     follow: bool = False) -> float:
     """Speed and separation monitoring (after ISO/TS 15066's protective separation distance):
     the highest speed at which the rover, at (x, y, yaw), keeps its distance to every track.
     Predictions can be wrong (a pedestrian turns back), so two rules, the stricter one counts:
@@ -588,7 +594,18 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     speed in a crowd, where tracks 1 m away abeam are the norm.) Otherwise every track counts as
     if dead ahead. A track already touching the rover's disc allows 0.05 m/s. +inf: no cap. The
     result carries 0.05 m/s of slack (a crawl is always allowed). ``stop_rule`` False: the
-    separation time only (where stopping is no safe choice: :func:`crowd_step`)."""
+    separation time only (where stopping is no safe choice: :func:`crowd_step`).
+    ``follow`` (a skid-steer rover; with the stopping rule): behind a track ahead on its heading
+    line (within the track's radius + the rover's + ``FOLLOW_MARGIN_M`` of it) that walks away
+    from it (0.1 m/s or more), stopping is not enough: should it turn back, it walks into the
+    standing rover (a blind walker does). So the track's walk also counts the time the rover
+    then needs to get out of its way (:func:`clear_time`: a right-angle turn in place and the
+    rest of that distance driven from rest). (Judged on the track's own course line instead,
+    whose direction is the tracker's jittering velocity, it held the rover back as far but left
+    6 of those 8 seeds with the contact, against 1.) Without it the rover followed a walker 1 m behind at his pace,
+    and when he turned back it could stop but not get out of his way: one stopped contact in
+    every real-firmware skid drive of ``rovernav firmware --walker`` (6 of 6), and in 7 of 8
+    seeds of the stub's (configs/scenarios/walker_depot_away.toml)."""
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf
@@ -597,12 +614,38 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     rad = np.ascontiguousarray(obstacles.radius, float).reshape(-1)
     if not stop_rule:     # the separation time only (a standing track, a vehicle that stops at once)
         return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), np.zeros(len(pos)),
-                                         rad, age, float(limits.radius), float(separation_time_s), math.inf, 0.0,
+                                         rad, age, np.zeros(len(pos)), float(limits.radius), float(separation_time_s), math.inf, 0.0,
                                          0.0, bool(directional), STAND_SPEED))
+    extra = np.zeros(len(pos))
+    if follow and not limits.is_car:
+        vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
+        rx, ry = pos[:, 0] - x, pos[:, 1] - y                  # each track from the rover
+        ch, sh = math.cos(yaw), math.sin(yaw)
+        lateral = np.abs(ry * ch - rx * sh)                    # off the rover's heading line
+        reach = rad + limits.radius + FOLLOW_MARGIN_M
+        ahead = (rx * ch + ry * sh > 0.0) & (lateral < reach)
+        away = (np.hypot(vel[:, 0], vel[:, 1]) >= 0.1) & (vel[:, 0] * rx + vel[:, 1] * ry > 0.0)
+        extra = np.where(ahead & away, clear_time(limits, reach - lateral), 0.0)
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
-                                     rad, age, float(limits.radius), float(separation_time_s), float(limits.dec_v),
+                                     rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
                                      float(reaction_s), bool(directional), STAND_SPEED))
+
+
+FOLLOW_MARGIN_M = 0.1   # how far beyond the contact distance the rover gets out of a followed track's line
+
+
+def clear_time(limits: RobotLimits, d) -> np.ndarray:
+    """The time (s) a skid-steer rover standing on a line needs to be ``d`` m (per item) off it:
+    a right-angle turn in place, its yaw rate ramped at ``acc_w`` up to ``w_max``, then ``d``
+    driven from rest at ``acc_v`` (no time to slow the turn: the drive can start on its way).
+    For the default limits and 0.7 m, 2.5 s; ArduPilot's skid frame (its turn-rate ramp,
+    ATC_STR_ACC_MAX 120 deg/s^2) 2.6 s."""
+    th = 0.5 * math.pi
+    t1 = limits.w_max / limits.acc_w
+    a1 = 0.5 * limits.w_max * t1
+    turn = math.sqrt(2.0 * th / limits.acc_w) if a1 >= th else t1 + (th - a1) / limits.w_max
+    return turn + np.sqrt(2.0 * np.maximum(np.asarray(d, float), 0.0) / limits.acc_v)
 
 
 def track_speed(obstacles) -> np.ndarray:
