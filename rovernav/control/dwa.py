@@ -136,8 +136,8 @@ class DWAConfig:
     # tracker's velocity estimate of a walker that turns back changes sign 0.36 s after the turn
     # (10 Hz detections, 0.05 m noise)
     separation_reaction_s: float = 0.3
-    # full mode, skid-steer: behind a track that walks away along a line through the rover,
-    # the separation rule also leaves room for the rover to get out of that line should the
+    # full mode, skid-steer: behind a track that walks away ahead on the rover's heading line,
+    # the separation rule also leaves room for the rover to get out of its way should the
     # track turn back (:func:`separation_speed`'s ``follow``)
     follow_clear: bool = True
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
@@ -600,12 +600,12 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     from it (0.1 m/s or more), stopping is not enough: should it turn back, it walks into the
     standing rover (a blind walker does). So the track's walk also counts the time the rover
     then needs to get out of its way (:func:`clear_time`: a right-angle turn in place and the
-    rest of that distance driven from rest). (Judged on the track's own course line instead,
-    whose direction is the tracker's jittering velocity, it held the rover back as far but left
-    6 of those 8 seeds with the contact, against 1.) Without it the rover followed a walker 1 m behind at his pace,
-    and when he turned back it could stop but not get out of his way: one stopped contact in
-    every real-firmware skid drive of ``rovernav firmware --walker`` (6 of 6), and in 7 of 8
-    seeds of the stub's (configs/scenarios/walker_depot_away.toml)."""
+    rest of that distance driven from rest). Without it the rover followed a walker 1 m behind
+    at his pace, and when he turned back it could stop but not get out of his way: a stopped
+    contact in every real-firmware skid drive of ``rovernav firmware --walker`` (6 of 6), and in
+    9 of 12 seeds of the stub's (configs/scenarios/walker_depot_away.toml; 2 of 12 with it).
+    (Judged on the track's own course line instead, whose direction is the tracker's jittering
+    velocity, it held the rover back as far and left 6 of 8 of those seeds with the contact.)"""
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf

@@ -76,9 +76,9 @@ class RecoveryConfig:
     # ... and the budget starts over once the rover is this much nearer the goal (its best
     # remaining distance, kept across replans) than when the budget's first replan was asked
     # for: the budget is for being stuck, not for a long way with stops on it. Without it a
-    # crossing of a dense crowd (80-110 s, a few replans between gains of 3-10 m) gave up after
-    # its fifth replan while it was still getting on (crowd seed 0, crowd_blind seed 43). 0: the
-    # budget holds for the whole goal
+    # crossing of a dense crowd (a few replans between gains of metres) gave up after its fifth
+    # replan, at 86 s, while it was still getting on (crowd seed 0; it arrives at 119 s now).
+    # 0: the budget holds for the whole goal
     replan_reset_m: float = 2.0
     # the final approach always ends: within approach_radius_m of the goal for approach_s (in all) without
     # reaching the tolerance (a mover parked beside the goal, a rover that cannot reverse
