@@ -603,7 +603,7 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     rest of that distance driven from rest). Without it the rover followed a walker 1 m behind
     at his pace, and when he turned back it could stop but not get out of his way: a stopped
     contact in every real-firmware skid drive of ``rovernav firmware --walker`` (6 of 6), and in
-    9 of 12 seeds of the stub's (configs/scenarios/walker_depot_away.toml; 2 of 12 with it).
+    8 of 12 seeds of the stub's (configs/scenarios/walker_depot_away.toml; 2 of 12 with it).
     (Judged on the track's own course line instead, whose direction is the tracker's jittering
     velocity, it held the rover back as far and left 6 of 8 of those seeds with the contact.)"""
     pos = np.ascontiguousarray(obstacles.pos, float)
