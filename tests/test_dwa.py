@@ -581,6 +581,14 @@ def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, g
     car = RobotLimits(v_max=3.0, steering="car")
     assert separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3, follow=True) == \
         separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3)
+    # the DWA's top speed holds it for a walker on his own: with another one walking nearby (a
+    # crowd's beginnings) the stopping rule alone
+    from rovernav.control.dwa import RobotState, top_speed
+    cfg, st = DWAConfig(), RobotState(0.0, 0.0, 0.0)
+    lone = obstacles([[lim.radius + r + 1.5, 0.0]], [[0.4, 0.0]], radius=r)
+    two = obstacles([[lim.radius + r + 1.5, 0.0], [0.0, 2.5]], [[0.4, 0.0], [0.0, 0.4]], radius=r)
+    assert top_speed(st, (20.0, 0.0), lim, cfg, lone) < top_speed(st, (20.0, 0.0), lim, replace(cfg, follow_clear=False), lone)
+    assert top_speed(st, (20.0, 0.0), lim, cfg, two) == top_speed(st, (20.0, 0.0), lim, replace(cfg, follow_clear=False), two)
     # the turn: ramped at acc_w up to w_max, then at w_max (a slower ramp takes longer)
     assert float(clear_time(RobotLimits(), [0.0])[0]) == pytest.approx(0.5 + (math.pi / 2 - 0.375) / 1.5)
     assert clear_time(RobotLimits(acc_w=1.0, dec_w=1.0), [0.5])[0] > clear_time(RobotLimits(), [0.5])[0]

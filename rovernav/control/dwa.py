@@ -138,7 +138,8 @@ class DWAConfig:
     separation_reaction_s: float = 0.3
     # full mode, skid-steer: behind a track that walks away ahead on the rover's heading line,
     # the separation rule also leaves room for the rover to get out of its way should the
-    # track turn back (:func:`separation_speed`'s ``follow``)
+    # track turn back (:func:`separation_speed`'s ``follow``), where it walks alone (no other
+    # moving track within crowd_radius_m: :func:`_walks_alone`)
     follow_clear: bool = True
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
@@ -563,7 +564,7 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     if cfg.mode == "full" and sep_s > 0 and obstacles is not None and len(obstacles.pos):
         v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, sep_s,
                                             reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule,
-                                            follow=cfg.follow_clear))
+                                            follow=cfg.follow_clear and _walks_alone(state, cfg, obstacles)))
     return v_top
 
 
@@ -633,6 +634,18 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
 
 
 FOLLOW_MARGIN_M = 0.1   # how far beyond the contact distance the rover gets out of a followed track's line
+
+
+def _walks_alone(state: RobotState, cfg: DWAConfig, obstacles) -> bool:
+    """At most one moving track (0.1 m/s or more) within ``crowd_radius_m`` of the rover: where
+    the follow rule holds. Among several the way out it budgets for is not free to take, and
+    holding back behind each walker ahead cost the crowd worlds time (crowd_blind, 50 seeds,
+    the same 41 arrivals: 2.24 -> 2.41x the free-space time, stopped contacts 6.3 -> 6.6 per
+    run; held to a walker on his own: 2.25x, 6.1)."""
+    vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
+    rel = np.asarray(obstacles.pos, float).reshape(-1, 2) - (state.x, state.y)
+    near = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & (np.hypot(vel[:, 0], vel[:, 1]) >= 0.1)
+    return int(near.sum()) <= 1
 
 
 def clear_time(limits: RobotLimits, d) -> np.ndarray:
