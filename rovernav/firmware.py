@@ -443,17 +443,30 @@ def _ekf_error(track, truth) -> float:
     return worst
 
 
+VELOCITY_BASE_S = 0.3   # the judge's rover velocity at a contact: over at least this long
+
+
 def judge_walkers(track, walkers, t0: float) -> tuple[int, int, float | None]:
     """Contacts of the rover's disc (the firmware's positions: (vehicle t, x, y)) with the
     walkers, each counted once when it begins: "moving" when the rover's own velocity toward
     the walker exceeded 0.05 m/s (it drove into them), "stopped" otherwise (they walked into
-    it). Also the smallest gap between the discs."""
+    it). Also the smallest gap between the discs. The velocity is the mean over the last
+    ``VELOCITY_BASE_S`` at least: the true positions (SIMSTATE) come in steps of 1e-7 degrees
+    (1.1 cm), stamped with the last local position's time, so from one sample to the next a rover
+    backing away from a walker at 0.1 m/s read 0.15 m/s toward him, and a 1 mm brush counted as
+    driving into him (a skid drive of this round)."""
     moving = stopped = 0
     gap_min = math.inf
     touching = [False] * len(walkers)
+    j = 0
     for i in range(1, len(track)):
-        (t_a, xa, ya), (t, x, y) = track[i - 1][:3], track[i][:3]
-        if t < t0 or t <= t_a:
+        (t, x, y) = track[i][:3]
+        if t < t0:
+            continue
+        while j + 1 < i and t - track[j + 1][0] >= VELOCITY_BASE_S:
+            j += 1
+        t_a, xa, ya = track[j][:3]
+        if t <= t_a:
             continue
         vx, vy = (x - xa) / (t - t_a), (y - ya) / (t - t_a)
         for j, w in enumerate(walkers):

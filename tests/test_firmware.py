@@ -237,6 +237,13 @@ def test_walkers_are_judged_by_who_moved_into_whom():
     near = [(0.1 * i, 4.0 + ROBOT_RADIUS + 0.3 - 0.01, 0.0) for i in range(100)]   # at b: walked into
     moving, stopped, _ = judge_walkers(near, [w], 0.0)
     assert (moving, stopped) == (0, 1)
+    # the true positions come in 1.1 cm steps at 15 Hz: a standing rover's reading flips
+    # between two steps, 0.17 m/s from one sample to the next; the walker reaching it at b is
+    # still judged to have walked into it (the velocity is taken over 0.3 s)
+    x0 = 4.0 + ROBOT_RADIUS + 0.3 - 0.02
+    for parity in (0, 1):
+        jitter = [(i / 15.0, x0 - 0.011 * ((i + parity) % 2), 0.0) for i in range(150)]
+        assert judge_walkers(jitter, [w], 0.0)[:2] == (0, 1), parity
 
 
 def test_a_fence_uploaded_to_the_firmware_is_respected(tmp_path):
