@@ -453,12 +453,12 @@ def judge_walkers(track, walkers, t0: float) -> tuple[int, int, float | None]:
     it). Also the smallest gap between the discs. The velocity is the mean over the last
     ``VELOCITY_BASE_S`` at least: the true positions (SIMSTATE) come in steps of 1e-7 degrees
     (1.1 cm), stamped with the last local position's time, so from one sample to the next a rover
-    backing away from a walker at 0.1 m/s read 0.15 m/s toward him, and a 1 mm brush counted as
-    driving into him (a skid drive of this round)."""
+    backing away from a walker at 0.1 m/s read 0.08 m/s toward him (a one-step jump, 0.15 m/s),
+    and a 1 mm brush counted as driving into him (a real-firmware skid drive)."""
     moving = stopped = 0
     gap_min = math.inf
     touching = [False] * len(walkers)
-    j = 0
+    j = 0          # the sample the velocity is taken from (VELOCITY_BASE_S or more before)
     for i in range(1, len(track)):
         (t, x, y) = track[i][:3]
         if t < t0:
@@ -469,18 +469,18 @@ def judge_walkers(track, walkers, t0: float) -> tuple[int, int, float | None]:
         if t <= t_a:
             continue
         vx, vy = (x - xa) / (t - t_a), (y - ya) / (t - t_a)
-        for j, w in enumerate(walkers):
+        for k, w in enumerate(walkers):
             wx, wy = w.at(t - t0)
             d = math.hypot(wx - x, wy - y)
             gap = d - ROBOT_RADIUS - w.radius
             gap_min = min(gap_min, gap)
-            if gap < 0.0 and not touching[j]:
+            if gap < 0.0 and not touching[k]:
                 toward = (vx * (wx - x) + vy * (wy - y)) / max(d, 1e-9)
                 if toward > 0.05:
                     moving += 1
                 else:
                     stopped += 1
-            touching[j] = gap < 0.0
+            touching[k] = gap < 0.0
     return moving, stopped, (round(gap_min, 3) if math.isfinite(gap_min) else None)
 
 

@@ -139,7 +139,7 @@ class DWAConfig:
     # full mode, skid-steer: behind a track that walks away ahead on the rover's heading line,
     # the separation rule also leaves room for the rover to get out of its way should the
     # track turn back (:func:`separation_speed`'s ``follow``), where it walks alone (no other
-    # moving track within crowd_radius_m: :func:`_walks_alone`)
+    # moving track within crowd_radius_m: ``FOLLOW_MIN_SPEED``)
     follow_clear: bool = True
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
@@ -564,7 +564,8 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     if cfg.mode == "full" and sep_s > 0 and obstacles is not None and len(obstacles.pos):
         v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, sep_s,
                                             reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule,
-                                            follow=cfg.follow_clear and _walks_alone(state, cfg, obstacles)))
+                                            follow=cfg.follow_clear and not limits.is_car
+                                            and _moving_near(state, obstacles, cfg.crowd_radius_m, FOLLOW_MIN_SPEED) <= 1))
     return v_top
 
 
@@ -625,7 +626,7 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
         lateral = np.abs(ry * ch - rx * sh)                    # off the rover's heading line
         reach = rad + limits.radius + FOLLOW_MARGIN_M
         ahead = (rx * ch + ry * sh > 0.0) & (lateral < reach)
-        away = (np.hypot(vel[:, 0], vel[:, 1]) >= 0.1) & (vel[:, 0] * rx + vel[:, 1] * ry > 0.0)
+        away = (np.hypot(vel[:, 0], vel[:, 1]) >= FOLLOW_MIN_SPEED) & (vel[:, 0] * rx + vel[:, 1] * ry > 0.0)
         extra = np.where(ahead & away, clear_time(limits, reach - lateral), 0.0)
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
                                      rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),
@@ -634,18 +635,23 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
 
 
 FOLLOW_MARGIN_M = 0.1   # how far beyond the contact distance the rover gets out of a followed track's line
+# the follow rule: the least speed of a track that walks (the one followed; the others that make
+# it not alone). It holds where at most one such track is within crowd_radius_m (the one
+# followed): among several the way out it budgets for is not free to take, and held behind each
+# walker ahead it cost the crowd worlds time (crowd_blind, 50 seeds, the same 41 arrivals: 2.24
+# -> 2.41x the free-space time, stopped contacts 6.3 -> 6.6 per run; held to a walker on his
+# own: 2.25x, 6.1)
+FOLLOW_MIN_SPEED = 0.1
 
 
-def _walks_alone(state: RobotState, cfg: DWAConfig, obstacles) -> bool:
-    """At most one moving track (0.1 m/s or more) within ``crowd_radius_m`` of the rover: where
-    the follow rule holds. Among several the way out it budgets for is not free to take, and
-    holding back behind each walker ahead cost the crowd worlds time (crowd_blind, 50 seeds,
-    the same 41 arrivals: 2.24 -> 2.41x the free-space time, stopped contacts 6.3 -> 6.6 per
-    run; held to a walker on his own: 2.25x, 6.1)."""
+def _moving_near(state: RobotState, obstacles, radius: float, min_speed: float = 0.0) -> int:
+    """How many tracks within ``radius`` of the rover move (faster than ``min_speed``; 0: any
+    nonzero velocity)."""
     vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
     rel = np.asarray(obstacles.pos, float).reshape(-1, 2) - (state.x, state.y)
-    near = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & (np.hypot(vel[:, 0], vel[:, 1]) >= 0.1)
-    return int(near.sum()) <= 1
+    sp = np.hypot(vel[:, 0], vel[:, 1])
+    moving = sp >= min_speed if min_speed > 0.0 else sp > 0.0
+    return int(((np.hypot(rel[:, 0], rel[:, 1]) < radius) & moving).sum())
 
 
 def clear_time(limits: RobotLimits, d) -> np.ndarray:
@@ -679,10 +685,7 @@ def in_crowd(state: RobotState, cfg: DWAConfig, obstacles) -> bool:
     """The full DWA's crowd: at least ``crowd_tracks`` moving tracks within ``crowd_radius_m``."""
     if not (cfg.mode == "full" and cfg.crowd_tracks > 0 and obstacles is not None and len(obstacles.pos)):
         return False
-    vel = np.asarray(obstacles.vel, float)
-    rel = np.asarray(obstacles.pos, float) - (state.x, state.y)
-    around = (np.hypot(rel[:, 0], rel[:, 1]) < cfg.crowd_radius_m) & ((vel[:, 0] != 0.0) | (vel[:, 1] != 0.0))
-    return int(around.sum()) >= cfg.crowd_tracks
+    return _moving_near(state, obstacles, cfg.crowd_radius_m) >= cfg.crowd_tracks
 
 
 def dwa_step(state: RobotState, carrot: tuple[float, float], goal: tuple[float, float],
