@@ -244,6 +244,8 @@ def test_walkers_are_judged_by_who_moved_into_whom():
     for parity in (0, 1):
         jitter = [(i / 15.0, x0 - 0.011 * ((i + parity) % 2), 0.0) for i in range(150)]
         assert judge_walkers(jitter, [w], 0.0)[:2] == (0, 1), parity
+        far = Walker((20.0, 5.0), (22.0, 5.0), speed=0.5, radius=0.3)     # and with a second walker
+        assert judge_walkers(jitter, [far, w], 0.0)[:2] == (0, 1), parity
 
 
 def test_a_fence_uploaded_to_the_firmware_is_respected(tmp_path):
