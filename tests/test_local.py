@@ -407,3 +407,53 @@ def test_a_walker_who_stopped_mid_crossing_keeps_the_way_ahead_of_him():
     for k, bad in (("parked_resume_s", -1.0), ("parked_resume_near_m", 0.0)):
         with pytest.raises(ValueError, match=k):
             RecoveryConfig(**{k: bad})
+
+
+def _pace(ctl, grid, speed=0.4, beat=2.5, secs=30.0, stand_from=None):
+    """A walker paces a ``beat`` m line at ``speed`` (0.1 s periods, turning on the spot at each
+    end); from ``stand_from`` s on he stands where he is, his filtered position jittering by
+    1 cm. The rover holds still 3 m off his line. Returns, per period, whether he was parked."""
+    from rovernav.tracking import Tracks
+    ctl.set_path(np.array([(5.0, 13.0), (12.0, 13.0)]), 0.0)
+    st = RobotState(5.0, 13.0, 0.0, 0.0, 0.0)
+    rng = np.random.default_rng(3)
+    out, x = [], 5.0
+    for i in range(int(secs / 0.1)):
+        t = i * 0.1
+        if stand_from is None or t < stand_from:
+            s = (speed * t) % (2 * beat)
+            x = 5.0 + (s if s <= beat else 2 * beat - s)
+            v = speed if s <= beat else -speed
+        else:
+            v = 0.0
+        jx, jy = rng.normal(0.0, 0.01, 2)
+        tr = Tracks(ids=np.array([4]), pos=np.array([[x + jx, 10.0 + jy]]), vel=np.array([[v, 0.0]]),
+                    pos_cov=np.eye(2)[None] * 0.01, radius=np.array([0.3]), t=t)
+        ctl.step(t, st, grid, tr)
+        out.append(bool(ctl.parked.any()))
+    return out
+
+
+def test_a_pacer_turning_at_the_end_of_his_beat_is_not_parked():
+    """A walker who turns at the end of his beat stays within parked_radius_m of one spot for up
+    to 3 s at 0.4 m/s, and is then walking back at his pace: he must not be marked parked
+    (predicted standing, so never evaded; on the real skid firmware he walked through the
+    standing rover, 0.64 m deep). Without the still test he is (at some turn: the anchor's
+    place before the turn varies with the beat); a walker who really stops is marked no later
+    than parked_after_s after he stopped, and stays marked."""
+    n = 80
+    text = "; resolution = 0.25\n" + "\n".join("#" * n if r in (0, n - 1) else "#" + "." * (n - 2) + "#"
+                                               for r in range(n))
+    grid = parse_text_grid(text)
+    for beat in (2.5, 2.53, 2.62):
+        assert not any(_pace(LocalController(LIM), grid, beat=beat))
+    assert any(any(_pace(LocalController(LIM, recovery=RecoveryConfig(parked_still_m=0.0)), grid, beat=b))
+               for b in (2.5, 2.53, 2.62))
+    marks = _pace(LocalController(LIM), grid, secs=12.0, stand_from=8.5)    # mid-beat, walking
+    first = marks.index(True) * 0.1
+    assert 8.5 + 1.0 <= first <= 8.5 + 2.0 + 0.15
+    assert all(marks[int(round(first / 0.1)):])
+    with pytest.raises(ValueError, match="parked_still_m"):
+        RecoveryConfig(parked_still_m=-0.1)
+    with pytest.raises(ValueError, match="parked_still_s"):
+        RecoveryConfig(parked_still_s=0.0)

@@ -93,6 +93,17 @@ class RecoveryConfig:
     # for, and a replan goes around it as a static obstacle (see ``parked_discs``)
     parked_after_s: float = 2.0
     parked_radius_m: float = 0.4
+    # ... and that, when it is first marked, moved at most parked_still_m over the last
+    # parked_still_s (0: no such test). A pacer turning at the end of his beat stays within
+    # parked_radius_m of a spot for up to (2 x 0.4 + 0.4) / speed seconds (3 s at 0.4 m/s), and
+    # by then he walks back at his pace: on the real skid firmware he was marked parked 1.6 s
+    # after his turn, walking at the rover, so the rover stood (a standing track cannot walk
+    # into it, so no evasion) and he walked through it (0.64 m deep). Over one second a walker
+    # moves speed x 1 s; a standing track's filtered position, with the stub's 5 cm detection
+    # noise, moved more than 0.2 m at 17 of 82 onsets in stopgo seeds 0-19 (they are marked
+    # later, when it settles)
+    parked_still_m: float = 0.2
+    parked_still_s: float = 1.0
     parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
     # a track that walked before it stopped goes on the way it went, as a person waiting in the
     # middle of a crossing does: the stretch it covers in parked_resume_s at its pace before it
@@ -170,13 +181,13 @@ class RecoveryConfig:
     def __post_init__(self) -> None:
         for k in ("stuck_after_s", "min_progress_m", "wait_s", "rotate_s", "rotate_w", "backup_m",
                   "backup_v", "lookahead_m", "patrol_window_s", "patrol_min_s", "patrol_min_walk_m",
-                  "patrol_extent_m", "parked_resume_near_m"):
+                  "patrol_extent_m", "parked_resume_near_m", "parked_still_s"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{k} must be > 0, got {v}")
         if self.max_replans < 0:
             raise ValueError("max_replans must be >= 0")
-        for k in ("giveup_s", "patrol_after_s", "parked_resume_s", "replan_reset_m"):
+        for k in ("giveup_s", "patrol_after_s", "parked_resume_s", "replan_reset_m", "parked_still_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"{k} must be finite and >= 0, got {v}")
@@ -219,7 +230,9 @@ class LocalController:
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
         self._nudged: list = [None]  # the track that set the last nudge (see ``nudge``)
         self._anchors: dict = {}    # track id -> (t, x, y): where and since when it stands
+        self._recent: dict = {}     # track id -> [(t, x, y)] over the last parked_still_s (the still test)
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
+        self._parked_ids: np.ndarray = np.zeros(0, int)  # ... and the ids it is for
         self._parked_discs = np.zeros((0, 3))
         self._resume: dict = {}              # parked track id -> its way ahead as (x, y, radius) discs
         self._replanned_for: set = set()     # parked track ids a replan already went around
@@ -972,19 +985,31 @@ class LocalController:
         self._trail(t, obstacles)
         if obstacles is None or not len(obstacles.pos):
             self._anchors.clear()
+            self._recent.clear()
             self.parked = np.zeros(0, bool)
             self._parked_discs = np.zeros((0, 3))
             self._resume = {}
             return obstacles
         parked = np.zeros(len(obstacles.pos), bool)
-        anchors = {}
+        anchors, recent = {}, {}
+        was = {int(i) for i, p in zip(self._parked_ids, self.parked) if p} if len(self.parked) else set()
+        keep = t - self.rc.parked_still_s
         for k, (i, (px, py)) in enumerate(zip(obstacles.ids.tolist(), obstacles.pos.tolist())):
             a = self._anchors.get(i)
-            if a is None or math.hypot(px - a[1], py - a[2]) > self.rc.parked_radius_m:
+            fresh = a is None or math.hypot(px - a[1], py - a[2]) > self.rc.parked_radius_m
+            if fresh:
                 a = (t, px, py)
             anchors[i] = a
-            parked[k] = t - a[0] >= self.rc.parked_after_s
-        self._anchors = anchors
+            r = self._recent.get(i, [])
+            r.append((t, px, py))
+            while len(r) > 1 and r[1][0] <= keep:
+                r.pop(0)
+            recent[i] = r
+            parked[k] = t - a[0] >= self.rc.parked_after_s and (
+                i in was or self.rc.parked_still_m <= 0
+                or math.hypot(px - r[0][1], py - r[0][2]) <= self.rc.parked_still_m)
+        self._anchors, self._recent = anchors, recent
+        self._parked_ids = obstacles.ids.copy()
         self.parked = parked
         sel = parked
         sig = position_sigma(obstacles.pos_cov[sel]) if sel.any() else np.zeros(0)
