@@ -45,15 +45,18 @@ DRIVES = (("north-east past a post", (8.5, 5.0)),
           ("around the shelves into the aisle", (15.3, -1.0)))
 ROBOT_RADIUS = 0.35
 CAR_STOP_LAG_S = 0.4                 # the car's stop lag told to the service (limits.stop_lag_s)
+SKID_STOP_LAG_S = 0.25               # ... and the skid frame's
 TOLERANCE = 0.5
 SENSOR_RANGE_M = 8.0
+DETECTION_PERIOD_S = 0.1     # the perception node's period, in vehicle time (10 Hz)
 
 
 @dataclass(frozen=True)
 class Walker:
     """A pedestrian for the firmware drives (map frame): from ``a`` to ``b`` and back, over and
     over, at ``speed`` m/s from its drive's goal on; it never gives way. The perception node
-    reports it (position and id, no velocity) at 10 Hz while it is within SENSOR_RANGE_M."""
+    reports it (position and id, no velocity) at 10 Hz of vehicle time while it is within
+    SENSOR_RANGE_M."""
     a: tuple
     b: tuple
     speed: float = 0.4
@@ -207,7 +210,7 @@ class _Station(threading.Thread):
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
               vehicle: dict | None = None, fence=(), mission: bool = False, walkers=(),
-              limits: dict | None = None) -> list[Drive]:
+              limits: dict | None = None, dwa: dict | None = None) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
     ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
     frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
@@ -216,7 +219,7 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
     command) to follow it: each drive is then judged as the service drives to that waypoint.
     ``walkers``: :class:`Walker` s on every drive, their clock starting at its goal, judged
     against the firmware's positions (contacts while the rover moved toward them, and not).
-    ``vehicle``, ``limits``: overrides of those sections of the service config."""
+    ``vehicle``, ``limits``, ``dwa``: overrides of those sections of the service config."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -260,11 +263,16 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             # demand, and it keeps off the walls and out of the depot's wrong aisle (6 of 6 runs,
             # 2 of 2 slow untold); behind the walker it arrives since the nudge and pacing fixes
             # (12 of 12 with the last two rounds' code, 2 of 4 before; README, "Behind the walker, told the lag"). The skid is
-            # not told (0.3 s: no gain). ``limits`` / --limits override it (stop_lag_s=0: untold)
+            # told its 0.25 s (the stop monitor measures 0.23 s on it): its window too starts from the
+            # demand, and it brakes at dec_v. From its measured speed, each period's demand one
+            # period's deceleration below a speed that lags the demand by 0.23 s, it braked at a
+            # fifth of it: behind the walker it drove on toward him for 1 s after his turn and
+            # he walked into it as it backed aside (0.3-25 cm deep in 7 of 10 runs; told, 0 of 5,
+            # 0.56-0.64 m clear). ``limits`` / --limits override it (stop_lag_s=0: untold)
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5,
-                    **({"stop_lag_s": CAR_STOP_LAG_S} if car else {}), **(limits or {})},
-            dwa={"goal_tolerance_m": TOLERANCE})
+                    "stop_lag_s": CAR_STOP_LAG_S if car else SKID_STOP_LAG_S, **(limits or {})},
+            dwa={"goal_tolerance_m": TOLERANCE, **(dwa or {})})
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
                                stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
@@ -310,11 +318,17 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
         walk_starts = []
 
         def perception():
-            # a perception node at 10 Hz (its own thread: the loop below waits): the walkers in
-            # range, or nothing
+            # a perception node at 10 Hz of vehicle time (its own thread: the loop below waits):
+            # the walkers in range, or nothing. (Until this sitting it waited 0.1 s of wall time:
+            # 2.5 Hz of vehicle time at --speedup 4, and the tracker saw a walker's turn 0.4 s
+            # late more.)
+            due = -math.inf
             while not station.stop.is_set():
+                if not station.wait_vehicle_time(due, timeout=0.5):
+                    continue
                 last = station.last()
                 if last is not None:
+                    due = last[0] + DETECTION_PERIOD_S - 1e-3
                     dets = []
                     if walkers and walk_t0[0] is not None:
                         for j, w in enumerate(walkers):
@@ -322,7 +336,6 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
                             if math.hypot(wx - last[1], wy - last[2]) < SENSOR_RANGE_M:
                                 dets.append({"x": wx, "y": wy, "radius": w.radius, "id": f"walker{j}"})
                     pub_det.put(json.dumps({"stamp": last[0], "frame": "map", "detections": dets}))
-                station.stop.wait(0.1)
 
         threading.Thread(target=perception, daemon=True, name="perception").start()
 
@@ -574,6 +587,8 @@ def main(argv=None) -> int:
                     help="override a [vehicle] key of the service config (TOML value), e.g. response_time_s=0")
     ap.add_argument("--limits", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [limits] key of the service config (TOML value), e.g. stop_lag_s=0.7")
+    ap.add_argument("--dwa", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a [dwa] key of the service config (TOML value), e.g. oncoming_clear=false")
     ap.add_argument("--walker", action="store_true",
                     help="instead of the wall drives: the first drive with a walker ahead on the route who turns back")
     ap.add_argument("--walker-phase", type=float, default=0.0, metavar="S",
@@ -587,12 +602,12 @@ def main(argv=None) -> int:
     rows = []
     for frame in args.steering.split(","):
         import tomllib
-        over, lims = ({k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in pairs)}
-                      for pairs in (args.vehicle, args.limits))
+        over, lims, dwas = ({k: tomllib.loads(f"v = {v}")["v"] for k, v in (kv.split("=", 1) for kv in pairs)}
+                            for pairs in (args.vehicle, args.limits, args.dwa))
         more = {"drives": WALKER_DRIVES, "walkers": tuple(replace(w, phase_s=args.walker_phase) for w in WALKERS)} \
             if args.walker else {}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print, **more,
-                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over, limits=lims,
+                          plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over, limits=lims, dwa=dwas,
                           workdir=Path(args.workdir) / frame.strip() if args.workdir else None)
     if args.json:
         print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))

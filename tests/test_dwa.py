@@ -316,14 +316,14 @@ def test_with_a_stop_lag_every_rollout_coasts_as_the_vehicle_does(steering):
     assert ev.end[0, 0] > ev0.end[0, 0]              # the lagged speed stays above v_lo longer
 
 
-def test_a_lagging_car_brakes_from_its_demand_not_from_its_speed():
+def test_a_lagging_vehicle_brakes_from_its_demand_not_from_its_speed():
     """With a stop lag the vehicle is faster than its demand while it slows down. The window's
     speeds are reached from the demand (the last command sent), and the rollouts' ramp starts
     at it: a window around the measured speed sent, every period, one period's deceleration
     below the lagging speed, and the demand never fell faster than the speed did (the
-    firmware-fitted car into a wall of the narrow world). Without a lag the demand is not
-    used (eq. 5's window around the measured speed), nor for a skid-steer rover (measured
-    worse on the firmware-like skid rover: see :func:`demand_speed`)."""
+    firmware-fitted car into a wall of the narrow world; the firmware's skid frame, 0.23 s
+    behind, braked at a fifth of dec_v and drove on toward a walker who had turned back).
+    Without a lag the demand is not used (eq. 5's window around the measured speed)."""
     from rovernav.control.dwa import demand_speed, evaluate_samples, ramp_rollout, speed_window
     steering = "car"
     lim = RobotLimits(steering=steering, stop_lag_s=0.7)
@@ -331,7 +331,8 @@ def test_a_lagging_car_brakes_from_its_demand_not_from_its_speed():
     slowing = RobotState(10.0, 10.0, 0.0, 0.74, 0.0, v_demand=0.45)
     assert demand_speed(slowing, lim) == 0.45
     assert demand_speed(slowing, RobotLimits(steering=steering)) == 0.74
-    assert demand_speed(slowing, RobotLimits(steering="skid", stop_lag_s=0.7)) == 0.74
+    assert demand_speed(slowing, RobotLimits(steering="skid", stop_lag_s=0.25)) == 0.45
+    assert demand_speed(slowing, RobotLimits(steering="skid")) == 0.74
     assert demand_speed(RobotState(10.0, 10.0, 0.0, 0.74, 0.0), lim) == 0.74     # no demand known
     v_lo, _ = speed_window(demand_speed(slowing, lim), lim, cfg.control_dt)
     assert v_lo == pytest.approx(0.45 - lim.dec_v * cfg.control_dt)
@@ -546,6 +547,7 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     assert DwaSection().separation_reaction_s == DWAConfig().separation_reaction_s
     assert DwaSection().wall_margin_s == DWAConfig().wall_margin_s
     assert DwaSection().follow_clear == DWAConfig().follow_clear
+    assert DwaSection().oncoming_clear == DWAConfig().oncoming_clear
 
 
 @pytest.mark.parametrize("u", [0.4, 1.0])
@@ -592,6 +594,49 @@ def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, g
     # the turn: ramped at acc_w up to w_max, then at w_max (a slower ramp takes longer)
     assert float(clear_time(RobotLimits(), [0.0])[0]) == pytest.approx(0.5 + (math.pi / 2 - 0.375) / 1.5)
     assert clear_time(RobotLimits(acc_w=1.0, dec_w=1.0), [0.5])[0] > clear_time(RobotLimits(), [0.5])[0]
+
+
+@pytest.mark.parametrize("u", [0.4, 1.0])
+@pytest.mark.parametrize("gap", [1.0, 2.0, 4.0])
+@pytest.mark.parametrize("offset", [0.0, 0.4])
+def test_separation_speed_toward_an_oncoming_walker_leaves_room_to_get_out_of_his_way(u, gap, offset):
+    """A skid-steer rover with a track walking at it along its heading line (within 45 degrees of
+    the line from the track to the rover): at the separation speed it can stop and still has the
+    track's walk over clear_time between them, as behind a walker who turns back. A track that
+    crosses the line, one coming at 60 degrees, and a car: the stopping rule alone."""
+    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, separation_speed
+    lim, r = RobotLimits(v_max=3.0), 0.3
+    px = lim.radius + r + gap
+    head_on = obstacles([[px, offset]], [[-u, 0.0]], radius=r)
+    plain = separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3)
+    onc = separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3, oncoming=True)
+    assert onc < plain
+    assert separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3, follow=True) == plain
+    reach = r + lim.radius + FOLLOW_MARGIN_M
+    room = u * float(clear_time(lim, [reach - offset])[0])
+    d = math.hypot(px, offset)
+    g, cb = d - r - lim.radius, px / d
+    c = (onc - 0.05) * cb
+    if g < u * 0.3 + room:
+        assert c == pytest.approx(0.0, abs=1e-9)
+    else:
+        left = _worst_case_gap(c, u, g, lim.dec_v, 0.0, 0.3)
+        assert room - 0.01 < left < room + 0.01 + 0.05 * 0.3
+    a60 = math.radians(60.0)
+    for vel in ([0.0, u], [-u * math.cos(a60), u * math.sin(a60)]):      # crossing; 60 degrees off
+        obs = obstacles([[px, 0.0]], [vel], radius=r)
+        assert separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3, oncoming=True) == \
+            separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3)
+    car = RobotLimits(v_max=3.0, steering="car")
+    assert separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3, oncoming=True) == \
+        separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3)
+    from rovernav.control.dwa import RobotState, top_speed
+    cfg, st = DWAConfig(), RobotState(0.0, 0.0, 0.0)
+    lone = obstacles([[lim.radius + r + 2.5, 0.0]], [[-0.4, 0.0]], radius=r)
+    two = obstacles([[lim.radius + r + 2.5, 0.0], [0.0, 2.5]], [[-0.4, 0.0], [0.0, 0.4]], radius=r)
+    off = replace(cfg, oncoming_clear=False)
+    assert top_speed(st, (20.0, 0.0), lim, cfg, lone) < top_speed(st, (20.0, 0.0), lim, off, lone)
+    assert top_speed(st, (20.0, 0.0), lim, cfg, two) == top_speed(st, (20.0, 0.0), lim, off, two)
 
 
 @pytest.mark.parametrize("age", [0.1, 0.45])

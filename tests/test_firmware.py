@@ -223,6 +223,26 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
                      f"tail, the car rolling on at 0.05-0.1 m/s below ATC_STOP_SPEED after its stop")
 
 
+def test_the_firmware_skid_frame_keeps_out_of_a_walkers_way(tmp_path):
+    """The same walker on the skid frame, told its stop lag (0.25 s: its window starts from the
+    speed demand, so it brakes at dec_v): the rover follows him far enough behind to get out of
+    his line (the follow rule), he turns back and never gives way. It arrives and no one touches
+    anyone: neither the rover him, nor he the standing rover, nor the rover a wall. Untold
+    (braking from its lagging measured speed, at a fifth of dec_v) he walked into it in 7 of 10
+    runs, 0.3-25 cm deep; told, 0 of 9, 0.41 m or more clear (README, "Behind the walker"). A
+    pacer turning at the end of his beat is never taken for parked (before the still test, on
+    one run: parked, stood for, walked through)."""
+    from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
+    drives = run_frame("skid", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
+    d = drives[0]
+    assert d.arrived, d
+    assert d.min_walker_gap_m is not None and d.min_walker_gap_m < 2.0, d      # it did meet the walker
+    assert d.walker_contacts_moving == 0 and d.walker_contacts_stopped == 0, d
+    assert d.min_wall_clearance_m > 0.0, d
+    text = (tmp_path / "service.log").read_text()
+    assert "path blocked by parked obstacle" not in text, text[:3000]
+
+
 def test_walkers_are_judged_by_who_moved_into_whom():
     from rovernav.firmware import ROBOT_RADIUS, Walker, judge_walkers
     w = Walker((2.0, 0.0), (4.0, 0.0), speed=0.5, radius=0.3)

@@ -141,6 +141,10 @@ class DWAConfig:
     # track turn back (:func:`separation_speed`'s ``follow``), where it walks alone (no other
     # moving track within crowd_radius_m: ``FOLLOW_MIN_SPEED``)
     follow_clear: bool = True
+    # ... and toward a track that walks at the rover along its heading line (within 45 degrees
+    # of the line from it to the rover), where it walks alone: the rover stops early enough to
+    # get out of its way before it arrives, not only to stop (``separation_speed``'s ``oncoming``)
+    oncoming_clear: bool = True
     extend_s: float = 4.0     # full mode: dynamic critic beyond the horizon (rover stopped at the end)
     # full mode, in a crowd (crowd_tracks moving tracks within crowd_radius_m) or when no sample
     # is contact-free over the horizon (constant-velocity predictions of a crowd cover every arc
@@ -221,12 +225,15 @@ def demand_speed(state: RobotState, limits: "RobotLimits") -> float:
     ``dec_v`` (0.3 m/s^2 where the rollouts assumed 1.5; the firmware-fitted car drove into a
     wall of the narrow world at 0.36 m/s that way, every braking rollout admissible). From the
     demand the window reaches what the autopilot is told, and the rollouts' ramp is the stop
-    the vehicle makes. A car only: the firmware-like skid-steer rover (a 0.25 s brake lag,
-    its speed close behind its demand) windowed this way touched a mover while moving in 2 of
-    150 suite runs, against none from its measured speed (not understood; applying it only
-    while slowing down brought the car's wall contacts back). Without a lag, or without a known
-    demand, it is the measured speed, as eq. 5 has it."""
-    if limits.stop_lag_s > 0.0 and limits.is_car and state.v_demand is not None:
+    the vehicle makes. The same for a skid-steer rover told its lag: ArduPilot's skid frame
+    (0.23 s measured) windowed from its measured speed braked at a fifth of dec_v (each period's
+    demand 0.05 m/s below a speed 0.23 s behind the demands), and drove on toward a walker who
+    had turned back (README, "Behind the walker"). (An earlier round had kept the skid on its
+    measured speed: the stub's firmware-like skid windowed from the demand touched a mover
+    while moving in 2 of 150 suite runs, then not understood; re-measured in this one, see
+    the README.) Without a lag, or without a known demand, it is the measured speed, as eq. 5
+    has it."""
+    if limits.stop_lag_s > 0.0 and state.v_demand is not None:
         return float(state.v_demand)
     return float(state.v)
 
@@ -564,14 +571,13 @@ def top_speed(state: RobotState, goal, limits: RobotLimits, cfg: DWAConfig, obst
     if cfg.mode == "full" and sep_s > 0 and obstacles is not None and len(obstacles.pos):
         v_top = min(v_top, separation_speed(state.x, state.y, state.yaw, obstacles, limits, sep_s,
                                             reaction_s=cfg.separation_reaction_s, stop_rule=stop_rule,
-                                            follow=cfg.follow_clear and not limits.is_car
-                                            and _moving_near(state, obstacles, cfg.crowd_radius_m, FOLLOW_MIN_SPEED) <= 1))
+                                            **_lone_rules(state, obstacles, limits, cfg)))
     return v_top
 
 
 def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLimits, separation_time_s: float,
                      directional: bool = True, reaction_s: float = 0.0, stop_rule: bool = True,
-                     follow: bool = False) -> float:
+                     follow: bool = False, oncoming: bool = False) -> float:
     """Speed and separation monitoring (after ISO/TS 15066's protective separation distance):
     the highest speed at which the rover, at (x, y, yaw), keeps its distance to every track.
     Predictions can be wrong (a pedestrian turns back), so two rules, the stricter one counts:
@@ -607,7 +613,14 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     contact in every real-firmware skid drive of ``rovernav firmware --walker`` (6 of 6), and in
     8 of 12 seeds of the stub's (configs/scenarios/walker_depot_away.toml; 2 of 12 with it).
     (Judged on the track's own course line instead, whose direction is the tracker's jittering
-    velocity, it held the rover back as far and left 6 of 8 of those seeds with the contact.)"""
+    velocity, it held the rover back as far and left 6 of 8 of those seeds with the contact.)
+    ``oncoming`` (a skid-steer rover; with the stopping rule): the same time to get out of the
+    way counts for a track on the heading line that walks at the rover (its velocity within 45
+    degrees of the line from it to the rover, 0.1 m/s or more). Stopping alone is no answer to
+    it either: it walks into the standing rover. (Behind the walker of the firmware drive, his
+    turn makes him oncoming: the follow rule's room then holds through it. In the stub's drive,
+    configs/scenarios/walker_depot_away.toml seeds 1-12, it took the contact of seed 5 away: 2
+    runs of 12 with one, 1 with it.)"""
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf
@@ -619,19 +632,35 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
                                          rad, age, np.zeros(len(pos)), float(limits.radius), float(separation_time_s), math.inf, 0.0,
                                          0.0, bool(directional), STAND_SPEED))
     extra = np.zeros(len(pos))
-    if follow and not limits.is_car:
+    if (follow or oncoming) and not limits.is_car:
         vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
         rx, ry = pos[:, 0] - x, pos[:, 1] - y                  # each track from the rover
         ch, sh = math.cos(yaw), math.sin(yaw)
         lateral = np.abs(ry * ch - rx * sh)                    # off the rover's heading line
         reach = rad + limits.radius + FOLLOW_MARGIN_M
         ahead = (rx * ch + ry * sh > 0.0) & (lateral < reach)
-        away = (np.hypot(vel[:, 0], vel[:, 1]) >= FOLLOW_MIN_SPEED) & (vel[:, 0] * rx + vel[:, 1] * ry > 0.0)
-        extra = np.where(ahead & away, clear_time(limits, reach - lateral), 0.0)
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        along = vel[:, 0] * rx + vel[:, 1] * ry                # its speed away from the rover x distance
+        walks = speed >= FOLLOW_MIN_SPEED
+        away = walks & (along > 0.0) if follow else np.zeros(len(pos), bool)
+        toward = walks & (-along >= ONCOMING_COS * speed * np.hypot(rx, ry)) if oncoming else np.zeros(len(pos), bool)
+        extra = np.where(ahead & (away | toward), clear_time(limits, reach - lateral), 0.0)
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
                                      rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
                                      float(reaction_s), bool(directional), STAND_SPEED))
+
+
+ONCOMING_COS = math.cos(math.radians(45.0))   # the oncoming rule's cone around the line to the rover
+
+
+def _lone_rules(state: RobotState, obstacles, limits: RobotLimits, cfg: DWAConfig) -> dict:
+    """The follow and oncoming rules of :func:`separation_speed` for this state: skid-steer only,
+    and only while at most one moving track (``FOLLOW_MIN_SPEED``) is within ``crowd_radius_m``."""
+    if limits.is_car or not (cfg.follow_clear or cfg.oncoming_clear) \
+            or _moving_near(state, obstacles, cfg.crowd_radius_m, FOLLOW_MIN_SPEED) > 1:
+        return {}
+    return {"follow": cfg.follow_clear, "oncoming": cfg.oncoming_clear}
 
 
 FOLLOW_MARGIN_M = 0.1   # how far beyond the contact distance the rover gets out of a followed track's line

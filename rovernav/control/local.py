@@ -99,10 +99,11 @@ class RecoveryConfig:
     # by then he walks back at his pace: on the real skid firmware he was marked parked 1.6 s
     # after his turn, walking at the rover, so the rover stood (a standing track cannot walk
     # into it, so no evasion) and he walked through it (0.64 m deep). Over one second a walker
-    # moves speed x 1 s; a standing track's filtered position, with the stub's 5 cm detection
-    # noise, moved more than 0.2 m at 17 of 82 onsets in stopgo seeds 0-19 (they are marked
-    # later, when it settles)
-    parked_still_m: float = 0.2
+    # moves speed x 1 s (0.4 m for that one); a standing track's filtered position, with the
+    # stub's 5 cm detection noise, moved more than 0.3 m at 1 of 82 onsets in stopgo seeds 0-19
+    # and 44 of 183 in two crowd_blind seeds (those are marked later, when it settles; at 0.2 m,
+    # 17 and 84, and the crowds lost 3 of 100 seeds)
+    parked_still_m: float = 0.3
     parked_still_s: float = 1.0
     parked_check_m: float = 8.0     # how far along the path a parked obstacle triggers a replan
     # a track that walked before it stopped goes on the way it went, as a person waiting in the

@@ -153,6 +153,8 @@ class DwaSection:
     # skid-steer: behind a track walking away along the rover's heading, keep the room to get out
     # of its way should it turn back, not only to stop (DWAConfig.follow_clear)
     follow_clear: bool = _f(True)
+    # ... and toward a lone track walking at the rover along its heading (DWAConfig.oncoming_clear)
+    oncoming_clear: bool = _f(True)
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,7 @@ def core_config(cfg: ServiceConfig) -> CoreConfig:
     dwa = DWAConfig(mode=cfg.dwa.mode, control_dt=1.0 / cfg.vehicle.control_rate_hz,
                     goal_tolerance_m=cfg.dwa.goal_tolerance_m, n_v=cfg.dwa.n_v, n_w=cfg.dwa.n_w,
                     separation_reaction_s=cfg.dwa.separation_reaction_s, wall_margin_s=cfg.dwa.wall_margin_s,
-                    follow_clear=cfg.dwa.follow_clear)
+                    follow_clear=cfg.dwa.follow_clear, oncoming_clear=cfg.dwa.oncoming_clear)
     return CoreConfig(limits=limits, dwa=dwa, recovery=RecoveryConfig(),
                       tracker=TrackerConfig(meas_std_m=cfg.tracking.meas_std_m, max_coast_s=cfg.tracking.max_coast_s,
                                             pace_memory_s=cfg.tracking.pace_memory_s),
