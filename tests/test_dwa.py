@@ -322,7 +322,7 @@ def test_a_lagging_vehicle_brakes_from_its_demand_not_from_its_speed():
     at it: a window around the measured speed sent, every period, one period's deceleration
     below the lagging speed, and the demand never fell faster than the speed did (the
     firmware-fitted car into a wall of the narrow world; the firmware's skid frame, 0.23 s
-    behind, braked at a fifth of dec_v and drove on toward a walker who had turned back).
+    behind, braked at about 0.12 of its 1 m/s^2 and drove on toward a walker who had turned back).
     Without a lag the demand is not used (eq. 5's window around the measured speed)."""
     from rovernav.control.dwa import demand_speed, evaluate_samples, ramp_rollout, speed_window
     steering = "car"
@@ -550,47 +550,66 @@ def test_separation_speed_counts_the_speed_toward_each_track_and_the_stop_lag():
     assert DwaSection().oncoming_clear == DWAConfig().oncoming_clear
 
 
+def _leaves_room(capped: float, u: float, gap: float, offset: float, lim, r: float) -> None:
+    """At the ``capped`` separation speed toward a track ``gap`` m ahead of the rover's disc,
+    ``offset`` m off its heading line, walking at ``u``: the worst-case stop leaves the track's
+    walk over clear_time (a right-angle turn in place and the rest of the contact distance plus
+    FOLLOW_MARGIN_M) between them, tightly (or the rover stands where no speed leaves it)."""
+    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time
+    reach = r + lim.radius + FOLLOW_MARGIN_M
+    room = u * float(clear_time(lim, [reach - offset])[0])
+    px = lim.radius + r + gap
+    d = math.hypot(px, offset)
+    g, cb = d - r - lim.radius, px / d
+    c = (capped - 0.05) * cb                  # the speed toward the track (the cap is along the heading)
+    if g < u * 0.3 + room:
+        assert c == pytest.approx(0.0, abs=1e-9)     # no room for it at any speed: the rover stands
+    else:
+        left = _worst_case_gap(c, u, g, lim.dec_v, 0.0, 0.3)
+        assert room - 0.01 < left < room + 0.01 + 0.05 * 0.3     # tight: the stop binds here
+
+
+def _rule_idle(obs, lim, **rule) -> bool:
+    """The rule (follow= or oncoming=) leaves the separation speed as the stopping rule alone has it."""
+    from rovernav.control.dwa import separation_speed
+    return separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3, **rule) == \
+        separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3)
+
+
+def _lone_only(lim, r: float, u_walk: float, rule: str) -> None:
+    """The DWA's top speed holds the rule for a walker on his own (2.5 m ahead at ``u_walk``
+    along the heading): with another one walking nearby (a crowd's beginnings) the stopping
+    rule alone."""
+    from rovernav.control.dwa import RobotState, top_speed
+    cfg, st = DWAConfig(), RobotState(0.0, 0.0, 0.0)
+    lone = obstacles([[lim.radius + r + 2.5, 0.0]], [[u_walk, 0.0]], radius=r)
+    two = obstacles([[lim.radius + r + 2.5, 0.0], [0.0, 2.5]], [[u_walk, 0.0], [0.0, 0.4]], radius=r)
+    off = replace(cfg, **{rule: False})
+    assert top_speed(st, (20.0, 0.0), lim, cfg, lone) < top_speed(st, (20.0, 0.0), lim, off, lone)
+    assert top_speed(st, (20.0, 0.0), lim, cfg, two) == top_speed(st, (20.0, 0.0), lim, off, two)
+
+
 @pytest.mark.parametrize("u", [0.4, 1.0])
 @pytest.mark.parametrize("gap", [1.0, 2.0, 4.0])
 @pytest.mark.parametrize("offset", [0.0, 0.4])
 def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, gap, offset):
     """A skid-steer rover behind a track that walks away along its heading line: at the
     separation speed it can stop should the track turn back, and still has the track's walk over
-    the time it needs to get out of its way (clear_time: a right-angle turn in place and the rest
-    of the contact distance plus FOLLOW_MARGIN_M) between them. A track off that line, one
-    walking toward the rover, and a car: the stopping rule alone."""
+    the time it needs to get out of its way (:func:`_leaves_room`). A track off that line, one
+    walking toward the rover, and a car: the stopping rule alone; and only for a lone walker."""
     from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, separation_speed
     lim, r = RobotLimits(v_max=3.0), 0.3
     ahead = obstacles([[lim.radius + r + gap, offset]], [[u, 0.0]], radius=r)
     plain = separation_speed(0.0, 0.0, 0.0, ahead, lim, 1.5, reaction_s=0.3)
     follow = separation_speed(0.0, 0.0, 0.0, ahead, lim, 1.5, reaction_s=0.3, follow=True)
     assert follow < plain
+    _leaves_room(follow, u, gap, offset, lim, r)
     reach = r + lim.radius + FOLLOW_MARGIN_M
-    room = u * float(clear_time(lim, [reach - offset])[0])
-    d = math.hypot(lim.radius + r + gap, offset)
-    g, cb = d - r - lim.radius, (lim.radius + r + gap) / d
-    c = (follow - 0.05) * cb                  # the speed toward the track (the cap is along the heading)
-    if g < u * 0.3 + room:
-        assert c == pytest.approx(0.0, abs=1e-9)     # no room for it at any speed: the rover stands
-    else:
-        left = _worst_case_gap(c, u, g, lim.dec_v, 0.0, 0.3)
-        assert room - 0.01 < left < room + 0.01 + 0.05 * 0.3     # tight: the stop binds here
     aside = obstacles([[lim.radius + r + gap, reach + 0.05]], [[u, 0.0]], radius=r)
     toward = obstacles([[lim.radius + r + gap, offset]], [[-u, 0.0]], radius=r)
-    for obs in (aside, toward):
-        assert separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3, follow=True) == \
-            separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3)
-    car = RobotLimits(v_max=3.0, steering="car")
-    assert separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3, follow=True) == \
-        separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3)
-    # the DWA's top speed holds it for a walker on his own: with another one walking nearby (a
-    # crowd's beginnings) the stopping rule alone
-    from rovernav.control.dwa import RobotState, top_speed
-    cfg, st = DWAConfig(), RobotState(0.0, 0.0, 0.0)
-    lone = obstacles([[lim.radius + r + 1.5, 0.0]], [[0.4, 0.0]], radius=r)
-    two = obstacles([[lim.radius + r + 1.5, 0.0], [0.0, 2.5]], [[0.4, 0.0], [0.0, 0.4]], radius=r)
-    assert top_speed(st, (20.0, 0.0), lim, cfg, lone) < top_speed(st, (20.0, 0.0), lim, replace(cfg, follow_clear=False), lone)
-    assert top_speed(st, (20.0, 0.0), lim, cfg, two) == top_speed(st, (20.0, 0.0), lim, replace(cfg, follow_clear=False), two)
+    assert _rule_idle(aside, lim, follow=True) and _rule_idle(toward, lim, follow=True)
+    assert _rule_idle(ahead, RobotLimits(v_max=3.0, steering="car"), follow=True)
+    _lone_only(lim, r, 0.4, "follow_clear")
     # the turn: ramped at acc_w up to w_max, then at w_max (a slower ramp takes longer)
     assert float(clear_time(RobotLimits(), [0.0])[0]) == pytest.approx(0.5 + (math.pi / 2 - 0.375) / 1.5)
     assert clear_time(RobotLimits(acc_w=1.0, dec_w=1.0), [0.5])[0] > clear_time(RobotLimits(), [0.5])[0]
@@ -603,40 +622,22 @@ def test_separation_speed_toward_an_oncoming_walker_leaves_room_to_get_out_of_hi
     """A skid-steer rover with a track walking at it along its heading line (within 45 degrees of
     the line from the track to the rover): at the separation speed it can stop and still has the
     track's walk over clear_time between them, as behind a walker who turns back. A track that
-    crosses the line, one coming at 60 degrees, and a car: the stopping rule alone."""
-    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, separation_speed
+    crosses the line, one coming at 60 degrees, and a car: the stopping rule alone; and only for
+    a lone walker."""
+    from rovernav.control.dwa import separation_speed
     lim, r = RobotLimits(v_max=3.0), 0.3
     px = lim.radius + r + gap
     head_on = obstacles([[px, offset]], [[-u, 0.0]], radius=r)
     plain = separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3)
     onc = separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3, oncoming=True)
     assert onc < plain
-    assert separation_speed(0.0, 0.0, 0.0, head_on, lim, 1.5, reaction_s=0.3, follow=True) == plain
-    reach = r + lim.radius + FOLLOW_MARGIN_M
-    room = u * float(clear_time(lim, [reach - offset])[0])
-    d = math.hypot(px, offset)
-    g, cb = d - r - lim.radius, px / d
-    c = (onc - 0.05) * cb
-    if g < u * 0.3 + room:
-        assert c == pytest.approx(0.0, abs=1e-9)
-    else:
-        left = _worst_case_gap(c, u, g, lim.dec_v, 0.0, 0.3)
-        assert room - 0.01 < left < room + 0.01 + 0.05 * 0.3
+    assert _rule_idle(head_on, lim, follow=True)
+    _leaves_room(onc, u, gap, offset, lim, r)
     a60 = math.radians(60.0)
     for vel in ([0.0, u], [-u * math.cos(a60), u * math.sin(a60)]):      # crossing; 60 degrees off
-        obs = obstacles([[px, 0.0]], [vel], radius=r)
-        assert separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3, oncoming=True) == \
-            separation_speed(0.0, 0.0, 0.0, obs, lim, 1.5, reaction_s=0.3)
-    car = RobotLimits(v_max=3.0, steering="car")
-    assert separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3, oncoming=True) == \
-        separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3)
-    from rovernav.control.dwa import RobotState, top_speed
-    cfg, st = DWAConfig(), RobotState(0.0, 0.0, 0.0)
-    lone = obstacles([[lim.radius + r + 2.5, 0.0]], [[-0.4, 0.0]], radius=r)
-    two = obstacles([[lim.radius + r + 2.5, 0.0], [0.0, 2.5]], [[-0.4, 0.0], [0.0, 0.4]], radius=r)
-    off = replace(cfg, oncoming_clear=False)
-    assert top_speed(st, (20.0, 0.0), lim, cfg, lone) < top_speed(st, (20.0, 0.0), lim, off, lone)
-    assert top_speed(st, (20.0, 0.0), lim, cfg, two) == top_speed(st, (20.0, 0.0), lim, off, two)
+        assert _rule_idle(obstacles([[px, 0.0]], [vel], radius=r), lim, oncoming=True)
+    assert _rule_idle(head_on, RobotLimits(v_max=3.0, steering="car"), oncoming=True)
+    _lone_only(lim, r, -0.4, "oncoming_clear")
 
 
 @pytest.mark.parametrize("age", [0.1, 0.45])

@@ -228,8 +228,8 @@ def test_the_firmware_skid_frame_keeps_out_of_a_walkers_way(tmp_path):
     speed demand, so it brakes at dec_v): the rover follows him far enough behind to get out of
     his line (the follow rule), he turns back and never gives way. It arrives and no one touches
     anyone: neither the rover him, nor he the standing rover, nor the rover a wall. Untold
-    (braking from its lagging measured speed, at a fifth of dec_v) he walked into it in 7 of 10
-    runs, 0.3-25 cm deep; told, 0 of 9, 0.41 m or more clear (README, "Behind the walker"). A
+    (braking from its lagging measured speed, at about 0.12 m/s^2 of 1) he walked into it in 7 of 11
+    runs, 0.3-25 cm deep; told, 0 of 12, 0.41 m or more clear (README, "Behind the walker"). A
     pacer turning at the end of his beat is never taken for parked (before the still test, on
     one run: parked, stood for, walked through)."""
     from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame

@@ -226,7 +226,7 @@ def demand_speed(state: RobotState, limits: "RobotLimits") -> float:
     wall of the narrow world at 0.36 m/s that way, every braking rollout admissible). From the
     demand the window reaches what the autopilot is told, and the rollouts' ramp is the stop
     the vehicle makes. The same for a skid-steer rover told its lag: ArduPilot's skid frame
-    (0.23 s measured) windowed from its measured speed braked at a fifth of dec_v (each period's
+    (0.23 s measured) windowed from its measured speed braked at about 0.12 m/s^2 of its 1 (each period's
     demand 0.05 m/s below a speed 0.23 s behind the demands), and drove on toward a walker who
     had turned back (README, "Behind the walker"). (An earlier round had kept the skid on its
     measured speed: the stub's firmware-like skid windowed from the demand touched a mover
