@@ -319,9 +319,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
 
         def perception():
             # a perception node at 10 Hz of vehicle time (its own thread: the loop below waits):
-            # the walkers in range, or nothing. (Until this sitting it waited 0.1 s of wall time:
-            # 2.5 Hz of vehicle time at --speedup 4, and the tracker saw a walker's turn 0.4 s
-            # late more.)
+            # the walkers in range, or nothing. (It once waited 0.1 s of wall time: 2.5 Hz of
+            # vehicle time at --speedup 4, a coarser track than a real 10 Hz sensor gives.)
             due = -math.inf
             while not station.stop.is_set():
                 if not station.wait_vehicle_time(due, timeout=0.5):

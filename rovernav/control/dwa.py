@@ -618,9 +618,11 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     way counts for a track on the heading line that walks at the rover (its velocity within 45
     degrees of the line from it to the rover, 0.1 m/s or more). Stopping alone is no answer to
     it either: it walks into the standing rover. (Behind the walker of the firmware drive, his
-    turn makes him oncoming: the follow rule's room then holds through it. In the stub's drive,
-    configs/scenarios/walker_depot_away.toml seeds 1-12, it took the contact of seed 5 away: 2
-    runs of 12 with one, 1 with it.)"""
+    turn makes him oncoming: the follow rule's room then holds through it. Measured gain so far:
+    none with the skid told its stop lag, on the firmware or in the stub's drive,
+    configs/scenarios/walker_depot_away.toml, seeds 1-12: 1 run of 12 with a contact either
+    way; untold, in the stub, it took seed 5's contact away. README, "The skid frame behind the
+    walker, told its lag".)"""
     pos = np.ascontiguousarray(obstacles.pos, float)
     if not len(pos):
         return math.inf
