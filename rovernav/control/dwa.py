@@ -644,8 +644,8 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
         speed = np.hypot(vel[:, 0], vel[:, 1])
         along = vel[:, 0] * rx + vel[:, 1] * ry                # its speed away from the rover x distance
         walks = speed >= FOLLOW_MIN_SPEED
-        away = walks & (along > 0.0) if follow else np.zeros(len(pos), bool)
-        toward = walks & (-along >= ONCOMING_COS * speed * np.hypot(rx, ry)) if oncoming else np.zeros(len(pos), bool)
+        away = follow & walks & (along > 0.0)
+        toward = oncoming & walks & (-along >= ONCOMING_COS * speed * np.hypot(rx, ry))
         extra = np.where(ahead & (away | toward), clear_time(limits, reach - lateral), 0.0)
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
                                      rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),

@@ -31,6 +31,7 @@ was at the budget's first replan (stuck is what it is for, not a long way with s
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -231,9 +232,9 @@ class LocalController:
         self._sides: dict = {}      # track id -> passing side (+1 left, -1 right), kept while it lasts
         self._nudged: list = [None]  # the track that set the last nudge (see ``nudge``)
         self._anchors: dict = {}    # track id -> (t, x, y): where and since when it stands
-        self._recent: dict = {}     # track id -> [(t, x, y)] over the last parked_still_s (the still test)
+        self._recent: dict = {}     # track id -> deque [(t, x, y)] over the last parked_still_s (the still test)
         self.parked: np.ndarray = np.zeros(0, bool)     # per track of the last step
-        self._parked_ids: np.ndarray = np.zeros(0, int)  # ... and the ids it is for
+        self._parked_ids: set = set()                   # ... the ids parked in it
         self._parked_discs = np.zeros((0, 3))
         self._resume: dict = {}              # parked track id -> its way ahead as (x, y, radius) discs
         self._replanned_for: set = set()     # parked track ids a replan already went around
@@ -987,30 +988,29 @@ class LocalController:
         if obstacles is None or not len(obstacles.pos):
             self._anchors.clear()
             self._recent.clear()
+            self._parked_ids = set()
             self.parked = np.zeros(0, bool)
             self._parked_discs = np.zeros((0, 3))
             self._resume = {}
             return obstacles
         parked = np.zeros(len(obstacles.pos), bool)
         anchors, recent = {}, {}
-        was = {int(i) for i, p in zip(self._parked_ids, self.parked) if p} if len(self.parked) else set()
         keep = t - self.rc.parked_still_s
         for k, (i, (px, py)) in enumerate(zip(obstacles.ids.tolist(), obstacles.pos.tolist())):
             a = self._anchors.get(i)
-            fresh = a is None or math.hypot(px - a[1], py - a[2]) > self.rc.parked_radius_m
-            if fresh:
+            if a is None or math.hypot(px - a[1], py - a[2]) > self.rc.parked_radius_m:
                 a = (t, px, py)
             anchors[i] = a
-            r = self._recent.get(i, [])
+            r = self._recent.get(i) or deque()
             r.append((t, px, py))
             while len(r) > 1 and r[1][0] <= keep:
-                r.pop(0)
+                r.popleft()
             recent[i] = r
             parked[k] = t - a[0] >= self.rc.parked_after_s and (
-                i in was or self.rc.parked_still_m <= 0
+                i in self._parked_ids or self.rc.parked_still_m <= 0
                 or math.hypot(px - r[0][1], py - r[0][2]) <= self.rc.parked_still_m)
         self._anchors, self._recent = anchors, recent
-        self._parked_ids = obstacles.ids.copy()
+        self._parked_ids = {i for i, p in zip(obstacles.ids.tolist(), parked) if p}
         self.parked = parked
         sel = parked
         sig = position_sigma(obstacles.pos_cov[sel]) if sel.any() else np.zeros(0)
