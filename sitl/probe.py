@@ -66,32 +66,60 @@ def _send(gcs: GroundStation, v: float, w: float) -> None:
     gcs.m.mav.set_position_target_local_ned_send(0, gcs.sys, gcs.comp, 8, MASK, 0, 0, 0, v, 0, 0, 0, 0, 0, 0, -w)
 
 
+class ProbeStalled(FirmwareError):
+    """The probe's own process fell behind the firmware: the trace no longer shows the response
+    to the commands it is labelled with (a machine too loaded for this run, not the vehicle)."""
+
+
+# ArduPilot Rover's GUIDED stops a vehicle whose velocity target is older than 3 s of its time
+TARGET_TIMEOUT_TEXT = "target not received"
+# the largest step in vehicle time between two samples the traces accept (they stream at 20-25 Hz)
+MAX_SAMPLE_GAP_S = 0.3
+
+
 def _hold(gcs: GroundStation, v: float, w: float, duration: float, settle: float):
-    """Command (v, w) for ``duration`` s of vehicle time; return the samples."""
+    """Command (v, w) for ``duration`` s of vehicle time; return the samples.
+
+    Raises :class:`ProbeStalled` when the firmware says it stopped for want of a target, or when
+    the telemetry skips more than ``MAX_SAMPLE_GAP_S`` of vehicle time (dropped while unread)."""
     att = []     # (t, yaw_ned, yaw_rate_enu)
     pos = []     # (t, n, e, vn, ve)
-    t0 = None
-    while True:
-        _send(gcs, v, w)
-        msg = gcs.recv(["ATTITUDE", "LOCAL_POSITION_NED"], timeout=3.0)
-        if msg is None:
-            raise FirmwareError("the vehicle stopped streaming during the probe")
+    last = {}
+    types = ["ATTITUDE", "LOCAL_POSITION_NED", "STATUSTEXT"]
+
+    def take(msg) -> float | None:
+        if msg.get_type() == "STATUSTEXT":
+            if TARGET_TIMEOUT_TEXT in msg.text:
+                raise ProbeStalled(f"the firmware stopped the probe's vehicle: {msg.text!r} (the probe's "
+                                   f"commands came late: its process was starved)")
+            return None
         t = msg.time_boot_ms / 1000.0
+        gap = t - last.get(msg.get_type(), t)
+        last[msg.get_type()] = t
+        if gap > MAX_SAMPLE_GAP_S:
+            raise ProbeStalled(f"{msg.get_type()} skipped {gap:.2f} s of vehicle time at t {t:.2f} s "
+                               f"(telemetry dropped while the probe did not read it)")
         if msg.get_type() == "ATTITUDE":
             att.append((t, msg.yaw, -msg.yawspeed))
         else:
             pos.append((t, msg.x, msg.y, msg.vx, msg.vy))
+        return t
+
+    t0 = None
+    while True:
+        _send(gcs, v, w)
+        msg = gcs.recv(types, timeout=3.0)
+        if msg is None:
+            raise FirmwareError("the vehicle stopped streaming during the probe")
+        if (t := take(msg)) is None:
+            continue
         t0 = t if t0 is None else t0
         if t - t0 >= duration and pos and att:
             # what queued up meanwhile (a loaded machine reads the telemetry late): the next
             # step's command, a stop above all, is measured from the newest position, not from
             # one the vehicle has long driven past
-            while (msg := gcs.m.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"], blocking=False)) is not None:
-                t = msg.time_boot_ms / 1000.0
-                if msg.get_type() == "ATTITUDE":
-                    att.append((t, msg.yaw, -msg.yawspeed))
-                else:
-                    pos.append((t, msg.x, msg.y, msg.vx, msg.vy))
+            while (msg := gcs.m.recv_match(type=types, blocking=False)) is not None:
+                take(msg)
             return att, pos
 
 
@@ -297,15 +325,26 @@ def stop_tail_probe(gcs: GroundStation, brake_v: float = 0.0, v0: float = 0.5, d
             "min_fwd_mps": round(v_min, 3), "brake_demands": braked}
 
 
-def on_firmware(steering: str, speedup: float, fn):
-    """``fn(gcs)`` on a fresh ``ardurover`` of that frame, armed and in GUIDED."""
-    with Firmware(steering, speedup=speedup) as fw:
-        gcs = GroundStation(fw.url(0))
-        try:
-            gcs.arm_guided()
-            return fn(gcs)
-        finally:
-            gcs.close()
+def on_firmware(steering: str, speedup: float, fn, retry_stalled: bool = True):
+    """``fn(gcs)`` on a fresh ``ardurover`` of that frame, armed and in GUIDED.
+
+    A probe that stalls (:class:`ProbeStalled`: this process was starved long enough for the
+    firmware to time out its target) measured the machine, not the vehicle: it runs once more, on
+    a fresh firmware at half the speedup (a stall then spans half the vehicle time), and says so."""
+    try:
+        with Firmware(steering, speedup=speedup) as fw:
+            gcs = GroundStation(fw.url(0))
+            try:
+                gcs.arm_guided()
+                return fn(gcs)
+            finally:
+                gcs.close()
+    except ProbeStalled as e:
+        if not retry_stalled:
+            raise
+        print(f"probe on {steering} at speedup {speedup:g} stalled ({e}); once more at {speedup / 2:g}",
+              file=sys.stderr)
+        return on_firmware(steering, speedup / 2, fn, retry_stalled=False)
 
 
 def probe_firmware(steering: str, speedup: float = 5.0, sequence=SEQUENCE) -> list[StepFigures]:

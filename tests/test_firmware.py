@@ -49,6 +49,34 @@ def test_the_firmware_ramps_its_turn_rate_demand_as_the_stub_models_it(frame):
     assert rms < 0.5 * yaw_rate_rms(replace(spec, acc_w=1e3, dec_w=1e3), trace)
 
 
+def test_a_probe_starved_past_the_firmwares_target_timeout_says_so(monkeypatch, capsys):
+    """A probe whose process stops sending for 0.8 s of wall time (3.2 s of vehicle time at
+    speedup 4) has ArduPilot's GUIDED stop the vehicle ("target not received last 3secs"): the
+    trace would pin that stop on the command it is labelled with (0.065 rad/s RMS against 0.023
+    measured with the probe before), so the probe raises instead, and ``on_firmware`` runs it
+    once more at half the speedup."""
+    import time
+
+    import sitl.probe as probe
+    sent = [0]
+    send = probe._send
+
+    def starved(gcs, v, w):
+        sent[0] += 1
+        if sent[0] == 300:
+            time.sleep(0.8)
+        send(gcs, v, w)
+
+    def trace(gcs):
+        sent[0] = 0             # each run starved: at speedup 2 the 0.8 s span 1.6 s of vehicle time
+        return probe.steer_trace(gcs)
+
+    monkeypatch.setattr(probe, "_send", starved)
+    assert len(probe.on_firmware("car", 4.0, trace)) > 200
+    err = capsys.readouterr().err
+    assert "target not received" in err and "once more at 2" in err, err
+
+
 def test_a_firmware_car_stopped_at_full_lock_turns_on_as_its_stop_is_predicted():
     """Near the limit the service sends a car's yaw-rate demand saturated at w_max (full lock
     whatever the gain), beyond the lock's rate, and ArduPilot ramps its own demand back at
@@ -116,17 +144,10 @@ def test_the_firmware_cars_speed_loop_overshoots_and_coasts_as_the_stub_models_i
 
     from rovernav.control import RobotLimits
     from rovernav.control.kinematics import StopResponse
-    from sitl.ardupilot import Firmware, GroundStation
-    from sitl.probe import fit_speed_loop, speed_trace
+    from sitl.probe import fit_speed_loop, on_firmware, speed_trace
     from sitl.scenario import load_scenario
     seq = ((1.0, 0.0, 5.0), (0.6, 0.0, 4.0))
-    with Firmware("car", speedup=5.0) as fw:
-        gcs = GroundStation(fw.url(0))
-        try:
-            gcs.arm_guided()
-            trace = speed_trace(gcs, seq)
-        finally:
-            gcs.close()
+    trace = on_firmware("car", 5.0, lambda gcs: speed_trace(gcs, seq))
     assert max(v for _, c, v in trace if c == 1.0) > 1.15           # 30 % over, the stub's model
     spec = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "probe_car.toml").rover
     lag, ki, rms = fit_speed_loop(spec, trace)
