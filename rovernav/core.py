@@ -337,7 +337,7 @@ class NavCore:
         ev: list = []
         # how the vehicle stops is measured in every state (a replan or a hold sends stops too)
         # (a creep brake belongs to the stop it finishes)
-        if self.stops.observe(0.0 if self._braking else self._sent[0], st.v, st.x, st.y):
+        if self.stops.observe(0.0 if self._braking else self._sent[0], st.v, st.x, st.y, t):
             self._stop_measured(t, ev)
         if self.state != "driving":
             return self._out(0.0, 0.0, ev)

@@ -420,9 +420,47 @@ def test_stop_response_measures_the_stub_firmware_vehicles_stop_lag(frame, lo, h
                 sent = cmd
     assert mon.stops >= 2
     assert lo <= mon.stop_lag_s <= hi
-    assert "stop lag" in " ".join(mon.warnings()) or frame == "skid"
-    assert bool(mon.warnings()) == (frame == "car")
+    # both are warned about: the skid's too (0.18 s here; an untold 0.23 s on the firmware drove
+    # the skid into a walker's way), against the stub's generic rover, below STOP_REF_S
+    assert "stop lag" in " ".join(mon.warnings())
     assert mon.status()["stops_measured"] == mon.stops
+
+
+def test_stop_response_measures_a_lag_from_slow_downs_without_a_stop_from_speed():
+    """The DWA brakes a period at a time and its demand reaches 0 only at a crawl: no stop
+    command from speed, nothing for the stop monitor. Each slow-down measures the lag as the
+    distance driven beyond the falling demand per m/s lost. The stub's firmware-fitted skid
+    (lag_s 0.23 s, speed_i 0.58, brake_lag_s 0.25) driven by 10 Hz demands ramped at dec_v,
+    down to 0.1 m/s and up again, reads 0.16 s (its integrator catches the speed up sooner than
+    the lag alone: the excess is read where it is largest, when the speed first meets the demand)
+    and is warned about; a rover that follows its demand within 0.05 s is not."""
+    from dataclasses import replace
+
+    from rovernav.control.kinematics import StopResponse
+    spec = load_scenario(SCN / "probe_skid.toml").rover
+    for sp, lo, hi in ((spec, 0.12, 0.3), (replace(spec, lag_s=0.05, brake_lag_s=0.05, speed_i=0.0), 0.0, 0.08)):
+        r = Rover(sp)
+        lim = RobotLimits(dec_v=sp.dec_v)
+        mon = StopResponse(lim)
+        sent, t, cmd = 0.0, 0.0, 0.0
+        for k in range(2000):                       # 40 s of 0.02 s steps, a demand each 0.1 s
+            if k % 5 == 0:
+                phase = (t % 8.0)
+                target = 0.7 if phase < 4.0 else 0.1
+                cmd = min(target, cmd + 0.1 * lim.acc_v) if target > cmd else max(target, cmd - 0.1 * lim.dec_v)
+                r.command(cmd, 0.0)
+            r.step(0.02)
+            t += 0.02
+            mon.observe(sent, r.v, r.x, r.y, t)
+            sent = cmd
+        assert mon.stops == 0, mon.status()
+        assert bool(mon.warnings()) == (sp is spec), mon.warnings()
+        if sp is spec:
+            assert mon.slowdowns >= 4 and lo <= mon.stop_lag_s <= hi, mon.status()
+            assert mon.status()["last_slowdown"]["lost_mps"] > 0.4
+            assert "slows down late" in mon.warnings()[0]
+        else:                                       # within 0.03 m/s of its demand: nothing to read
+            assert mon.stop_lag_s is None or mon.stop_lag_s <= hi, mon.status()
 
 
 def test_core_models_a_configured_stop_lag_and_says_so():

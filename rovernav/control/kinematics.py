@@ -18,11 +18,14 @@
 - **Stopping (every vehicle).** :class:`StopResponse` measures how far the vehicle rolls after
   a stop command, beyond what its deceleration limit gives (the firmware's car: 0.36 s x v
   beyond v^2 / 2 at 1 m/s^2; the stub with the firmware's fitted response against a navigator's
-  dec_v = 1.5: 0.6-0.75 s). Unmodelled, the DWA, which re-decides every period on the arcs it
+  dec_v = 1.5: 0.6-0.75 s), and how far it drives beyond a falling demand on every slow-down
+  (:class:`SlowdownLag`; the firmware's skid frame, which the DWA never stops from speed: 0.24-0.26
+  s). Unmodelled, the DWA, which re-decides every period on the arcs it
   predicts, came to rest about 0.3 m later than it planned and met crossing movers. The
   configured stop lag (``limits.stop_lag_s``) is modelled by the DWA's rollouts (every slow-down
-  lags its demand by it) and the goal approach; a measured lag above both it and ``STOP_REF_S``
-  is reported (:meth:`StopResponse.warnings`) with the value to configure, not acted on.
+  lags its demand by it) and the goal approach; a measured lag above both it (by 0.1 s) and
+  ``STOP_REF_S`` is reported (:meth:`StopResponse.warnings`) with the value to configure, and
+  counts in the separation rule (the core), in the rollouts only with ``adopt_stop_lag``.
 - **Kinematics mismatch.** A turn in place that never turns means a car configured as skid;
   turning tighter than the configured turning radius means a skid-steer vehicle configured as
   a car. Both are reported by :meth:`warnings` (the service puts them on its status and log).
@@ -36,9 +39,9 @@ from dataclasses import dataclass
 from rovernav.control.dwa import RobotLimits, ramp_step, stoppable_speed
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
-# s: a measured stop lag up to this (plus the monitor's margin) is not warned about unconfigured
-# (the stub's generic rover, 0.1 s lag, and the firmware's skid, 0.23 s, stay below it)
-STOP_REF_S = 0.4
+# s: a measured stop lag up to this is not warned about (the stub's generic rover: 0.1 s). It was
+# 0.4, which left the firmware's skid (0.23 s) unwarned, and untold it drove into a walker's way
+STOP_REF_S = 0.15
 SCALE_BASE = 1.0     # m/s: ArduPilot's MOT_SPD_SCA_BASE default; below it the gain goes with the speed
 
 
@@ -200,32 +203,125 @@ class TurnResponse:
                 "compensating": self.compensate}
 
 
+class SlowdownLag:
+    """The speed loop's lag, measured on every slow-down, not only on full stops.
+
+    A speed that follows its demand with a first-order lag tau (tau v' = v_d - v) satisfies, over
+    any stretch of time, exactly: the integral of (v - v_d) = tau (v(t0) - v(t1)). So each
+    slow-down (the demand falling while the vehicle moves at ``min_speed`` or more) measures
+    tau as the distance it drove beyond its demand divided by the speed it lost, whatever the
+    demand's profile. The demand here is what was sent, ramped down at ``limits.dec_v`` (what
+    the autopilot does with a step, and what the rollouts already predict); a pure delay reads
+    about the same. A slow-down ends when the speed has caught up with the demand (within
+    ``tol``), when the demand rises again, or after ``max_s``; it counts when the vehicle lost
+    ``min_drop`` m/s or more. (ArduPilot's skid frame brakes with the DWA's demand, ramped a
+    period at a time, and never sends a stop from speed, so :class:`StopResponse`'s stops never
+    measured it.)"""
+
+    def __init__(self, limits: RobotLimits, *, min_speed: float = 0.25, min_drop: float = 0.15,
+                 tol: float = 0.03, max_s: float = 4.0, max_gap_s: float = 0.5) -> None:
+        self.limits = limits
+        self.min_speed = min_speed
+        self.min_drop = min_drop
+        self.tol = tol
+        self.max_s = max_s
+        self.max_gap_s = max_gap_s
+        self._prev: tuple[float, float, float] | None = None    # t, demand (ramped), speed
+        self._ep: list | None = None      # [sign, t0, v0, excess] while a slow-down is measured
+
+    def observe(self, t: float, sent_v: float, meas_v: float) -> tuple[float, float, float] | None:
+        """One pose; (v0, speed lost, lag) when a slow-down was measured now, else None."""
+        prev = self._prev
+        if prev is None or not (t - prev[0] <= self.max_gap_s) or t <= prev[0]:
+            self._prev, self._ep = (t, sent_v, meas_v), None
+            return None
+        t0, d0, v0 = prev
+        dt = t - t0
+        sgn = 1.0 if d0 >= 0.0 else -1.0
+        # the demand the autopilot follows: the one sent, ramped down at dec_v
+        d = sent_v if sgn * sent_v >= sgn * d0 else sgn * max(sgn * sent_v, sgn * d0 - self.limits.dec_v * dt)
+        self._prev = (t, d, meas_v)
+        ep = self._ep
+        if ep is None:
+            if sgn * d < sgn * d0 - 1e-4 and sgn * v0 >= self.min_speed and sgn * sent_v >= 0.0:
+                self._ep = ep = [sgn, t0, v0, 0.0]
+            else:
+                return None
+        s = ep[0]
+        # (the demand in effect since the last pose was sent then: it ramped from d0 to d over
+        # the interval, and the speed went from v0 to meas_v)
+        ep[3] += s * 0.5 * (v0 + meas_v - d0 - d) * dt
+        rising = s * d > s * d0 + 1e-4
+        if abs(meas_v - d) > self.tol and not rising and t - ep[1] < self.max_s:
+            return None
+        self._ep = None
+        lost = s * (ep[2] - meas_v)
+        if lost < self.min_drop:
+            return None
+        return ep[2], lost, max(0.0, ep[3] / lost)
+
+
 class StopResponse:
-    """The vehicle's stop lag, measured: after each stop command sent from ``min_speed`` or
-    more, the distance rolled until it stands; (distance - v0^2 / (2 dec_v)) / v0 is that stop's
-    lag. :attr:`stop_lag_s` is the largest of the last ``keep`` stops (a vehicle that stops late
-    once may do it again; None before any). A stop that is not held (a new command before the
-    vehicle stands) is not counted."""
+    """The vehicle's stop lag, measured two ways.
+
+    - **Stops:** after each stop command sent from ``min_speed`` or more, the distance rolled
+      until it stands; (distance - v0^2 / (2 dec_v)) / v0 is that stop's lag. A stop that is not
+      held (a new command before the vehicle stands) is not counted.
+    - **Slow-downs** (with the pose's time, :class:`SlowdownLag`): the distance driven beyond a
+      falling demand per m/s lost. The DWA brakes a period at a time and rarely sends a stop from
+      speed: ArduPilot's skid frame, whose 0.23 s lag put it into a walker's way, never made one.
+
+    :attr:`stop_lag_s` is the larger of the largest of the last ``keep`` stops (a vehicle that
+    stops late once may do it again) and the median of the last ``keep`` slow-downs, once
+    ``min_slowdowns`` were measured (each reads the loop's noise and the autopilot's overshoot);
+    None before any."""
 
     def __init__(self, limits: RobotLimits, *, min_speed: float = 0.3, stand_speed: float = 0.03,
-                 keep: int = 5, warn_margin_s: float = 0.15) -> None:
+                 keep: int = 5, warn_margin_s: float = 0.1, min_slowdowns: int = 3) -> None:
+        self.slowdown = SlowdownLag(limits)
         self.limits = limits
         self.min_speed = min_speed
         self.stand_speed = stand_speed
         self.keep = keep
         self.warn_margin_s = warn_margin_s
+        self.min_slowdowns = min_slowdowns
         self.lags: list[float] = []
+        self.slow_lags: list[float] = []
         self.stops = 0
+        self.slowdowns = 0
         self.last: tuple[float, float, float] | None = None   # (v0, distance, lag) of the last stop
+        self.last_slowdown: tuple[float, float, float] | None = None   # (v0, m/s lost, lag)
         self._stop: list | None = None    # [v0, x, y, distance] while a stop is measured
         self._prev_sent = 0.0
 
     @property
-    def stop_lag_s(self) -> float | None:
-        return max(self.lags) if self.lags else None
+    def limits(self) -> RobotLimits:
+        return self._limits
 
-    def observe(self, sent_v: float, meas_v: float, x: float, y: float) -> bool:
-        """One pose (``sent_v``: the speed in effect). True when a stop was measured now."""
+    @limits.setter
+    def limits(self, limits: RobotLimits) -> None:
+        self._limits = limits
+        self.slowdown.limits = limits
+
+    @property
+    def stop_lag_s(self) -> float | None:
+        lags = [max(self.lags)] if self.lags else []
+        if len(self.slow_lags) >= self.min_slowdowns:
+            lags.append(sorted(self.slow_lags)[len(self.slow_lags) // 2])
+        return max(lags) if lags else None
+
+    def observe(self, sent_v: float, meas_v: float, x: float, y: float, t: float | None = None) -> bool:
+        """One pose (``sent_v``: the speed in effect; ``t``: the pose's time, for the slow-downs).
+        True when a stop or a slow-down was measured now."""
+        slowed = False
+        if t is not None and (r := self.slowdown.observe(t, sent_v, meas_v)) is not None:
+            self.slow_lags = (self.slow_lags + [r[2]])[-self.keep:]
+            self.slowdowns += 1
+            self.last_slowdown = r
+            slowed = len(self.slow_lags) >= self.min_slowdowns
+        return self._observe_stop(sent_v, meas_v, x, y) or slowed
+
+    def _observe_stop(self, sent_v: float, meas_v: float, x: float, y: float) -> bool:
         st, prev = self._stop, self._prev_sent
         self._prev_sent = sent_v
         if st is not None:
@@ -250,20 +346,28 @@ class StopResponse:
     def warnings(self) -> list[str]:
         lim = self.limits
         lag = self.stop_lag_s
-        if lag is None or lag <= max(lim.stop_lag_s, STOP_REF_S) + self.warn_margin_s - 1e-9:
+        if lag is None or lag <= max(lim.stop_lag_s + self.warn_margin_s, STOP_REF_S) + 1e-9:
             return []
-        v0, d, _ = self.last
-        return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
-                f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
-                f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I); limits.stop_lag_s = "
-                f"{math.ceil(lag * 20) / 20:.2f} makes the local planner predict the coast (experimental: "
-                f"on ArduPilot's car it drove closer to walls)"]
+        fix = (f"limits.stop_lag_s = {math.ceil(lag * 20) / 20:.2f} makes the local planner predict it (the "
+               f"rollouts, and the dynamic window from the demand sent)")
+        if self.lags and max(self.lags) >= lag:
+            v0, d, _ = self.last
+            return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
+                    f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
+                    f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I); {fix}"]
+        return [f"the vehicle slows down late: {lag:.2f} s behind its speed demand (median of its last "
+                f"{len(self.slow_lags)} slow-downs) against limits.stop_lag_s {lim.stop_lag_s:g}: {fix} "
+                f"(ArduPilot's skid frame: 0.25; untold, it drove into a walker's way)"]
 
     def status(self) -> dict:
         lag = self.stop_lag_s
+        sd = self.last_slowdown
         return {"stop_lag_s": None if lag is None else round(lag, 3), "stops_measured": self.stops,
                 "last_stop": None if self.last is None else
-                {"from_mps": round(self.last[0], 3), "distance_m": round(self.last[1], 3), "lag_s": round(self.last[2], 3)}}
+                {"from_mps": round(self.last[0], 3), "distance_m": round(self.last[1], 3), "lag_s": round(self.last[2], 3)},
+                "slowdowns_measured": self.slowdowns,
+                "last_slowdown": None if sd is None else
+                {"from_mps": round(sd[0], 3), "lost_mps": round(sd[1], 3), "lag_s": round(sd[2], 3)}}
 
 
 # ArduPilot Rover's own limits on what it does with a speed and yaw-rate demand (AR_AttitudeControl)
