@@ -290,6 +290,40 @@ def test_ramp_rollouts_are_the_reference_ramps(seed, steering, stop_lag):
         assert abs(math.remainder(ev.end[k, 2] - ref[2], 2 * math.pi)) < 1e-9
 
 
+def test_a_skid_rovers_rollout_lags_its_demand_speeding_up_too():
+    """A skid-steer rover's yaw rate turns it at the speed it has: speeding up behind its
+    demand (ArduPilot's skid frame, 0.23 s) it turns tighter than the arc at the demand. Its
+    rollout, told the lag, lags speeding up too, and follows the stub's firmware-fitted skid
+    (integrator off: a first-order lag) from rest into a turn closer than taking the speed at
+    the demand (a car's rule: its steering sets the curvature at any speed): 0.14 against 0.23 m
+    at worst over 3 s. (The rest is the yaw rate's own lag, which no rollout models.)"""
+    from pathlib import Path
+
+    from rovernav.control import _dwa_kernel as K
+    from rovernav.control.dwa import ramp_rollout
+    from sitl.scenario import load_scenario
+    from sitl.world import Rover
+    spec = load_scenario(Path(__file__).resolve().parents[1] / "configs" / "scenarios" / "probe_skid.toml").rover
+    spec = replace(spec, speed_i=0.0, brake_lag_s=0.0, start=(0.0, 0.0, 0.0))
+    lim = RobotLimits(steering="skid", v_max=1.0, w_max=1.0, acc_v=spec.acc_v, dec_v=spec.dec_v,
+                      acc_w=spec.acc_w, dec_w=spec.dec_w, stop_lag_s=spec.lag_s)
+    r = Rover(spec)
+    r.command(0.8, 0.8)
+    truth = []
+    for _ in range(150):                            # 3 s in 0.02 s steps
+        r.step(0.02)
+        truth.append((r.x, r.y))
+    truth = np.array(truth[9::10])                   # at 0.2 s, 0.4 s, ...
+    st0 = RobotState(0.0, 0.0, 0.0, 0.0, 0.0, None, 0.0)
+    told = ramp_rollout(st0, 0.8, 0.8, 15, 0.2, lim)[1:, :2]
+    as_car = K.ramp_rollout(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.8, 0.8, 15, 0.2, lim.acc_v, lim.dec_v,
+                            lim.acc_w, lim.dec_w, lim.w_max, 0.0, lim.stop_lag_s, False)[1:, :2]
+    e_told = np.hypot(*(told - truth).T).max()
+    e_car = np.hypot(*(as_car - truth).T).max()
+    print(f"largest error over 3 s: lagging {e_told:.3f} m, at the demand {e_car:.3f} m")
+    assert e_told < 0.65 * e_car, (e_told, e_car)
+
+
 @pytest.mark.parametrize("steering", ["skid", "car"])
 def test_with_a_stop_lag_every_rollout_coasts_as_the_vehicle_does(steering):
     """A vehicle that coasts after a stop (limits.stop_lag_s): the rollouts' stop rolls

@@ -89,7 +89,8 @@ def _ref_ramp_rollout(state, v_t, w_t, n_t, step, limits):
         vr = vr + min(max(v_t - vr, -m), m)
         m = (limits.acc_w if (w * w_t >= 0.0 and abs(w_t) > abs(w)) else limits.dec_w) * step
         w = w + min(max(w_t - w, -m), m)
-        v = v + (vr - v) * lag_a if (abs(vr) < abs(v) and vr * v >= 0.0) else vr
+        lags = limits.stop_lag_s > 0 and (not limits.is_car or (abs(vr) < abs(v) and vr * v >= 0.0))
+        v = v + (vr - v) * lag_a if lags else vr     # (a skid-steer rover's speed lags speeding up too)
         we = min(max(w, -limits.w_limit(v)), limits.w_limit(v)) if limits.is_car else w
         x, y, yaw = arc_step(x, y, yaw, v, we, step)
         out[i] = x, y, yaw

@@ -80,7 +80,8 @@ def field_bound(df, x, y, ox, oy, res, row, col, enough):
 def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
              opos, ovel, orad, osig, mode, sigma_k, cap, extend_s, clear_len, gx, gy,
              adm, clear, dyn, endx, endy, endyaw, goal_d, commit, static_cap, ttc, fault, fault_cos,
-             ramp, v0, vd0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin, n_static):
+             ramp, v0, vd0, w0, acc_v, dec_v, acc_w, dec_w, car_r, growth, lag, wall_margin, n_static,
+             lag_up=False):
     """Fill the per-sample outputs.
 
     ``cap``: distances beyond it are not told apart by the critics, so an obstacle that cannot
@@ -110,7 +111,9 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
     with that first-order lag (a car whose speed loop coasts: its stop from v rolls v lag further
     than v^2 / (2 dec_v)); speeding up, the speed is the demand (the conservative side: lagging
     there too made fast samples look slow, and in the narrow worlds the car sped up into bends it
-    could then not stop in).
+    could then not stop in), unless ``lag_up``: a skid-steer rover, whose yaw-rate demand is
+    turned at the speed it has, so a speed that lags the demand turns tighter than the arc at
+    the demand (a car's steering sets the curvature whatever its speed).
     ``wall_margin`` (s): against the map, each step keeps ``wall_margin |v|`` clear beyond the
     radius and the half step (v its own speed), but no more than the way driven since the start
     (the real firmware's car followed a rollout judged clear at 1.1 m/s 0.03 m into a post; a
@@ -247,7 +250,7 @@ def evaluate(x0, y0, yaw0, V, W, n_t, step, df, ox, oy, res, robot_r,
                 # toward the target at the limits (speeding up: acc, slowing or reversing: dec)
                 m = (acc_v if (cr * v >= 0.0 and abs(v) > abs(cr)) else dec_v) * step
                 cr += min(max(v - cr, -m), m)
-                if lag > 0.0 and abs(cr) < abs(cv) and cr * cv >= 0.0:
+                if lag > 0.0 and (lag_up or (abs(cr) < abs(cv) and cr * cv >= 0.0)):
                     cv += (cr - cv) * lag_a
                 else:
                     cv = cr
@@ -617,9 +620,10 @@ def ramp_vw(v, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, dt):
 
 
 @njit(cache=True, nogil=True)
-def ramp_rollout(x, y, yaw, v, vd, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag):
+def ramp_rollout(x, y, yaw, v, vd, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, dec_w, w_max, car_r, lag,
+                 lag_up=False):
     """See :func:`rovernav.control.dwa.ramp_rollout` (the same operations in the same order;
-    ``car_r`` > 0: a car's turning radius)."""
+    ``car_r`` > 0: a car's turning radius; ``lag_up``: as :func:`evaluate`)."""
     out = np.empty((n_t + 1, 3))
     out[0, 0] = x
     out[0, 1] = y
@@ -628,7 +632,7 @@ def ramp_rollout(x, y, yaw, v, vd, w, v_t, w_t, n_t, step, acc_v, dec_v, acc_w, 
     lag_a = step / (lag + step)
     for i in range(1, n_t + 1):
         vr, w = ramp_vw(vr, w, v_t, w_t, acc_v, dec_v, acc_w, dec_w, step)
-        if abs(vr) < abs(v) and vr * v >= 0.0:
+        if lag > 0.0 and (lag_up or (abs(vr) < abs(v) and vr * v >= 0.0)):
             v = v + (vr - v) * lag_a
         else:
             v = vr

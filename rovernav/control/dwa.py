@@ -345,7 +345,8 @@ def evaluate_samples(state: RobotState, V: np.ndarray, W: np.ndarray, goal, grid
                 commit, float(cfg.fault_cos),
                 ramp, float(state.v), vd, float(state.w0), limits.acc_v, limits.dec_v, limits.acc_w, limits.dec_w,
                 limits.min_turn_radius if limits.is_car else 0.0, float(cfg.contact_growth_mps),
-                float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0, n_static)
+                float(limits.stop_lag_s), float(cfg.wall_margin_s) if margin else 0.0, n_static,
+                not limits.is_car)
     return SampleEval(n_t, adm, clear, dyn, ttc, goal_d, np.stack([endx, endy, endyaw], axis=1))
 
 
@@ -440,13 +441,15 @@ def ramp_rollout(state: RobotState, v_t: float, w_t: float, n_t: int, step: floa
     """(n_t + 1, 3) poses of a ramp toward (v_t, w_t): each step the velocities move toward the
     target at the limits (:func:`ramp_step`), then an exact arc at them. With the limits'
     ``stop_lag_s`` the ramped speed is the demand, and while slowing down the vehicle's speed
-    lags it (first order; speeding up it is taken at the demand, the conservative side), the
-    demand starting at :func:`demand_speed`."""
+    lags it (first order; speeding up a car's is taken at the demand, the conservative side,
+    a skid-steer rover's lags it too: its yaw rate turns it at the speed it has), the demand
+    starting at :func:`demand_speed`."""
     return _k.ramp_rollout(float(state.x), float(state.y), float(state.yaw), float(state.v),
                            demand_speed(state, limits), float(state.w0),
                            float(v_t), float(w_t), int(n_t), float(step), float(limits.acc_v), float(limits.dec_v),
                            float(limits.acc_w), float(limits.dec_w), float(limits.w_max),
-                           float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.stop_lag_s))
+                           float(limits.min_turn_radius) if limits.is_car else 0.0, float(limits.stop_lag_s),
+                           not limits.is_car)
 
 
 def arc_step(x: float, y: float, yaw: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
