@@ -34,7 +34,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from rovernav.control.dwa import RobotLimits, ramp_step, stoppable_speed
 
@@ -203,6 +203,7 @@ class TurnResponse:
                 "compensating": self.compensate}
 
 
+@dataclass
 class SlowdownLag:
     """The speed loop's lag, measured on every slow-down, not only on full stops.
 
@@ -218,16 +219,14 @@ class SlowdownLag:
     period at a time, and never sends a stop from speed, so :class:`StopResponse`'s stops never
     measured it.)"""
 
-    def __init__(self, limits: RobotLimits, *, min_speed: float = 0.25, min_drop: float = 0.15,
-                 tol: float = 0.03, max_s: float = 4.0, max_gap_s: float = 0.5) -> None:
-        self.limits = limits
-        self.min_speed = min_speed
-        self.min_drop = min_drop
-        self.tol = tol
-        self.max_s = max_s
-        self.max_gap_s = max_gap_s
-        self._prev: tuple[float, float, float] | None = None    # t, demand (ramped), speed
-        self._ep: list | None = None      # [sign, t0, v0, excess] while a slow-down is measured
+    limits: RobotLimits
+    min_speed: float = 0.25
+    min_drop: float = 0.15
+    tol: float = 0.03
+    max_s: float = 4.0
+    max_gap_s: float = 0.5
+    _prev: tuple[float, float, float] | None = field(default=None, init=False)   # t, demand (ramped), speed
+    _ep: list | None = field(default=None, init=False)     # [sign, t0, v0, excess] while a slow-down is measured
 
     def observe(self, t: float, sent_v: float, meas_v: float) -> tuple[float, float, float] | None:
         """One pose; (v0, speed lost, lag) when a slow-down was measured now, else None."""
