@@ -40,7 +40,7 @@ from rovernav.control.dwa import RobotLimits, ramp_step, stoppable_speed
 
 BANDS = (0.05, 0.2, 0.4, 0.7, 1.0, math.inf)     # |v| band edges, m/s
 # s: a measured stop lag up to this is not warned about, nor counted in the separation rule (the
-# stub's generic rover reads 0.05-0.08 s on its slow-downs, 0.1 s on its stops). It was
+# stub's generic rover, lag_s 0.1 s, reads 0.05-0.08 s on its slow-downs). It was
 # 0.4, which left the firmware's skid (0.23 s) unwarned, and untold it drove into a walker's way
 STOP_REF_S = 0.15
 SCALE_BASE = 1.0     # m/s: ArduPilot's MOT_SPD_SCA_BASE default; below it the gain goes with the speed
