@@ -514,7 +514,7 @@ class NavCore:
         configured stop_lag_s, see StopResponse.warnings)."""
         lag = self.stops.stop_lag_s or 0.0
         # (below STOP_REF_S the separation rule's reaction time covers it: the stub's own rover
-        # reads 0.05-0.08 s on its slow-downs, and counting that changed 40 % of the suite's runs)
+        # reads 0.05-0.08 s on its slow-downs, and counting that changed 448 of the skid suite's 1,000 runs)
         if lag <= max(self.separation_lag_s + 0.05, STOP_REF_S):
             return
         if self.cfg.adopt_stop_lag:

@@ -458,7 +458,10 @@ def test_stop_response_measures_a_lag_from_slow_downs_without_a_stop_from_speed(
         if sp is spec:
             assert mon.slowdowns >= 4 and lo <= mon.stop_lag_s <= hi, mon.status()
             assert mon.status()["last_slowdown"]["lost_mps"] > 0.4
-            assert "slows down late" in mon.warnings()[0]
+            assert "slows down late" in mon.warnings()[0] and "skid frame" in mon.warnings()[0]
+            car = StopResponse(replace(lim, steering="car"))     # the skid's figure is not a car's
+            car.slow_lags = list(mon.slow_lags)
+            assert "slows down late" in car.warnings()[0] and "skid frame" not in car.warnings()[0]
         else:                                       # within 0.03 m/s of its demand: nothing to read
             assert mon.stop_lag_s is None or mon.stop_lag_s <= hi, mon.status()
 

@@ -355,9 +355,9 @@ class StopResponse:
             return [f"the vehicle stops late: {d:.2f} m from {v0:.2f} m/s (dec_v {lim.dec_v:g} gives "
                     f"{v0 * v0 / (2 * lim.dec_v):.2f} m), a stop lag of {lag:.2f} s against limits.stop_lag_s "
                     f"{lim.stop_lag_s:g}: tune the autopilot's speed loop (ATC_SPEED_P/I); {fix}"]
+        skid = "" if lim.is_car else " (ArduPilot's skid frame: 0.25; untold, it drove into a walker's way)"
         return [f"the vehicle slows down late: {lag:.2f} s behind its speed demand (median of its last "
-                f"{len(self.slow_lags)} slow-downs) against limits.stop_lag_s {lim.stop_lag_s:g}: {fix} "
-                f"(ArduPilot's skid frame: 0.25; untold, it drove into a walker's way)"]
+                f"{len(self.slow_lags)} slow-downs) against limits.stop_lag_s {lim.stop_lag_s:g}: {fix}{skid}"]
 
     def status(self) -> dict:
         lag = self.stop_lag_s
