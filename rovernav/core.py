@@ -114,6 +114,7 @@ class NavCore:
         self.stops = StopResponse(cfg.limits)
         self._stop_lag_told = cfg.limits.stop_lag_s == 0
         self._sep_limits: RobotLimits | None = None    # the limits with the measured stop lag in the separation rule
+        self._adopted: float | None = None             # the measured stop lag adopted (adopt_stop_lag)
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -143,6 +144,8 @@ class NavCore:
         plan depends only on the radius, which must not change)."""
         if limits.radius != self.limits.radius or limits.steering != self.limits.steering:
             raise ValueError("set_limits: the radius and the steering are fixed for a core")
+        if self._adopted is not None and limits.stop_lag_s < self._adopted:
+            limits = replace(limits, stop_lag_s=self._adopted)     # an adopted lag stays adopted
         self.limits = limits
         if self._sep_limits is not None:
             self._sep_limits = replace(limits, separation_lag_s=self._sep_limits.separation_lag_s)
@@ -331,7 +334,9 @@ class NavCore:
         estimate compares the vehicle's motion with what it was last told."""
         self._sent = (v, w)
 
-    def step(self, t: float, st: RobotState, latency_s: float = 0.0) -> Output:
+    def observe_motion(self, t: float, st: RobotState) -> list:
+        """A pose while the caller does not drive (arrived, holding, planning: the stops it sends
+        are measured too); :meth:`step` does this itself. Returns the events."""
         self.t = t
         self.note_pose(t, st.x, st.y, st.yaw)
         ev: list = []
@@ -339,6 +344,10 @@ class NavCore:
         # (a creep brake belongs to the stop it finishes)
         if self.stops.observe(0.0 if self._braking else self._sent[0], st.v, st.x, st.y, t):
             self._stop_measured(t, ev)
+        return ev
+
+    def step(self, t: float, st: RobotState, latency_s: float = 0.0) -> Output:
+        ev = self.observe_motion(t, st)
         if self.state != "driving":
             return self._out(0.0, 0.0, ev)
         lat = max(latency_s, 0.0)
@@ -508,7 +517,18 @@ class NavCore:
         else:
             self.ctl.limits = base
 
-    def _stop_measured(self, t: float, ev: list) -> None:
+    def restore_stop_response(self, t: float, record: dict, source: str, adopt: bool = False) -> list:
+        """Go on from the stop response measured on this vehicle in an earlier run
+        (:meth:`StopResponse.record`, kept by the caller, e.g. the service's state file): its
+        lag counts from now on as if measured in this run; with ``adopt`` (before a drive) it
+        becomes limits.stop_lag_s as with adopt_stop_lag. ``source`` says where it came from,
+        in the event. Raises ValueError for a record that is not one (nothing changes)."""
+        self.stops.restore(record)
+        ev: list = []
+        self._stop_measured(t, ev, f" (measured in an earlier run: {source})", adopt)
+        return ev
+
+    def _stop_measured(self, t: float, ev: list, source: str = "", adopt: bool = False) -> None:
         """A stop was measured: the largest lag measured counts in the distance kept to tracks
         (the separation rule only: it can only slow the rover down; the rollouts keep the
         configured stop_lag_s, see StopResponse.warnings)."""
@@ -517,16 +537,17 @@ class NavCore:
         # reads 0.05-0.08 s on its slow-downs, and counting that changed 448 of the skid suite's 1,000 runs)
         if lag <= max(self.separation_lag_s + 0.05, STOP_REF_S):
             return
-        if self.cfg.adopt_stop_lag:
-            # the rollouts and the goal approach too (experimental, limits.adopt_stop_lag)
+        if self.cfg.adopt_stop_lag or adopt:
+            # the rollouts and the goal approach too (mid-drive: experimental, limits.adopt_stop_lag)
             was = self.limits.stop_lag_s
-            self.set_limits(replace(self.limits, stop_lag_s=round(lag, 2)))
+            self._adopted = round(lag, 2)
+            self.set_limits(replace(self.limits, stop_lag_s=self._adopted))
             self._stop_lag_told = True
-            ev.append((t, "controller", f"braking: the vehicle's measured stop lag {lag:.2f} s (configured {was:g} s) "
-                                        f"adopted: every slow-down predicted that much behind its demand"))
+            ev.append((t, "controller", f"braking: the vehicle's measured stop lag {lag:.2f} s{source} (configured "
+                                        f"{was:g} s) adopted: every slow-down predicted that much behind its demand"))
             return
         self._sep_limits = replace(self.limits, separation_lag_s=round(lag, 2))
-        ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s (configured "
+        ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s{source} (configured "
                                     f"{self.limits.stop_lag_s:g} s) now counts in the distance kept to tracks"))
 
     @property

@@ -210,7 +210,7 @@ class _Station(threading.Thread):
 def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path | None = None,
               drive_limit_s: float = 150.0, progress=None, plot_dir: Path | None = None,
               vehicle: dict | None = None, fence=(), mission: bool = False, walkers=(),
-              limits: dict | None = None, dwa: dict | None = None) -> list[Drive]:
+              limits: dict | None = None, dwa: dict | None = None, state_file: Path | None = None) -> list[Drive]:
     """All drives of one frame in one firmware run; returns one :class:`Drive` per goal.
     ``fence``: ("inclusion" | "exclusion", polygon [(x, y), ...] or circle (x, y, r)) in the map
     frame, uploaded to the firmware by the ground station (mission protocol) before the drives:
@@ -219,7 +219,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
     command) to follow it: each drive is then judged as the service drives to that waypoint.
     ``walkers``: :class:`Walker` s on every drive, their clock starting at its goal, judged
     against the firmware's positions (contacts while the rover moved toward them, and not).
-    ``vehicle``, ``limits``, ``dwa``: overrides of those sections of the service config."""
+    ``vehicle``, ``limits``, ``dwa``: overrides of those sections of the service config;
+    ``state_file``: the service's state.file (kept from run to run: the vehicle's measured stop lag)."""
     import zenoh
 
     from rovernav.maps import load_map
@@ -272,7 +273,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5,
                     "stop_lag_s": CAR_STOP_LAG_S if car else SKID_STOP_LAG_S, **(limits or {})},
-            dwa={"goal_tolerance_m": TOLERANCE, **(dwa or {})})
+            dwa={"goal_tolerance_m": TOLERANCE, **(dwa or {})},
+            **({"state": {"file": str(Path(state_file).resolve())}} if state_file else {}))
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(work / "service.toml")],
                                stdout=open(work / "service.log", "w"), stderr=subprocess.STDOUT, env=env)
@@ -572,6 +574,11 @@ def format_table(rows: list[Drive]) -> str:
     return "\n".join(out)
 
 
+def _frame_file(path: Path, frame: str) -> Path:
+    """state.json -> state.skid.json: each frame is its own vehicle."""
+    return path.with_name(f"{path.stem}.{frame}{path.suffix}")
+
+
 def main(argv=None) -> int:
     import argparse
     ap = argparse.ArgumentParser(prog="rovernav firmware", description=__doc__.splitlines()[0])
@@ -588,6 +595,8 @@ def main(argv=None) -> int:
                     help="override a [limits] key of the service config (TOML value), e.g. stop_lag_s=0.7")
     ap.add_argument("--dwa", action="append", default=[], metavar="KEY=VALUE",
                     help="override a [dwa] key of the service config (TOML value), e.g. oncoming_clear=false")
+    ap.add_argument("--state", metavar="FILE", help="the service's state.file (the goal and the vehicle's measured "
+                    "stop lag, kept from run to run; one file per frame: FILE gets the frame's name before its suffix)")
     ap.add_argument("--walker", action="store_true",
                     help="instead of the wall drives: the first drive with a walker ahead on the route who turns back")
     ap.add_argument("--walker-phase", type=float, default=0.0, metavar="S",
@@ -607,7 +616,8 @@ def main(argv=None) -> int:
             if args.walker else {}
         rows += run_frame(frame.strip(), speedup=args.speedup, progress=None if args.json else print, **more,
                           plot_dir=Path(args.plot_dir) if args.plot_dir else None, vehicle=over, limits=lims, dwa=dwas,
-                          workdir=Path(args.workdir) / frame.strip() if args.workdir else None)
+                          workdir=Path(args.workdir) / frame.strip() if args.workdir else None,
+                          state_file=_frame_file(Path(args.state), frame.strip()) if args.state else None)
     if args.json:
         print(json.dumps([asdict(r) | {"ok": r.ok} for r in rows]))
     else:

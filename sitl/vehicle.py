@@ -67,6 +67,14 @@ PARAMS = {  # name: (default, MAV_PARAM_TYPE)
     # loop stops holding one; the stub does not model that)
     "ATC_STOP_SPEED": (0.0, mav.MAV_PARAM_TYPE_REAL32),
     "TURN_RADIUS": (0.9, mav.MAV_PARAM_TYPE_REAL32),
+    # the speed loop's tuning, as ardurover (car and skid) reports it. Only reported: the stub's
+    # speed response is its spec's (lag_s, speed_i, ...); the service keeps a measured stop lag
+    # against these, and a change to one makes it measure the lag again
+    "ATC_SPEED_P": (0.1, mav.MAV_PARAM_TYPE_REAL32),
+    "ATC_SPEED_I": (0.2, mav.MAV_PARAM_TYPE_REAL32),
+    "ATC_SPEED_D": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "ATC_SPEED_FF": (0.0, mav.MAV_PARAM_TYPE_REAL32),
+    "ATC_BRAKE": (1.0, mav.MAV_PARAM_TYPE_INT8),
 }
 
 ACC_IGNORE = (mav.POSITION_TARGET_TYPEMASK_AX_IGNORE | mav.POSITION_TARGET_TYPEMASK_AY_IGNORE

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 
 
+import pytest
+
 from rovernav.demo import _wait_port, free_port, stop_processes, write_service_config
 from rovernav.faults import PROFILES, run_faulted
 
@@ -271,3 +273,129 @@ def test_systemd_watchdog_pings_stop_only_when_the_service_stalls(tmp_path):
         th.join(2)
         ns.close()
     assert any(n.startswith("STATUS=holding") for _, n in notes if _ > t_gone), [n for _, n in notes][-5:]
+
+
+LATE_SKID = """name = "late_skid"
+description = "A skid-steer rover that slows down late: the firmware-fitted skid's speed loop (probe_skid), its lag doubled."
+duration_s = 600.0
+seed = 0
+physics_dt_s = 0.02
+
+[map]
+file = "{map}"
+
+[rover]
+start = [3.0, 4.0, 0.0]
+radius_m = 0.3
+v_min = -0.3
+v_max = 1.0
+w_max = 1.5
+acc_v = 1.0
+dec_v = 1.0
+acc_w = 2.094
+dec_w = 2.094
+lag_s = 0.45
+speed_i = 0.58
+brake_lag_s = 0.45
+steering = "skid"
+steer_lag_s = 0.1
+
+[goal]
+xy = [13.0, 2.0]
+tolerance_m = 0.3
+
+[sensor]
+range_m = 8.0
+rate_hz = 10.0
+noise_m = 0.05
+"""
+
+
+def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_path):
+    """A rover whose speed lags its demand: the service measures the lag on its stops and
+    slow-downs (the stops after arriving too) and keeps it in its state file, with the
+    autopilot's speed-loop tuning. Started again (as systemd does), it takes that lag as told
+    from the start, before this run measured anything. Once
+    the kept record says the speed loop was tuned otherwise (ATC_SPEED_P), the lag is measured
+    again, and the log says why."""
+    from rovernav.control import RobotLimits
+    from rovernav.control.kinematics import StopResponse
+    scn = tmp_path / "late_skid.toml"
+    scn.write_text(LATE_SKID.format(map=ROOT / "configs" / "maps" / "field30.txt"))
+    mport, zport = free_port(), free_port()
+    state = tmp_path / "state.json"
+    cfg = write_service_config(tmp_path / "svc.toml", f"tcp:127.0.0.1:{mport}", zport, vehicle={"steering": "skid"},
+                               state={"file": str(state)})
+    procs, watch = [], None
+
+    def start(n):
+        svc = subprocess.Popen([sys.executable, "-m", "rovernav", "run", "--config", str(cfg)],
+                               stdout=open(tmp_path / f"svc{n}.log", "w"), stderr=subprocess.STDOUT)
+        procs.append(svc)
+        _wait_port(zport, svc)
+        return svc, StatusWatch(zport)
+
+    def log_says(n, text, timeout=60.0):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if text in (tmp_path / f"svc{n}.log").read_text():
+                return True
+            time.sleep(0.1)
+        return False
+
+    try:
+        svc, watch = start(1)
+        procs.append(subprocess.Popen([sys.executable, "-m", "sitl", "--scenario", str(scn), "--mavlink",
+                                       f"tcp:127.0.0.1:{mport}", "--zenoh", f"tcp/127.0.0.1:{zport}", "--speedup", "2",
+                                       "--log", str(tmp_path / "truth.jsonl"), "--truth-hz", "10"],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        assert log_says(1, "vehicle response: no vehicle response kept yet"), (tmp_path / "svc1.log").read_text()[-3000:]
+        for goal in ((13.0, 2.0), (4.0, 9.0), (13.0, 2.0), (4.0, 9.0)):
+            watch.session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1]}))
+            assert watch.wait(lambda st: st.get("goal") == list(goal) and st.get("state") == "driving", 30), \
+                timeline([(0, s) for s in watch.items])[-10:]
+            assert watch.wait(lambda st: st.get("state") == "arrived", 90), timeline([(0, s) for s in watch.items])[-10:]
+            if watch.last()["kinematics"]["slowdowns_measured"] >= 3:
+                break
+        st = watch.last()
+        measured = st["kinematics"]
+        assert measured["slowdowns_measured"] >= 3 and measured["stop_lag_s"] > 0.2, measured
+        assert st["limits"]["separation_lag_s"] > 0.2           # (the largest counted so far)
+        svc.terminate()
+        svc.wait(15)
+        watch.close()
+        kept = json.loads(state.read_text())
+        assert kept["vehicle"]["stop_response"]["slowdowns"] >= measured["slowdowns_measured"]
+        assert kept["vehicle"]["basis"]["speed_loop"]["ATC_SPEED_P"] == pytest.approx(0.1)
+        assert len(kept["vehicle"]["stop_response"]["slowdown_lags_s"]) >= 3
+        # started again: the kept lag counts before anything was measured in this run
+        svc, watch = start(2)
+        assert watch.wait(lambda st: st.get("counters", {}).get("vehicle_response_restored") == 1, 60), watch.last()
+        st = watch.last()
+        mon = StopResponse(RobotLimits())
+        mon.restore(kept["vehicle"]["stop_response"])
+        lag = round(mon.stop_lag_s, 3)
+        assert st["kinematics"]["stop_lag_s"] == lag, (st["kinematics"], kept)
+        # (limits.adopt_kept_stop_lag, on by default: the rollouts predict it too, as if told)
+        assert st["limits"]["stop_lag_s"] == st["limits"]["separation_lag_s"] == pytest.approx(lag, abs=0.006)
+        assert log_says(2, "vehicle response restored from") and log_says(2, "measured in an earlier run")
+        assert log_says(2, "adopted")
+        svc.terminate()
+        svc.wait(15)
+        watch.close()
+        # the record says the speed loop was tuned otherwise: measured again
+        kept = json.loads(state.read_text())
+        kept["vehicle"]["basis"]["speed_loop"]["ATC_SPEED_P"] = 0.3
+        state.write_text(json.dumps(kept))
+        svc, watch = start(3)
+        assert log_says(3, "speed_loop.ATC_SPEED_P 0.3 -> 0.1"), (tmp_path / "svc3.log").read_text()[-3000:]
+        assert watch.wait(lambda st: "kinematics" in st, 30)
+        assert watch.last()["kinematics"]["stop_lag_s"] is None and watch.last()["limits"]["separation_lag_s"] == 0.0
+        assert watch.last()["limits"]["stop_lag_s"] == 0.0
+        assert not watch.last()["counters"].get("vehicle_response_restored")
+    finally:
+        if watch is not None:
+            watch.close()
+        stop_processes(procs)
+    last = _truth(tmp_path)[-1]
+    assert last["collisions_moving"] == 0 and last["collisions_static"] == 0

@@ -252,9 +252,19 @@ def test_the_firmware_skid_frame_keeps_out_of_a_walkers_way(tmp_path):
     (braking from its lagging measured speed, at about 0.12 m/s^2 of 1) he walked into it in 7 of 11
     runs, 0.3-25 cm deep; told, 0 of 12, 0.41 m or more clear (README, "Behind the walker"). A
     pacer turning at the end of his beat is never taken for parked (before the still test, on
-    one run: parked, stood for, walked through)."""
+    one run: parked, stood for, walked through). The lag it measures on its slow-downs is kept in
+    the service's state file with the firmware's speed-loop tuning, for the next run (0.22-0.26 s
+    over the runs measured, untold; README, "The stop lag kept from run to run")."""
+    import json
+    import statistics
+
     from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
-    drives = run_frame("skid", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
+    drives = run_frame("skid", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path,
+                       state_file=tmp_path / "state.json")
+    kept = json.loads((tmp_path / "state.json").read_text())["vehicle"]
+    assert kept["basis"]["steering"] == "skid" and abs(kept["basis"]["speed_loop"]["ATC_SPEED_P"] - 0.1) < 1e-6, kept
+    lags = kept["stop_response"]["slowdown_lags_s"]
+    assert len(lags) >= 3 and 0.15 <= statistics.median(lags) <= 0.4, kept
     d = drives[0]
     assert d.arrived, d
     assert d.min_walker_gap_m is not None and d.min_walker_gap_m < 2.0, d      # it did meet the walker

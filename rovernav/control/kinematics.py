@@ -261,6 +261,9 @@ class SlowdownLag:
         return ep[2], lost, max(0.0, ep[3] / lost)
 
 
+MAX_LAG_S = 5.0        # the largest stop lag a record may hold (limits.stop_lag_s's own bound)
+
+
 class StopResponse:
     """The vehicle's stop lag, measured two ways.
 
@@ -359,6 +362,42 @@ class StopResponse:
         return [f"the vehicle slows down late: {lag:.2f} s behind its speed demand (median of its last "
                 f"{len(self.slow_lags)} slow-downs) against limits.stop_lag_s {lim.stop_lag_s:g}: {fix}{skid}"]
 
+    def record(self) -> dict:
+        """What was measured, to keep across restarts (:meth:`restore`): the last ``keep`` stop
+        and slow-down lags and the counts."""
+        return {"stop_lags_s": [round(x, 4) for x in self.lags], "slowdown_lags_s": [round(x, 4) for x in self.slow_lags],
+                "stops": self.stops, "slowdowns": self.slowdowns,
+                "last_stop": None if self.last is None else [round(x, 4) for x in self.last],
+                "last_slowdown": None if self.last_slowdown is None else [round(x, 4) for x in self.last_slowdown]}
+
+    def restore(self, rec: dict) -> None:
+        """Go on from a :meth:`record` of an earlier run on the same vehicle: its lags count as
+        this run's (the next ``keep`` measurements replace them). A record that is not one
+        raises ValueError and changes nothing."""
+        def lags(key):
+            val = rec.get(key, [])
+            if not isinstance(val, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                    and math.isfinite(x) and 0.0 <= x <= MAX_LAG_S for x in val):
+                raise ValueError(f"{key}: not a list of lags in [0, {MAX_LAG_S:g}] s: {val!r}"[:200])
+            return [float(x) for x in val][-self.keep:]
+        stop, slow = lags("stop_lags_s"), lags("slowdown_lags_s")
+        counts = [rec.get(k, 0) for k in ("stops", "slowdowns")]
+        if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in counts):
+            raise ValueError(f"stops / slowdowns: not counts: {counts!r}"[:200])
+
+        def last(key, needed):
+            val = rec.get(key)
+            if val is None and not needed:
+                return None
+            if not isinstance(val, list) or len(val) != 3 or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0.0 for x in val):
+                raise ValueError(f"{key}: not (from m/s, m or m/s, lag s): {val!r}"[:200])
+            return tuple(float(x) for x in val)
+        last_stop, last_slow = last("last_stop", bool(stop)), last("last_slowdown", bool(slow))
+        self.lags, self.slow_lags = stop, slow
+        self.stops, self.slowdowns = max(counts[0], len(stop)), max(counts[1], len(slow))
+        self.last, self.last_slowdown = last_stop, last_slow
+
     def status(self) -> dict:
         lag = self.stop_lag_s
         sd = self.last_slowdown
@@ -372,6 +411,9 @@ class StopResponse:
 
 # ArduPilot Rover's own limits on what it does with a speed and yaw-rate demand (AR_AttitudeControl)
 AUTOPILOT_PARAMS = ("ATC_ACCEL_MAX", "ATC_DECEL_MAX", "ATC_STR_RAT_MAX", "ATC_STR_ACC_MAX", "ATC_STOP_SPEED")
+# ... and its speed loop (the speed PID and the brake, AR_AttitudeControl): a stop lag measured on
+# the vehicle belongs to that tuning, and is measured again once it changes (the service's state.file)
+SPEED_LOOP_PARAMS = ("ATC_SPEED_P", "ATC_SPEED_I", "ATC_SPEED_D", "ATC_SPEED_FF", "ATC_BRAKE")
 
 
 def autopilot_limits(limits: RobotLimits, params: dict, horizon_s: float) -> tuple[RobotLimits, list[str]]:

@@ -125,6 +125,10 @@ class LimitsConfig:
     # the measured stop lag, once larger than stop_lag_s, becomes it (rollouts, goal approach and
     # the separation rule; logged). Off: the measured lag counts only in the separation rule
     adopt_stop_lag: bool = _f(False)
+    # the stop lag measured on this vehicle in an earlier run (kept in state.file, against the
+    # autopilot's speed-loop tuning), once larger than stop_lag_s, becomes it from the start, as
+    # if told: no planner changes its model mid-drive. Off: it counts in the separation rule only
+    adopt_kept_stop_lag: bool = _f(True)
     # m/s: the lowest nonzero speed demand the local planner sends (a slower one is a stop, unless
     # it is on the way up): ArduPilot's car does not hold a demand below ATC_STOP_SPEED (0.1 m/s),
     # told +-0.01 m/s in turn it crept 0.19 m in 20 s. vehicle.autopilot_limits raises a car's
@@ -196,7 +200,9 @@ class SafetyConfig:
 @dataclass(frozen=True)
 class StateConfig:
     # the active goal is kept here, so that a service restarted after a crash (systemd
-    # Restart=on-failure) drives on to it without an operator; "" keeps nothing
+    # Restart=on-failure) drives on to it without an operator, and the vehicle's stop lag as
+    # measured (from the next run on it counts from the start, until the autopilot's speed loop
+    # is retuned: service/state_file.py); "" keeps nothing
     file: str = _f("")
     resume_max_age_s: float = _f(600.0, min=0.0, max=86400.0)     # an older goal is not resumed
 

@@ -23,7 +23,7 @@ from dataclasses import replace
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import AUTOPILOT_PARAMS, autopilot_limits
+from rovernav.control.kinematics import AUTOPILOT_PARAMS, SPEED_LOOP_PARAMS, autopilot_limits
 from rovernav.control.dwa import _with_targets, ramp_rollout, ramp_step, window_samples
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
@@ -35,6 +35,7 @@ from rovernav.service.autopilot_plans import AutopilotPlans
 from rovernav.service.config import ServiceConfig
 from rovernav.service.inputs import PoseGate, Refused, parse_detections, parse_goal, parse_scan
 from rovernav.service.mavlink_link import ARDUPILOT_GUIDED, MavlinkLink, Pose
+from rovernav.service.state_file import StateFile
 from rovernav.tracking import Detection, Tracker, TrackerConfig
 
 log = logging.getLogger("rovernav.service")
@@ -90,6 +91,11 @@ class Navigator:
         # no map file: a placeholder until the autopilot's fence gives the map (goals refused)
         self.map_ready = bool(cfg.map.file)
         self.autopilot_params: dict = {}      # the autopilot's own limits, as read at link-up
+        self.state_file = StateFile(cfg.state.file) if cfg.state.file else None
+        self._vehicle_known = False           # the vehicle basis of a kept stop response is known
+        self._vehicle_restored = False
+        self._vehicle_counts = (0, 0)         # (stops, slow-downs) measured when last kept
+        self._vehicle_saved = -math.inf
         self._install_map(load_map(cfg.map.file) if cfg.map.file else
                           OccupancyGrid(np.ones((2, 2), bool), cfg.map.resolution_m, source="<no map yet>"))
         self.plan_inline = plan_inline
@@ -150,7 +156,7 @@ class Navigator:
                                     on_fence=self._post_fence if cfg.map.fence else None,
                                     fence_poll_s=cfg.map.fence_poll_s, on_mission=self._post_mission,
                                     on_params=self._post_params,
-                                    params=AUTOPILOT_PARAMS if cfg.vehicle.autopilot_limits else (),
+                                    params=AUTOPILOT_PARAMS + SPEED_LOOP_PARAMS if cfg.vehicle.autopilot_limits else (),
                                     **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
@@ -160,9 +166,15 @@ class Navigator:
     def _install_map(self, grid: OccupancyGrid) -> None:
         """A (new) map: a new navigation core on it (the fence-made map arrives after start)."""
         self.grid = grid
+        prev = getattr(self, "core", None)
         self.core = NavCore(grid, core_config(self.cfg))
         if self.autopilot_params:
             self.core.set_limits(autopilot_limits(self.core.limits, self.autopilot_params, self.core.cfg.dwa.horizon_s)[0])
+        if prev is not None and (prev.stops.lags or prev.stops.slow_lags):
+            # the vehicle is the same: what it was measured to do goes on (the fence-made map)
+            self._log_core_events(self.core.restore_stop_response(prev.t if math.isfinite(prev.t) else 0.0,
+                                                                  prev.stops.record(), "before the new map",
+                                                                  adopt=prev.limits.stop_lag_s > self.core.limits.stop_lag_s))
         self.nav = self.core.nav
         self.limits = self.core.limits
         self.dwa = self.core.cfg.dwa
@@ -304,10 +316,10 @@ class Navigator:
     def _on_params(self, params: dict) -> None:
         """The autopilot's own limits (read at link-up): the configured ones lowered to them."""
         self.autopilot_params = {k: v for k, v in params.items() if v is not None}
-        missing = [k for k, v in params.items() if v is None]
+        missing = [k for k, v in params.items() if v is None and k not in SPEED_LOOP_PARAMS]
         base = core_config(self.cfg).limits
         limits, notes = autopilot_limits(base, self.autopilot_params, self.core.cfg.dwa.horizon_s)
-        said = ", ".join(f"{k} {v:g}" for k, v in self.autopilot_params.items()) or "none"
+        said = ", ".join(f"{k} {v:g}" for k, v in self.autopilot_params.items() if k not in SPEED_LOOP_PARAMS) or "none"
         if missing:
             log.warning("autopilot limits: no answer for %s (kept the configured limits for them)", ", ".join(missing),
                         extra={"key": ("ap_params_missing", tuple(missing))})
@@ -323,6 +335,7 @@ class Navigator:
         else:
             log.info("autopilot limits (%s): the configured limits are within them", said,
                      extra={"key": ("ap_limits_ok", tuple(sorted(self.autopilot_params.items())))})
+        self._restore_vehicle()
 
     def _post_fence(self, items, error) -> None:
         if self._loop is not None:
@@ -530,36 +543,75 @@ class Navigator:
             self.rejected["track_diverged"] += rep.diverged
 
     # -- persisted goal ---------------------------------------------------------------------
-    def _save_goal(self) -> None:
-        """Write the active goal (or none) atomically to ``state.file``."""
-        path = self.cfg.state.file
-        if not path:
+    def _state_write(self, fn, *args) -> None:
+        if self.state_file is None:
             return
-        import os
-        tmp = f"{path}.tmp"
         try:
-            with open(tmp, "w", encoding="utf-8") as f:
-                json.dump({"goal": list(self.goal) if self.goal else None, "wall_time": time.time()}, f)
-            os.replace(tmp, path)
+            fn(*args)
         except OSError as e:
             self.counters["state_write_errors"] += 1
             self.warn_state = f"cannot write state.file: {e}"
 
+    def _save_goal(self) -> None:
+        """Write the active goal (or none) atomically to ``state.file``."""
+        if self.state_file is not None:
+            self._state_write(self.state_file.set_goal, self.goal)
+
     def resumable_goal(self) -> tuple[float, float] | None:
         """The goal a previous run was driving to, if it is recent enough (state.resume_max_age_s)."""
-        path = self.cfg.state.file
-        if not path:
-            return None
+        return None if self.state_file is None else self.state_file.goal(self.cfg.state.resume_max_age_s)
+
+    # -- the vehicle's measured response, kept in state.file ---------------------------------
+    def vehicle_basis(self) -> dict:
+        """What a stop lag measured on this vehicle belongs to (service/state_file.py): the
+        autopilot, the steering, the deceleration it is read against, the speed loop's tuning
+        (None: not read, vehicle.autopilot_limits off or PX4)."""
+        loop = {k: self.autopilot_params[k] for k in SPEED_LOOP_PARAMS if k in self.autopilot_params}
+        return {"autopilot": self.cfg.vehicle.autopilot, "steering": self.core.limits.steering,
+                "dec_v": round(self.core.limits.dec_v, 4), "speed_loop": loop or None}
+
+    def _restore_vehicle(self) -> None:
+        """Once the basis is known (the autopilot's parameters read, or none to read): go on
+        from the stop response kept for this vehicle, or say why not."""
+        self._vehicle_known = True
+        if self.state_file is None or self._vehicle_restored:
+            return
+        self._vehicle_restored = True
+        rec, said = self.state_file.vehicle(self.vehicle_basis())
+        loop = self.vehicle_basis()["speed_loop"]
+        said += f" (speed loop: {', '.join(f'{k} {v:g}' for k, v in loop.items()) if loop else 'not read'})"
+        if rec is None:
+            log.info("vehicle response: %s: the stop lag is measured in this run", said,
+                     extra={"key": ("vehicle_response", said[:40]), "fields": {"event": "vehicle_response", "restored": False}})
+            return
+        t = self.pose.t_vehicle if self.pose else 0.0
         try:
-            with open(path, encoding="utf-8") as f:
-                st = json.load(f)
-            g, t = st.get("goal"), float(st["wall_time"])
-            if g is None or not (0.0 <= time.time() - t <= self.cfg.state.resume_max_age_s):
-                return None
-            x, y = float(g[0]), float(g[1])
-            return (x, y) if math.isfinite(x) and math.isfinite(y) else None
-        except (OSError, ValueError, KeyError, TypeError, IndexError):
-            return None
+            events = self.core.restore_stop_response(t, rec, said, adopt=self.cfg.limits.adopt_kept_stop_lag)
+        except ValueError as e:
+            self.rejected["state_vehicle_malformed"] += 1
+            log.warning("vehicle response in %s not used: %s", self.state_file.path, e,
+                        extra={"key": ("vehicle_response", "bad")})
+            return
+        self.counters["vehicle_response_restored"] += 1
+        self._vehicle_counts = (self.core.stops.stops, self.core.stops.slowdowns)
+        lag = self.core.stops.stop_lag_s
+        log.info("vehicle response restored from %s: stop lag %s over %d stops and %d slow-downs%s", said,
+                 "unknown" if lag is None else f"{lag:.2f} s", len(self.core.stops.lags), len(self.core.stops.slow_lags),
+                 "" if events else " (not above what is configured or covered: nothing changes)",
+                 extra={"key": ("vehicle_response", "restored"),
+                        "fields": {"event": "vehicle_response", "restored": True, "stop_lag_s": lag}})
+        self._log_core_events(events)
+
+    def _keep_vehicle(self, force: bool = False) -> None:
+        """Write the stop response measured so far to state.file: when it changed, at most every
+        5 s (and at the end of the run)."""
+        if self.state_file is None or not self._vehicle_known:
+            return
+        counts = (self.core.stops.stops, self.core.stops.slowdowns)
+        if counts == self._vehicle_counts or (not force and self.clock() - self._vehicle_saved < 5.0):
+            return
+        self._vehicle_counts, self._vehicle_saved = counts, self.clock()
+        self._state_write(self.state_file.set_vehicle, self.vehicle_basis(), self.core.stops.record())
 
     def _resume_goal(self) -> None:
         g = self.resumable_goal()
@@ -652,6 +704,16 @@ class Navigator:
             self.zenoh.publish("cmd", {"stamp": t, "frame": "base_link", "v": v, "w": w, "state": self.state,
                                        "reason": self.ctl.reason})
 
+    def _log_core_events(self, events) -> None:
+        for _, kind, text in events:
+            if kind == "speed":
+                self.counters["speed_limit_changes"] += 1
+                log.warning("safety: %s", text, extra={"key": ("speed", text[:10]), "fields": {"event": "speed"}})
+                self._go("driving", text)
+            elif kind == "controller":
+                log.info("controller %s", text, extra={"key": ("controller", text.split(":")[0]),
+                                                      "fields": {"event": "controller", "what": text}})
+
     def _stop_rover(self, state: str, reason: str) -> None:
         was_moving = self.last_cmd != (0.0, 0.0)
         self._go(state, reason)
@@ -726,6 +788,11 @@ class Navigator:
                 self._start_plan("vehicle ready")
             else:
                 self._go("driving", "fresh pose again" if self.state == "holding" else "vehicle ready")
+        if self.state != "driving":
+            # the stops sent outside driving (arrived, a replan, a hold) are measured too
+            self._log_core_events(self.core.observe_motion(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw,
+                                                                                        pose.v, pose.w)))
+            self._keep_vehicle()
         if self.state == "planning":
             # no path to follow yet: hold the rover still. Without a setpoint the autopilot keeps
             # executing the last one until GUID_TIMEOUT (3 s): on the real firmware a car kept
@@ -743,14 +810,8 @@ class Navigator:
         # round trip to act, so the core plans from where the rover will be then
         lat = self.latency_s() + self.cfg.vehicle.response_time_s
         out = self.core.step(pose.t_vehicle, RobotState(pose.x, pose.y, pose.yaw, pose.v, pose.w), lat)
-        for _, kind, text in out.events:
-            if kind == "speed":
-                self.counters["speed_limit_changes"] += 1
-                log.warning("safety: %s", text, extra={"key": ("speed", text[:10]), "fields": {"event": "speed"}})
-                self._go("driving", text)
-            elif kind == "controller":
-                log.info("controller %s", text, extra={"key": ("controller", text.split(":")[0]),
-                                                      "fields": {"event": "controller", "what": text}})
+        self._log_core_events(out.events)
+        self._keep_vehicle()
         if self.core.speed_limited:
             self.counters["slow_no_detections"] += 1
         if out.plan is not None:
@@ -871,6 +932,10 @@ class Navigator:
                                on_goal=self._post_goal, status_fn=self.status, config_fn=self.cfg.as_dict,
                                on_scan=self._post_scan if self.cfg.perception.scan else None,
                                on_command=self._post_command)
+        if self.state_file is not None and self.state_file.problem:
+            log.warning("state.file %s", self.state_file.problem, extra={"key": ("state_file",)})
+        if self.cfg.vehicle.autopilot == "px4" or not self.cfg.vehicle.autopilot_limits:
+            self._restore_vehicle()                 # no parameters to wait for
         self.link.start()
         self._loop.call_soon(self._resume_goal)     # after a goal given on the command line
         wd = asyncio.ensure_future(self._watchdog())
@@ -892,5 +957,6 @@ class Navigator:
             self.link.send_velocity(0.0, 0.0)
             await asyncio.sleep(0.2)                 # let the zero setpoint leave (PX4: async send)
             self._go(self.state, "service stopping")
+            self._keep_vehicle(force=True)
             self.link.stop()
             self.zenoh.close()
