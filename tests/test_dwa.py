@@ -589,9 +589,9 @@ def _leaves_room(capped: float, u: float, gap: float, offset: float, lim, r: flo
     ``offset`` m off its heading line, walking at ``u``: the worst-case stop leaves the track's
     walk over clear_time (a right-angle turn in place and the rest of the contact distance plus
     FOLLOW_MARGIN_M) between them, tightly (or the rover stands where no speed leaves it)."""
-    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time
+    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, clear_time_car
     reach = r + lim.radius + FOLLOW_MARGIN_M
-    room = u * float(clear_time(lim, [reach - offset])[0])
+    room = u * float((clear_time_car(lim, [reach - offset], [u]) if lim.is_car else clear_time(lim, [reach - offset]))[0])
     px = lim.radius + r + gap
     d = math.hypot(px, offset)
     g, cb = d - r - lim.radius, px / d
@@ -630,8 +630,10 @@ def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, g
     """A skid-steer rover behind a track that walks away along its heading line: at the
     separation speed it can stop should the track turn back, and still has the track's walk over
     the time it needs to get out of its way (:func:`_leaves_room`). A track off that line, one
-    walking toward the rover, and a car: the stopping rule alone; and only for a lone walker."""
-    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, separation_speed
+    walking toward the rover: the stopping rule alone; and only for a lone walker. A car (which
+    cannot turn in place) leaves room for the arc that takes it off his line and the arc's reach
+    toward him (:func:`clear_time_car`)."""
+    from rovernav.control.dwa import FOLLOW_MARGIN_M, clear_time, clear_time_car, separation_speed
     lim, r = RobotLimits(v_max=3.0), 0.3
     ahead = obstacles([[lim.radius + r + gap, offset]], [[u, 0.0]], radius=r)
     plain = separation_speed(0.0, 0.0, 0.0, ahead, lim, 1.5, reaction_s=0.3)
@@ -642,8 +644,19 @@ def test_separation_speed_behind_a_walker_leaves_room_to_get_out_of_his_way(u, g
     aside = obstacles([[lim.radius + r + gap, reach + 0.05]], [[u, 0.0]], radius=r)
     toward = obstacles([[lim.radius + r + gap, offset]], [[-u, 0.0]], radius=r)
     assert _rule_idle(aside, lim, follow=True) and _rule_idle(toward, lim, follow=True)
-    assert _rule_idle(ahead, RobotLimits(v_max=3.0, steering="car"), follow=True)
+    car = RobotLimits(v_max=3.0, steering="car")
+    car_follow = separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3, follow=True)
+    assert car_follow < separation_speed(0.0, 0.0, 0.0, ahead, car, 1.5, reaction_s=0.3)
+    _leaves_room(car_follow, u, gap, offset, car, r)
+    assert _rule_idle(aside, car, follow=True) and _rule_idle(toward, car, follow=True)
     _lone_only(lim, r, 0.4, "follow_clear")
+    _lone_only(car, r, 0.4, "follow_clear")
+    # a car's arc: R (1 - cos theta) = d; beyond R a quarter turn and then straight on
+    R = car.min_turn_radius
+    th = math.acos(1.0 - 0.5 / R)
+    assert float(clear_time_car(car, [0.5], [0.4])[0]) == pytest.approx(math.sqrt(2 * R * th / car.acc_v) + R * math.sin(th) / 0.4)
+    assert float(clear_time_car(car, [R + 0.2], [0.4])[0]) == pytest.approx(
+        math.sqrt(2 * (R * math.pi / 2 + 0.2) / car.acc_v) + R / 0.4)
     # the turn: ramped at acc_w up to w_max, then at w_max (a slower ramp takes longer)
     assert float(clear_time(RobotLimits(), [0.0])[0]) == pytest.approx(0.5 + (math.pi / 2 - 0.375) / 1.5)
     assert clear_time(RobotLimits(acc_w=1.0, dec_w=1.0), [0.5])[0] > clear_time(RobotLimits(), [0.5])[0]
@@ -656,8 +669,8 @@ def test_separation_speed_toward_an_oncoming_walker_leaves_room_to_get_out_of_hi
     """A skid-steer rover with a track walking at it along its heading line (within 45 degrees of
     the line from the track to the rover): at the separation speed it can stop and still has the
     track's walk over clear_time between them, as behind a walker who turns back. A track that
-    crosses the line, one coming at 60 degrees, and a car: the stopping rule alone; and only for
-    a lone walker."""
+    crosses the line and one coming at 60 degrees: the stopping rule alone; and only for a lone
+    walker. A car: the arc off his line and its reach toward him (:func:`clear_time_car`)."""
     from rovernav.control.dwa import separation_speed
     lim, r = RobotLimits(v_max=3.0), 0.3
     px = lim.radius + r + gap
@@ -670,8 +683,14 @@ def test_separation_speed_toward_an_oncoming_walker_leaves_room_to_get_out_of_hi
     a60 = math.radians(60.0)
     for vel in ([0.0, u], [-u * math.cos(a60), u * math.sin(a60)]):      # crossing; 60 degrees off
         assert _rule_idle(obstacles([[px, 0.0]], [vel], radius=r), lim, oncoming=True)
-    assert _rule_idle(head_on, RobotLimits(v_max=3.0, steering="car"), oncoming=True)
+    car = RobotLimits(v_max=3.0, steering="car")
+    car_onc = separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3, oncoming=True)
+    assert car_onc < separation_speed(0.0, 0.0, 0.0, head_on, car, 1.5, reaction_s=0.3)
+    _leaves_room(car_onc, u, gap, offset, car, r)
+    for vel in ([0.0, u], [-u * math.cos(a60), u * math.sin(a60)]):
+        assert _rule_idle(obstacles([[px, 0.0]], [vel], radius=r), car, oncoming=True)
     _lone_only(lim, r, -0.4, "oncoming_clear")
+    _lone_only(car, r, -0.4, "oncoming_clear")
 
 
 @pytest.mark.parametrize("age", [0.1, 0.45])

@@ -134,15 +134,19 @@ def test_a_firmware_like_car_does_not_pass_in_front_of_a_walker_waiting_mid_cros
     0.77 m/s (18.1 s) and walked into it (19.1 s; the tracker showed his velocity 0.6 s later,
     and the car stops with a lag). The way ahead of a track that stopped mid-walk is kept out
     (``RecoveryConfig.parked_resume_s``): the car goes round behind him. With the rule off the
-    contact comes back. (25 s of the run.)"""
+    contact comes back (and with the car's follow rule off too: since the tenth sitting it keeps
+    the car back far enough here by itself). (25 s of the run.)"""
     from dataclasses import replace
     from sitl.scenario import with_dynamics, with_steering
     scn = with_dynamics(with_steering(random_scenario(130, tmp_path, family="stopgo"), "car"), "firmware")
     scn = replace(scn, duration_s=25.0)
     r = run(scn, SimConfig(record=False))
     assert r.collisions_static == 0 and r.collisions_moving == 0, r.summary()
-    off = run(scn, SimConfig(record=False, recovery_overrides=(("parked_resume_s", 0.0),)))
+    off = run(scn, SimConfig(record=False, recovery_overrides=(("parked_resume_s", 0.0),),
+                             dwa_overrides=(("follow_clear", False),)))
     assert off.collisions_moving == 1, off.summary()
+    follow_only = run(scn, SimConfig(record=False, recovery_overrides=(("parked_resume_s", 0.0),)))
+    assert follow_only.collisions_moving == 0, follow_only.summary()
 
 
 @pytest.mark.skipif(not (SHARED_MAPS / "depot.yaml").is_file(), reason="needs ../shared/maps (Nav2's depot)")
@@ -180,6 +184,22 @@ def test_the_skid_rover_behind_a_walker_keeps_room_to_get_out_of_his_way():
     assert r.success and r.collisions == 0, r.summary()
     off = run(scn, SimConfig(record=False, response_time_s=0.25, dwa_overrides=(("follow_clear", False),)), seed=1)
     assert off.collisions_stopped >= 1 and off.collisions_moving == 0, off.summary()
+
+
+def test_a_car_that_cannot_reverse_keeps_room_to_get_off_an_oncoming_walkers_line(tmp_path):
+    """noreverse seed 149, a car with the firmware's fitted response that cannot reverse: a
+    walker comes along the car's way at it. Stopping is no answer (he walks into the standing
+    car), and a car cannot turn in place: the oncoming rule keeps the room for the arc that
+    takes it off his line and for that arc's reach toward him (``dwa.clear_time_car``), and no
+    one touches anyone. Without the follow and oncoming rules the car stopped in his way and he
+    walked into it (0.45 m deep)."""
+    from sitl.scenario import with_dynamics, with_steering
+    scn = with_dynamics(with_steering(random_scenario(149, tmp_path, family="noreverse"), "car"), "firmware")
+    scn = replace(scn, duration_s=40.0)
+    r = run(scn, SimConfig(record=False))
+    assert r.collisions == 0 and r.min_clearance_dynamic > 0.0, r.summary()
+    off = run(scn, SimConfig(record=False, dwa_overrides=(("follow_clear", False), ("oncoming_clear", False))))
+    assert off.collisions >= 1, off.summary()
 
 
 def test_narrow_passages_are_just_wider_than_the_rover(tmp_path):

@@ -606,7 +606,7 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     if dead ahead. A track already touching the rover's disc allows 0.05 m/s. +inf: no cap. The
     result carries 0.05 m/s of slack (a crawl is always allowed). ``stop_rule`` False: the
     separation time only (where stopping is no safe choice: :func:`crowd_step`).
-    ``follow`` (a skid-steer rover; with the stopping rule): behind a track ahead on its heading
+    ``follow`` (with the stopping rule): behind a track ahead on its heading
     line (within the track's radius + the rover's + ``FOLLOW_MARGIN_M`` of it) that walks away
     from it (0.1 m/s or more), stopping is not enough: should it turn back, it walks into the
     standing rover (a blind walker does). So the track's walk also counts the time the rover
@@ -617,7 +617,11 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
     8 of 12 seeds of the stub's (configs/scenarios/walker_depot_away.toml; 2 of 12 with it).
     (Judged on the track's own course line instead, whose direction is the tracker's jittering
     velocity, it held the rover back as far and left 6 of 8 of those seeds with the contact.)
-    ``oncoming`` (a skid-steer rover; with the stopping rule): the same time to get out of the
+    A car cannot turn in place: its time is :func:`clear_time_car` (the arc off the line at its
+    tightest radius, and that arc's reach toward the track); a car that cannot reverse had no
+    other way out (noreverse seeds 149 and 157 with the firmware's response: it stopped in a
+    walker's way and he walked into it, 0.45-0.55 m deep).
+    ``oncoming`` (with the stopping rule): the same time to get out of the
     way counts for a track on the heading line that walks at the rover (its velocity within 45
     degrees of the line from it to the rover, 0.1 m/s or more). Stopping alone is no answer to
     it either: it walks into the standing rover. (Behind the walker of the firmware drive, his
@@ -637,7 +641,7 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
                                          rad, age, np.zeros(len(pos)), float(limits.radius), float(separation_time_s), math.inf, 0.0,
                                          0.0, bool(directional), STAND_SPEED))
     extra = np.zeros(len(pos))
-    if (follow or oncoming) and not limits.is_car:
+    if follow or oncoming:
         vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
         rx, ry = pos[:, 0] - x, pos[:, 1] - y                  # each track from the rover
         ch, sh = math.cos(yaw), math.sin(yaw)
@@ -649,7 +653,9 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
         walks = speed >= FOLLOW_MIN_SPEED
         away = follow & walks & (along > 0.0)
         toward = oncoming & walks & (-along >= ONCOMING_COS * speed * np.hypot(rx, ry))
-        extra = np.where(ahead & (away | toward), clear_time(limits, reach - lateral), 0.0)
+        out = clear_time_car(limits, reach - lateral, track_speed(obstacles)) if limits.is_car \
+            else clear_time(limits, reach - lateral)
+        extra = np.where(ahead & (away | toward), out, 0.0)
     return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
                                      rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
@@ -660,9 +666,9 @@ ONCOMING_COS = math.cos(math.radians(45.0))   # the oncoming rule's cone around 
 
 
 def _lone_rules(state: RobotState, obstacles, limits: RobotLimits, cfg: DWAConfig) -> dict:
-    """The follow and oncoming rules of :func:`separation_speed` for this state: skid-steer only,
-    and only while at most one moving track (``FOLLOW_MIN_SPEED``) is within ``crowd_radius_m``."""
-    if limits.is_car or not (cfg.follow_clear or cfg.oncoming_clear) \
+    """The follow and oncoming rules of :func:`separation_speed` for this state: only while at
+    most one moving track (``FOLLOW_MIN_SPEED``) is within ``crowd_radius_m``."""
+    if not (cfg.follow_clear or cfg.oncoming_clear) \
             or _moving_near(state, obstacles, cfg.crowd_radius_m, FOLLOW_MIN_SPEED) > 1:
         return {}
     return {"follow": cfg.follow_clear, "oncoming": cfg.oncoming_clear}
@@ -699,6 +705,21 @@ def clear_time(limits: RobotLimits, d) -> np.ndarray:
     a1 = 0.5 * limits.w_max * t1
     turn = math.sqrt(2.0 * th / limits.acc_w) if a1 >= th else t1 + (th - a1) / limits.w_max
     return turn + np.sqrt(2.0 * np.maximum(np.asarray(d, float), 0.0) / limits.acc_v)
+
+
+def clear_time_car(limits: RobotLimits, d, u) -> np.ndarray:
+    """The time (s, per item) a car on a line needs to be ``d`` m off it, should a walker ahead
+    on it turn back at speed ``u``: an arc at its tightest radius R, theta = acos(1 - d / R)
+    (beyond R a quarter turn, then straight on), driven from rest at ``acc_v``; and the arc's
+    reach along the line (R sin theta), which it drives toward him, counted as his walk at his
+    speed. A car cannot turn in place: for R 0.9 m and 0.5 m, 1.4 s of arc and 2 s of his walk
+    at 0.4 m/s."""
+    R = max(limits.min_turn_radius, 1e-3)
+    d = np.maximum(np.asarray(d, float), 0.0)
+    th = np.arccos(np.clip(1.0 - d / R, 0.0, 1.0))
+    arc = np.where(d < R, R * th, R * 0.5 * math.pi + (d - R))
+    fwd = np.where(d < R, R * np.sin(th), R)
+    return np.sqrt(2.0 * arc / limits.acc_v) + fwd / np.maximum(np.asarray(u, float), FOLLOW_MIN_SPEED)
 
 
 def track_speed(obstacles) -> np.ndarray:

@@ -38,7 +38,7 @@ import numpy as np
 
 from rovernav.control.dwa import (DWAConfig, DWAResult, RobotLimits, RobotState, _path_clearance, crowd_step, dwa_step,
                                   arc_step, demand_speed, evaluate_kept, evaluate_samples, position_sigma, ramp_rollout, ramp_step,
-                                  sample_trajectory, separation_speed, window_samples)
+                                  sample_trajectory, separation_speed, window_samples, _lone_rules)
 from rovernav.control import _local_kernel as _lk
 from rovernav.control.follow import FollowState, PathFollower, line_clear, round_corners
 from rovernav.geometry import wrap_angle
@@ -825,7 +825,7 @@ class LocalController:
             v = min(v, math.sqrt(lim.dec_v * max(d_goal - 0.5 * cfg.goal_tolerance_m, 0.0)) + 0.05)
         if cfg.mode == "full" and cfg.separation_time_s > 0 and obstacles is not None and len(obstacles.pos):
             v = min(v, separation_speed(st.x, st.y, st.yaw, obstacles, lim, cfg.separation_time_s, directional=False,
-                                          reaction_s=cfg.separation_reaction_s))
+                                          reaction_s=cfg.separation_reaction_s, **_lone_rules(st, obstacles, lim, cfg)))
         dt = cfg.control_dt
         v_d = demand_speed(st, lim)       # the demand the window is reached from
         v = min(max(v, v_d - lim.dec_v * dt), v_d + lim.acc_v * dt, lim.v_max)

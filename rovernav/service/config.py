@@ -154,8 +154,8 @@ class DwaSection:
     # s: against the map, a rollout keeps this many seconds of its own speed clear beyond the
     # radius (a vehicle strays from its predicted arcs more the faster it goes; DWAConfig's default)
     wall_margin_s: float = _f(0.1, min=0.0, max=1.0)
-    # skid-steer: behind a track walking away along the rover's heading, keep the room to get out
-    # of its way should it turn back, not only to stop (DWAConfig.follow_clear)
+    # behind a track walking away along the rover's heading, keep the room to get out
+    # of its way should it turn back, not only to stop (a car: by an arc; DWAConfig.follow_clear)
     follow_clear: bool = _f(True)
     # ... and toward a lone track walking at the rover along its heading (DWAConfig.oncoming_clear)
     oncoming_clear: bool = _f(True)
