@@ -18,7 +18,6 @@ import math
 import threading
 import time
 from collections import Counter
-from dataclasses import replace
 
 import numpy as np
 
