@@ -30,6 +30,15 @@ def summary(st: dict) -> str:
     per = st.get("perception")
     lines.append(f"tracks    {st.get('tracks')}" + (f"; scans {per.get('scans')}, clusters {per.get('clusters')}"
                                                      if per else ""))
+    kin, lim = st.get("kinematics") or {}, st.get("limits") or {}
+    if kin or lim:
+        lag = kin.get("stop_lag_s")
+        kept = st.get("vehicle_response") or {}
+        lines.append(f"braking   stop lag measured {'-' if lag is None else f'{lag:.2f} s'} "
+                     f"({kin.get('stops_measured', 0)} stops, {kin.get('slowdowns_measured', 0)} slow-downs); "
+                     f"predicted {lim.get('stop_lag_s', 0.0):g} s, kept from tracks {lim.get('separation_lag_s', 0.0):g} s"
+                     + (f"; {'restored from' if kept.get('restored') else 'not restored:'} {kept.get('note')}"
+                        if kept.get("note") else ""))
     for w in st.get("warnings") or []:
         lines.append(f"warning   {w}")
     dropped = st.get("dropped") or {}

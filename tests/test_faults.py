@@ -380,6 +380,9 @@ def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_
         assert st["limits"]["stop_lag_s"] == st["limits"]["separation_lag_s"] == pytest.approx(lag, abs=0.006)
         assert log_says(2, "vehicle response restored from") and log_says(2, "measured in an earlier run")
         assert log_says(2, "adopted")
+        from rovernav.status import summary             # what `rovernav status` shows
+        assert st["vehicle_response"]["restored"] and "braking   stop lag measured" in summary(st)
+        assert "restored from " + str(state) in summary(st), summary(st)
         svc.terminate()
         svc.wait(15)
         watch.close()
@@ -389,7 +392,7 @@ def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_
         state.write_text(json.dumps(kept))
         svc, watch = start(3)
         assert log_says(3, "speed_loop.ATC_SPEED_P 0.3 -> 0.1"), (tmp_path / "svc3.log").read_text()[-3000:]
-        assert watch.wait(lambda st: "kinematics" in st, 30)
+        assert watch.wait(lambda st: "not restored: kept for another vehicle set-up" in summary(st), 30), watch.last()
         assert watch.last()["kinematics"]["stop_lag_s"] is None and watch.last()["limits"]["separation_lag_s"] == 0.0
         assert watch.last()["limits"]["stop_lag_s"] == 0.0
         assert not watch.last()["counters"].get("vehicle_response_restored")

@@ -95,6 +95,8 @@ class Navigator:
         self._vehicle_restored = False
         self._vehicle_counts = (0, 0)         # (stops, slow-downs) measured when last kept
         self._vehicle_saved = -math.inf
+        # status: whether the measured stop response is kept, restored, and what was found
+        self.vehicle_response = {"kept_in": cfg.state.file or None, "restored": False, "note": ""}
         self._install_map(load_map(cfg.map.file) if cfg.map.file else
                           OccupancyGrid(np.ones((2, 2), bool), cfg.map.resolution_m, source="<no map yet>"))
         self.plan_inline = plan_inline
@@ -399,7 +401,7 @@ class Navigator:
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
                 "controller": self.ctl.state, "kinematics": self.turn.status() | self.core.stops.status(),
-                "limits": self._limits_status()}
+                "limits": self._limits_status(), "vehicle_response": dict(self.vehicle_response)}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
@@ -579,6 +581,7 @@ class Navigator:
         rec, said = self.state_file.vehicle(self.vehicle_basis())
         loop = self.vehicle_basis()["speed_loop"]
         said += f" (speed loop: {', '.join(f'{k} {v:g}' for k, v in loop.items()) if loop else 'not read'})"
+        self.vehicle_response["note"] = said
         if rec is None:
             log.info("vehicle response: %s: the stop lag is measured in this run", said,
                      extra={"key": ("vehicle_response", said[:40]), "fields": {"event": "vehicle_response", "restored": False}})
@@ -592,6 +595,7 @@ class Navigator:
                         extra={"key": ("vehicle_response", "bad")})
             return
         self.counters["vehicle_response_restored"] += 1
+        self.vehicle_response["restored"] = True
         self._vehicle_counts = (self.core.stops.stops, self.core.stops.slowdowns)
         lag = self.core.stops.stop_lag_s
         log.info("vehicle response restored from %s: stop lag %s over %d stops and %d slow-downs%s", said,
