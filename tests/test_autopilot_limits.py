@@ -71,10 +71,9 @@ def test_the_core_brakes_by_the_limits_it_is_given():
     assert core.speed_limited and core.ctl.limits.min_speed < core.ctl.limits.v_max == core.cfg.safe_speed
 
 
-def test_the_link_reads_the_autopilots_limits_over_mavlink():
-    """MavlinkLink against the SITL stub on loopback UDP: PARAM_REQUEST_READ by name on the first
-    heartbeat; the stub answers with its rover's demand ramps (as ArduPilot with its parameters);
-    a name the autopilot does not have is reported None after the retries."""
+def _read_params(retry_s: float, **names) -> dict:
+    """MavlinkLink's parameter read against the SITL stub (its rover's demand ramps 0.8 m/s^2) on
+    loopback UDP: what ``on_params`` got."""
     from rovernav.demo import free_port
     from rovernav.service.mavlink_link import MavlinkLink
     from sitl.scenario import load_scenario
@@ -91,9 +90,8 @@ def test_the_link_reads_the_autopilots_limits_over_mavlink():
     def on_params(p):
         got.append(p)
         done.set()
-    link = MavlinkLink(f"udpout:127.0.0.1:{port}", on_params=on_params,
-                       params=AUTOPILOT_PARAMS + ("NO_SUCH_PARAM",))
-    link.PARAM_RETRY_S = 0.3
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", on_params=on_params, **names)
+    link.PARAM_RETRY_S = retry_s
     link.start()
     try:
         assert done.wait(20.0), "no parameters"
@@ -102,7 +100,14 @@ def test_the_link_reads_the_autopilots_limits_over_mavlink():
         srv.stop_requested = True
         th.join(5)
         srv.close()
-    p = got[0]
+    return got[0]
+
+
+def test_the_link_reads_the_autopilots_limits_over_mavlink():
+    """MavlinkLink against the SITL stub on loopback UDP: PARAM_REQUEST_READ by name on the first
+    heartbeat; the stub answers with its rover's demand ramps (as ArduPilot with its parameters);
+    a name the autopilot does not have is reported None after the retries."""
+    p = _read_params(0.3, params=AUTOPILOT_PARAMS + ("NO_SUCH_PARAM",))
     assert p["ATC_ACCEL_MAX"] == pytest.approx(0.8) and p["ATC_DECEL_MAX"] == 0.0
     assert p["ATC_STR_RAT_MAX"] == pytest.approx(120.0) and p["NO_SUCH_PARAM"] is None
     assert p["ATC_STOP_SPEED"] == 0.0                  # the stub holds every speed it is given
@@ -133,3 +138,13 @@ def test_no_creeping_demands_below_the_vehicles_stop_speed():
     # a car's cusp: coasting back at 0.03 m/s, the way forward is a speed-up
     assert list(creeping([-0.03 + step, -0.03 + 0.5 * step], -0.03, lim, dt)) == [False, True]
     assert not creeping([0.01, -0.01], 0.0, RobotLimits(), dt).any()
+
+
+def test_optional_parameters_ride_along_and_hold_nothing_up():
+    """The speed loop's tuning (kept with a measured stop lag) is asked for with the limits but
+    not waited for: with no retries at all, the limits still arrive, the tuning the stub has
+    (ardurover's values) with them, and a name it does not have is None."""
+    from rovernav.control.kinematics import SPEED_LOOP_PARAMS
+    p = _read_params(1e9, params=AUTOPILOT_PARAMS, optional_params=SPEED_LOOP_PARAMS + ("NO_SUCH_TUNING",))
+    assert p["ATC_ACCEL_MAX"] == pytest.approx(0.8) and p["NO_SUCH_TUNING"] is None
+    assert p["ATC_SPEED_P"] == pytest.approx(0.1) and p["ATC_SPEED_I"] == pytest.approx(0.2) and p["ATC_BRAKE"] == 1.0

@@ -67,7 +67,7 @@ class MavlinkLink:
                  pose_hz: float = 20.0, heartbeat_timeout_s: float = 3.0, target_system: int = 0,
                  signing_key: bytes | None = None, attitude_max_age_s: float = 0.5, on_proximity=None,
                  on_fence=None, fence_poll_s: float = 10.0, on_mission=None, on_params=None,
-                 params: tuple = ()):
+                 params: tuple = (), optional_params: tuple = ()):
         self.url = url
         self.src = (source_system, source_component)
         self.n0, self.e0 = ned_origin
@@ -78,7 +78,9 @@ class MavlinkLink:
         self.on_fence = on_fence                  # (items | None, error | None): the fence, downloaded
         self.on_mission = on_mission              # (items | None, error | None): the mission, downloaded
         self.on_params = on_params                # ({name: value or None}): ``params`` read from the autopilot
-        self.param_names = tuple(params)
+        self.param_names = tuple(params) + tuple(p for p in optional_params if p not in params)
+        # asked for with the others, but not waited for: an autopilot without them must not hold up the rest
+        self.optional_params = frozenset(optional_params) - frozenset(params)
         self.params: dict = {}                    # name -> value, as the autopilot last said
         self._param_ask: dict | None = None       # {"names": still unanswered, "at": asked, "tries": n}
         self._dl: dict | None = None              # the download in progress
@@ -318,7 +320,8 @@ class MavlinkLink:
         self._ask_params(self.param_names)
 
     def _ask_params(self, names) -> None:
-        for n in sorted(names):
+        # the optional ones first: their answers come in before the last one waited for
+        for n in sorted(names, key=lambda n: (n not in self.optional_params, n)):
             self._send(lambda m, n=n: m.param_request_read_send(self.target[0], self.target[1], n.encode(), -1))
 
     def _param_value(self, msg) -> None:
@@ -333,7 +336,7 @@ class MavlinkLink:
         ask = self._param_ask
         if ask is not None:
             ask["names"].discard(name)
-            if not ask["names"]:
+            if not ask["names"] - self.optional_params:
                 self._params_done()
 
     def _param_timeouts(self) -> None:
@@ -345,7 +348,7 @@ class MavlinkLink:
             return
         ask["tries"] += 1
         ask["at"] = self.clock()
-        self._ask_params(ask["names"])
+        self._ask_params(ask["names"])     # (the optional ones too: they ride along)
 
     def _params_done(self) -> None:
         self._param_ask = None

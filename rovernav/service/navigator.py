@@ -157,7 +157,8 @@ class Navigator:
                                     on_fence=self._post_fence if cfg.map.fence else None,
                                     fence_poll_s=cfg.map.fence_poll_s, on_mission=self._post_mission,
                                     on_params=self._post_params,
-                                    params=AUTOPILOT_PARAMS + SPEED_LOOP_PARAMS if cfg.vehicle.autopilot_limits else (),
+                                    params=AUTOPILOT_PARAMS if cfg.vehicle.autopilot_limits else (),
+                                    optional_params=SPEED_LOOP_PARAMS if cfg.vehicle.autopilot_limits else (),
                                     **common)
         self.zenoh = None
         self.first_setpoint_s: float | None = None
