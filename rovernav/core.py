@@ -522,10 +522,11 @@ class NavCore:
         (:meth:`StopResponse.record`, kept by the caller, e.g. the service's state file): its
         lag counts from now on as if measured in this run; with ``adopt`` (before a drive) it
         becomes limits.stop_lag_s as with adopt_stop_lag. ``source`` says where it came from,
-        in the event. Raises ValueError for a record that is not one (nothing changes)."""
+        in the event ("measured in an earlier run: <file>"). Raises ValueError for a record that
+        is not one (nothing changes)."""
         self.stops.restore(record)
         ev: list = []
-        self._stop_measured(t, ev, f" (measured in an earlier run: {source})", adopt)
+        self._stop_measured(t, ev, f" ({source})", adopt)
         return ev
 
     def _stop_measured(self, t: float, ev: list, source: str = "", adopt: bool = False) -> None:

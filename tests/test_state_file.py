@@ -95,7 +95,7 @@ def test_the_core_counts_a_kept_stop_lag_from_the_start():
     grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25, (0.0, 0.0))
     lim = RobotLimits(dec_v=1.0)
     core = NavCore(grid, CoreConfig(limits=lim))
-    ev = core.restore_stop_response(0.0, _measured().record(), "state.json")
+    ev = core.restore_stop_response(0.0, _measured().record(), "measured in an earlier run: state.json")
     assert core.separation_lag_s == 0.25         # (the local planner gets it at the next step)
     assert len(ev) == 1 and "earlier run: state.json" in ev[0][2]
     assert core.limits.stop_lag_s == 0.0

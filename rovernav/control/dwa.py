@@ -640,6 +640,7 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
                                          rad, age, np.zeros(len(pos)), float(limits.radius), float(separation_time_s), math.inf, 0.0,
                                          0.0, bool(directional), STAND_SPEED))
     extra = np.zeros(len(pos))
+    pace = track_speed(obstacles)
     if follow or oncoming:
         vel = np.asarray(obstacles.vel, float).reshape(-1, 2)
         rx, ry = pos[:, 0] - x, pos[:, 1] - y                  # each track from the rover
@@ -652,10 +653,9 @@ def separation_speed(x: float, y: float, yaw: float, obstacles, limits: RobotLim
         walks = speed >= FOLLOW_MIN_SPEED
         away = follow & walks & (along > 0.0)
         toward = oncoming & walks & (-along >= ONCOMING_COS * speed * np.hypot(rx, ry))
-        out = clear_time_car(limits, reach - lateral, track_speed(obstacles)) if limits.is_car \
-            else clear_time(limits, reach - lateral)
+        out = clear_time_car(limits, reach - lateral, pace) if limits.is_car else clear_time(limits, reach - lateral)
         extra = np.where(ahead & (away | toward), out, 0.0)
-    return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), track_speed(obstacles),
+    return float(_k.separation_speed(float(x), float(y), float(yaw), pos.reshape(-1, 2), pace,
                                      rad, age, extra, float(limits.radius), float(separation_time_s), float(limits.dec_v),
                                      float(max(limits.stop_lag_s, limits.separation_lag_s)),
                                      float(reaction_s), bool(directional), STAND_SPEED))

@@ -374,25 +374,24 @@ class StopResponse:
         """Go on from a :meth:`record` of an earlier run on the same vehicle: its lags count as
         this run's (the next ``keep`` measurements replace them). A record that is not one
         raises ValueError and changes nothing."""
-        def lags(key):
-            val = rec.get(key, [])
-            if not isinstance(val, list) or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                    and math.isfinite(x) and 0.0 <= x <= MAX_LAG_S for x in val):
-                raise ValueError(f"{key}: not a list of lags in [0, {MAX_LAG_S:g}] s: {val!r}"[:200])
-            return [float(x) for x in val][-self.keep:]
-        stop, slow = lags("stop_lags_s"), lags("slowdown_lags_s")
+        def nums(key, val, what, hi=math.inf, n=None):
+            """``val`` as floats in [0, hi] (``n`` of them, when given), else ValueError."""
+            if not isinstance(val, list) or (n is not None and len(val) != n) or not all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and 0.0 <= x <= hi
+                    for x in val):
+                raise ValueError(f"{key}: not {what}: {val!r}"[:200])
+            return [float(x) for x in val]
+        lag_text = f"a list of lags in [0, {MAX_LAG_S:g}] s"
+        stop = nums("stop_lags_s", rec.get("stop_lags_s", []), lag_text, MAX_LAG_S)[-self.keep:]
+        slow = nums("slowdown_lags_s", rec.get("slowdown_lags_s", []), lag_text, MAX_LAG_S)[-self.keep:]
         counts = [rec.get(k, 0) for k in ("stops", "slowdowns")]
         if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in counts):
             raise ValueError(f"stops / slowdowns: not counts: {counts!r}"[:200])
 
         def last(key, needed):
             val = rec.get(key)
-            if val is None and not needed:
-                return None
-            if not isinstance(val, list) or len(val) != 3 or not all(
-                    isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and x >= 0.0 for x in val):
-                raise ValueError(f"{key}: not (from m/s, m or m/s, lag s): {val!r}"[:200])
-            return tuple(float(x) for x in val)
+            return None if val is None and not needed else \
+                tuple(nums(key, val, "(from m/s, m or m/s, lag s)", n=3))
         last_stop, last_slow = last("last_stop", bool(stop)), last("last_slowdown", bool(slow))
         self.lags, self.slow_lags = stop, slow
         self.stops, self.slowdowns = max(counts[0], len(stop)), max(counts[1], len(slow))

@@ -91,8 +91,7 @@ class Navigator:
         self.map_ready = bool(cfg.map.file)
         self.autopilot_params: dict = {}      # the autopilot's own limits, as read at link-up
         self.state_file = StateFile(cfg.state.file) if cfg.state.file else None
-        self._vehicle_known = False           # the vehicle basis of a kept stop response is known
-        self._vehicle_restored = False
+        self._vehicle_known = False           # the basis of a kept stop response is known (and it was looked up)
         self._vehicle_counts = (0, 0)         # (stops, slow-downs) measured when last kept
         self._vehicle_saved = -math.inf
         # status: whether the measured stop response is kept, restored, and what was found
@@ -175,7 +174,7 @@ class Navigator:
         if prev is not None and (prev.stops.lags or prev.stops.slow_lags):
             # the vehicle is the same: what it was measured to do goes on (the fence-made map)
             self._log_core_events(self.core.restore_stop_response(prev.t if math.isfinite(prev.t) else 0.0,
-                                                                  prev.stops.record(), "before the new map",
+                                                                  prev.stops.record(), "measured before the new map",
                                                                   adopt=prev.limits.stop_lag_s > self.core.limits.stop_lag_s))
         self.nav = self.core.nav
         self.limits = self.core.limits
@@ -575,12 +574,12 @@ class Navigator:
     def _restore_vehicle(self) -> None:
         """Once the basis is known (the autopilot's parameters read, or none to read): go on
         from the stop response kept for this vehicle, or say why not."""
-        self._vehicle_known = True
-        if self.state_file is None or self._vehicle_restored:
+        if self.state_file is None or self._vehicle_known:
             return
-        self._vehicle_restored = True
-        rec, said = self.state_file.vehicle(self.vehicle_basis())
-        loop = self.vehicle_basis()["speed_loop"]
+        self._vehicle_known = True
+        basis = self.vehicle_basis()
+        rec, said = self.state_file.vehicle(basis)
+        loop = basis["speed_loop"]
         said += f" (speed loop: {', '.join(f'{k} {v:g}' for k, v in loop.items()) if loop else 'not read'})"
         self.vehicle_response["note"] = said
         if rec is None:
@@ -589,7 +588,8 @@ class Navigator:
             return
         t = self.pose.t_vehicle if self.pose else 0.0
         try:
-            events = self.core.restore_stop_response(t, rec, said, adopt=self.cfg.limits.adopt_kept_stop_lag)
+            events = self.core.restore_stop_response(t, rec, f"measured in an earlier run: {said}",
+                                                     adopt=self.cfg.limits.adopt_kept_stop_lag)
         except ValueError as e:
             self.rejected["state_vehicle_malformed"] += 1
             log.warning("vehicle response in %s not used: %s", self.state_file.path, e,
