@@ -531,25 +531,42 @@ class NavCore:
 
     def _stop_measured(self, t: float, ev: list, source: str = "", adopt: bool = False) -> None:
         """A stop was measured: the largest lag measured counts in the distance kept to tracks
-        (the separation rule only: it can only slow the rover down; the rollouts keep the
-        configured stop_lag_s, see StopResponse.warnings)."""
+        (the separation rule: it can only slow the rover down). The rollouts keep the configured
+        stop_lag_s (see StopResponse.warnings), unless ``adopt`` or limits.adopt_stop_lag: then
+        they take the measured lag without a stop that stands alone (StopResponse.lone_stop)."""
         lag = self.stops.stop_lag_s or 0.0
         # (below STOP_REF_S the separation rule's reaction time covers it: the stub's own rover
         # reads 0.05-0.08 s on its slow-downs, and counting that changed 448 of the skid suite's 1,000 runs)
-        if lag <= max(self.separation_lag_s + 0.05, STOP_REF_S):
+        if lag <= self._lag_floor():
             return
+        lone = ""
         if self.cfg.adopt_stop_lag or adopt:
-            # the rollouts and the goal approach too (mid-drive: experimental, limits.adopt_stop_lag)
-            was = self.limits.stop_lag_s
-            self._adopted = round(lag, 2)
-            self.set_limits(replace(self.limits, stop_lag_s=self._adopted))
-            self._stop_lag_told = True
-            ev.append((t, "controller", f"braking: the vehicle's measured stop lag {lag:.2f} s{source} (configured "
-                                        f"{was:g} s) adopted: every slow-down predicted that much behind its demand"))
-            return
+            # the rollouts and the goal approach too (mid-drive: experimental, limits.adopt_stop_lag),
+            # without a stop the other measurements do not bear out: adopted, one slip would have
+            # the rover crawl through its next drives (it still counts in the separation rule)
+            take = self.stops.adoptable_lag_s or 0.0
+            if (ls := self.stops.lone_stop) is not None:
+                lone = (f"; one stop's {ls[0]:.2f} s stands alone (the other measurements' median "
+                        f"{ls[1]:.2f} s): not adopted")
+            if take > self._lag_floor(self.limits.stop_lag_s):
+                was = self.limits.stop_lag_s
+                self._adopted = round(take, 2)
+                self.set_limits(replace(self.limits, stop_lag_s=self._adopted))
+                self._stop_lag_told = True
+                ev.append((t, "controller", f"braking: the vehicle's measured stop lag {take:.2f} s{source} (configured "
+                                            f"{was:g} s) adopted: every slow-down predicted that much behind its "
+                                            f"demand{lone}"))
+                lone = ""
+            if not self.stops.lone_stop or lag <= self._lag_floor():
+                return
         self._sep_limits = replace(self.limits, separation_lag_s=round(lag, 2))
         ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s{source} (configured "
-                                    f"{self.limits.stop_lag_s:g} s) now counts in the distance kept to tracks"))
+                                    f"{self.limits.stop_lag_s:g} s) now counts in the distance kept to tracks{lone}"))
+
+    def _lag_floor(self, counted: float | None = None) -> float:
+        """A measured lag counts once it exceeds the one counted (the separation rule's, unless
+        given) by 0.05 s, and STOP_REF_S."""
+        return max((self.separation_lag_s if counted is None else counted) + 0.05, STOP_REF_S)
 
     @property
     def separation_lag_s(self) -> float:

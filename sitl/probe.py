@@ -184,19 +184,60 @@ def steer_trace(gcs: GroundStation, sequence=STEER_SEQUENCE) -> list[tuple[float
     return out
 
 
-def yaw_rate_rms(spec, trace, dt: float = 0.02) -> float:
-    """RMS error (rad/s) of the stub's yaw rate (``sitl.world.Rover`` on ``spec``) against a
-    :func:`steer_trace`, the stub driven by the same commands in the same vehicle time."""
+def yaw_rate_legs(spec, trace, dt: float = 0.02, late: dict | None = None) -> list[tuple[float, int]]:
+    """(sum of squared yaw-rate errors, samples) of each leg (a run of one command) of a
+    :func:`steer_trace`, against the stub (``sitl.world.Rover`` on ``spec``) driven by the same
+    commands in the same vehicle time; ``late`` ({leg: s}) has the stub take those legs'
+    commands that much later (:func:`late_legs`)."""
     from sitl.world import Rover
     r = Rover(spec)
-    t, err = trace[0][0], 0.0
+    t = trace[0][0]
+    legs: list[list] = []      # [(v, w), squared error, samples, start time]
+    prev = trace[0][1:3]
     for tk, v, w, yr in trace:
+        if not legs or legs[-1][0] != (v, w):
+            prev = legs[-1][0] if legs else (v, w)
+            legs.append([(v, w), 0.0, 0, t])
+        delay = (late or {}).get(len(legs) - 1, 0.0)
         while t + dt <= tk:
-            r.command(v, w)
+            cv, cw = prev if t < legs[-1][3] + delay else (v, w)
+            r.command(cv, cw)
             r.step(dt)
             t += dt
-        err += (r.w - yr) ** 2
-    return math.sqrt(err / max(len(trace), 1))
+        legs[-1][1] += (r.w - yr) ** 2
+        legs[-1][2] += 1
+    return [(sq, n) for _, sq, n, _ in legs]
+
+
+def yaw_rate_rms(spec, trace, dt: float = 0.02, late: dict | None = None) -> float:
+    """RMS error (rad/s) of the stub's yaw rate against a :func:`steer_trace` (see
+    :func:`yaw_rate_legs`)."""
+    legs = yaw_rate_legs(spec, trace, dt, late)
+    return math.sqrt(sum(sq for sq, _ in legs) / max(sum(n for _, n in legs), 1))
+
+
+def late_legs(spec, trace, factor: float = 3.0, floor: float = 0.01, max_s: float = 0.5) -> dict:
+    """{leg: s} of the legs whose command reached the firmware late: a leg the stub on ``spec``
+    follows more than ``factor`` times worse than its median leg (or than ``floor`` rad/s, the
+    telemetry's own noise, if that is more), and as well as the others once the stub takes its
+    command up to ``max_s`` later. A probe (or firmware) process starved for a moment too short
+    to show in the telemetry sends a leg's command late. A suite run read 0.113 rad/s over a whole
+    car trace (not kept), against 0.023-0.026 in 24 runs beside two and five CPU-bound
+    processes, where no leg read more than 1.7 times the median leg (car 0.025, skid 0.06 rad/s);
+    the stub's own trace with one command 0.3 s late reads 0.098. A ramp the model does not
+    have is not a delay: its legs stay out of line and are not listed."""
+    def leg_rms(late):
+        return [math.sqrt(sq / n) for sq, n in yaw_rate_legs(spec, trace, late=late)]
+    rms = leg_rms(None)
+    bar = factor * max(sorted(rms)[len(rms) // 2], floor)
+    out = {}
+    for i, x in enumerate(rms):
+        if x <= bar:
+            continue
+        best = min((leg_rms({i: d})[i], d) for d in [0.02 * k for k in range(1, round(max_s / 0.02) + 1)])
+        if best[0] <= bar:
+            out[i] = round(best[1], 2)
+    return out
 
 
 def speed_rms(spec, trace, dt: float = 0.02) -> float:
@@ -438,8 +479,10 @@ def main(argv=None) -> int:
             spec = load_scenario(probe_scenario(k)).rover
             rows = [(f"probe_{k}.toml's acc_w {spec.acc_w:g}", spec)] + [
                 (f"acc_w {a:g}", replace(spec, acc_w=a, dec_w=a)) for a in (3.0, 1e3)]
-            print(f"{k}: yaw-rate RMS against the firmware over {len(trace)} samples: " + "; ".join(
-                f"{name} {yaw_rate_rms(sp, trace):.3f} rad/s" for name, sp in rows), flush=True)
+            late = late_legs(spec, trace)
+            print(f"{k}: yaw-rate RMS against the firmware over {len(trace)} samples"
+                  + (f" (a command came late, leg: s {late})" if late else "") + ": " + "; ".join(
+                      f"{name} {yaw_rate_rms(sp, trace, late=late):.3f} rad/s" for name, sp in rows), flush=True)
         return 0
     if args.speed_fit:
         for k in kinds:

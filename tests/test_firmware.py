@@ -33,20 +33,61 @@ def test_the_firmware_ramps_its_turn_rate_demand_as_the_stub_models_it(frame):
     """Turn-rate steps and full reversals at 0.8 and 0.4 m/s: ArduPilot ramps its turn-rate
     demand at ATC_STR_ACC_MAX (120 deg/s^2 by default), which probe_<frame>.toml's acc_w / dec_w
     take; the stub with that ramp follows the firmware's yaw rate far closer than with the
-    navigator's usual 3 rad/s^2 or none (car: 0.026 against 0.068 and 0.19 rad/s RMS)."""
+    navigator's usual 3 rad/s^2 or none (car: 0.026 against 0.068 and 0.19 rad/s RMS). A leg
+    whose command reached the firmware late on a loaded machine (``late_legs``; a suite run read
+    0.113 rad/s once) is judged with that delay, for every model alike; one at most."""
     import math
     from dataclasses import replace
 
-    from sitl.probe import on_firmware, steer_trace, yaw_rate_rms
+    from sitl.probe import late_legs, on_firmware, steer_trace, yaw_rate_rms
     from sitl.scenario import load_scenario, probe_scenario
     spec = load_scenario(probe_scenario(frame)).rover
     assert spec.acc_w == spec.dec_w == pytest.approx(math.radians(120.0), abs=1e-3)
     trace = on_firmware(frame, 4.0, steer_trace)
     assert len(trace) > 200
-    rms = yaw_rate_rms(spec, trace)
+    late = late_legs(spec, trace)
+    assert len(late) <= 1, late
+    if late:
+        print(f"a command came late: {late} (s); {yaw_rate_rms(spec, trace):.3f} rad/s without it counted")
+    rms = yaw_rate_rms(spec, trace, late=late)
     assert rms < (0.045 if frame == "car" else 0.08), rms
-    assert rms < 0.7 * yaw_rate_rms(replace(spec, acc_w=3.0, dec_w=3.0), trace)
-    assert rms < 0.5 * yaw_rate_rms(replace(spec, acc_w=1e3, dec_w=1e3), trace)
+    assert rms < 0.7 * yaw_rate_rms(replace(spec, acc_w=3.0, dec_w=3.0), trace, late=late)
+    assert rms < 0.5 * yaw_rate_rms(replace(spec, acc_w=1e3, dec_w=1e3), trace, late=late)
+
+
+def test_a_leg_whose_command_came_late_is_told_from_a_wrong_ramp():
+    """(No firmware: the stub's own traces.) A command that reached the vehicle 0.3 s late is
+    found, with its delay, in whichever leg; a ramp the model does not have is no delay: the
+    test above then fails it."""
+    import math
+    from dataclasses import replace
+
+    from sitl.probe import STEER_SEQUENCE, late_legs, yaw_rate_rms
+    from sitl.scenario import load_scenario, probe_scenario
+    from sitl.world import Rover
+    spec = load_scenario(probe_scenario("car")).rover
+
+    def trace(vehicle, late_leg=None, late_s=0.3):
+        r, out, dt = Rover(vehicle), [(0.0, *STEER_SEQUENCE[0][:2], 0.0)], 0.02
+        t0 = 0.0
+        for i, (v, w, dur) in enumerate(STEER_SEQUENCE):
+            for k in range(round(dur / dt)):
+                got = STEER_SEQUENCE[i - 1] if i == late_leg and k * dt < late_s else (v, w)
+                r.command(got[0], got[1])
+                r.step(dt)
+                if k % 2:
+                    out.append((t0 + (k + 1) * dt, v, w, r.w))
+            t0 += dur
+        return out
+    assert late_legs(spec, trace(spec)) == {} and yaw_rate_rms(spec, trace(spec)) < 1e-3
+    for leg in (1, 2, 3):
+        tr = trace(spec, late_leg=leg)
+        found = late_legs(spec, tr)
+        assert list(found) == [leg] and found[leg] == pytest.approx(0.3, abs=0.03), found
+        assert yaw_rate_rms(spec, tr) > 0.05 and yaw_rate_rms(spec, tr, late=found) < 1e-3
+    for deg in (60.0, 80.0, 240.0):
+        wrong = trace(replace(spec, acc_w=math.radians(deg), dec_w=math.radians(deg)))
+        assert late_legs(spec, wrong) == {} and yaw_rate_rms(spec, wrong) > 0.045
 
 
 def test_a_probe_starved_past_the_firmwares_target_timeout_says_so(monkeypatch, capsys):

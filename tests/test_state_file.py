@@ -108,3 +108,29 @@ def test_the_core_counts_a_kept_stop_lag_from_the_start():
     low = _measured().record() | {"slowdown_lags_s": [0.06, 0.07, 0.05], "stop_lags_s": [], "last_stop": None}
     assert quiet.restore_stop_response(0.0, low, "state.json") == [] and quiet.separation_lag_s == 0.0
     assert quiet.stops.stop_lag_s == 0.06
+
+
+def test_a_lone_late_stop_is_not_adopted_but_still_kept_from_tracks():
+    """One stop far later than everything else the vehicle measured (a slip, a push) would have
+    the rollouts crawl through the next drives: what is adopted leaves it out, the separation
+    rule still counts it. A late stop that nothing contradicts, or a vehicle late every time,
+    is adopted whole."""
+    from rovernav.core import CoreConfig, NavCore
+    from rovernav.maps.grid import OccupancyGrid
+    grid = OccupancyGrid(np.zeros((40, 40), bool), 0.25, (0.0, 0.0))
+    lim = RobotLimits(dec_v=1.0)
+    rec = _measured().record() | {"stop_lags_s": [0.27, 1.9, 0.22], "stops": 3, "last_stop": [0.9, 2.1, 1.9]}
+    mon = StopResponse(lim)
+    mon.restore(rec)
+    assert mon.stop_lag_s == 1.9 and mon.lone_stop == (1.9, 0.25) and mon.adoptable_lag_s == 0.27
+    core = NavCore(grid, CoreConfig(limits=lim))
+    ev = core.restore_stop_response(0.0, rec, "state.json", adopt=True)
+    assert core.limits.stop_lag_s == 0.27 and core.separation_lag_s == 1.9
+    text = " ".join(e[2] for e in ev)
+    assert "1.90 s stands alone" in text and "median 0.25 s" in text and "adopted" in text, text
+    for stops, slow in (([1.9], []), ([0.5, 0.6, 0.55], [0.5, 0.6, 0.5])):
+        whole = NavCore(grid, CoreConfig(limits=lim))
+        r = rec | {"stop_lags_s": stops, "slowdown_lags_s": slow, "last_slowdown": None if not slow else rec["last_slowdown"]}
+        assert whole.stops.lone_stop is None
+        whole.restore_stop_response(0.0, r, "state.json", adopt=True)
+        assert whole.stops.lone_stop is None and whole.limits.stop_lag_s == max(stops)

@@ -262,6 +262,10 @@ class SlowdownLag:
 
 
 MAX_LAG_S = 5.0        # the largest stop lag a record may hold (limits.stop_lag_s's own bound)
+# a stop lag that the vehicle's other measurements do not bear out (StopResponse.lone_stop)
+LONE_MIN_OTHERS = 3
+LONE_RATIO = 2.0
+LONE_GAP_S = 0.2
 
 
 class StopResponse:
@@ -308,10 +312,38 @@ class StopResponse:
 
     @property
     def stop_lag_s(self) -> float | None:
-        lags = [max(self.lags)] if self.lags else []
+        return self._lag(self.lags)
+
+    def _lag(self, stops: list[float]) -> float | None:
+        lags = [max(stops)] if stops else []
         if len(self.slow_lags) >= self.min_slowdowns:
             lags.append(sorted(self.slow_lags)[len(self.slow_lags) // 2])
         return max(lags) if lags else None
+
+    @property
+    def lone_stop(self) -> tuple[float, float] | None:
+        """(lag, median of the others) when the largest stop stands alone: at least
+        ``LONE_MIN_OTHERS`` other measurements (stops and slow-downs), whose median it exceeds
+        ``LONE_RATIO`` times and by ``LONE_GAP_S`` or more (a slip, a push, a stop on a slope).
+        It is kept and counts where it can only slow the rover down (the separation rule); what
+        a drive's rollouts adopt leaves it out (:attr:`adoptable_lag_s`). None otherwise."""
+        if not self.lags:
+            return None
+        top = max(self.lags)
+        rest = sorted(self.lags)[:-1] + list(self.slow_lags)
+        if len(rest) < LONE_MIN_OTHERS:
+            return None
+        rest.sort()
+        k = len(rest)
+        med = rest[k // 2] if k % 2 else 0.5 * (rest[k // 2 - 1] + rest[k // 2])
+        return (top, med) if top > max(LONE_RATIO * med, med + LONE_GAP_S) else None
+
+    @property
+    def adoptable_lag_s(self) -> float | None:
+        """:attr:`stop_lag_s` without a :attr:`lone_stop`: the lag the rollouts may adopt."""
+        if self.lone_stop is None:
+            return self.stop_lag_s
+        return self._lag(sorted(self.lags)[:-1])
 
     def observe(self, sent_v: float, meas_v: float, x: float, y: float, t: float | None = None) -> bool:
         """One pose (``sent_v``: the speed in effect; ``t``: the pose's time, for the slow-downs).
