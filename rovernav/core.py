@@ -115,6 +115,7 @@ class NavCore:
         self._stop_lag_told = cfg.limits.stop_lag_s == 0
         self._sep_limits: RobotLimits | None = None    # the limits with the measured stop lag in the separation rule
         self._adopted: float | None = None             # the measured stop lag adopted (adopt_stop_lag)
+        self._assumed = False                          # ... or one assumed until measured (assume_stop_lag)
         self.tracker = self._new_tracker(grid)
         self.state = "idle"
         self.reason = "no goal"
@@ -517,6 +518,26 @@ class NavCore:
         else:
             self.ctl.limits = base
 
+    def assume_stop_lag(self, t: float, lag_s: float, why: str) -> list:
+        """Until this vehicle's stop lag is known: the rollouts, the goal approach and the
+        separation rule assume ``lag_s`` (as if told, and kept when the autopilot's limits
+        arrive) for the whole drive; :meth:`drop_assumed_stop_lag` undoes it. ``why`` goes into
+        the event. Nothing changes when ``lag_s`` is not above the configured one."""
+        if lag_s <= self.limits.stop_lag_s:
+            return []
+        self._adopted, self._assumed = round(lag_s, 2), True
+        self.set_limits(replace(self.limits, stop_lag_s=self._adopted))
+        self._stop_lag_told = True
+        return [(t, "controller", f"braking, assumed: a stop lag of {self._adopted:.2f} s until one is measured on this "
+                                  f"vehicle ({why}): every slow-down predicted that much behind its demand")]
+
+    def drop_assumed_stop_lag(self) -> None:
+        """The vehicle's stop lag is known after all (kept from an earlier run): back to the
+        configured one, before :meth:`restore_stop_response`."""
+        if self._assumed:
+            self._adopted, self._assumed = None, False
+            self.set_limits(replace(self.limits, stop_lag_s=self.cfg.limits.stop_lag_s))
+
     def restore_stop_response(self, t: float, record: dict, source: str, adopt: bool = False) -> list:
         """Go on from the stop response measured on this vehicle in an earlier run
         (:meth:`StopResponse.record`, kept by the caller, e.g. the service's state file): its
@@ -550,7 +571,7 @@ class NavCore:
                         f"{ls[1]:.2f} s): not adopted")
             if take > self._lag_floor(self.limits.stop_lag_s):
                 was = self.limits.stop_lag_s
-                self._adopted = round(take, 2)
+                self._adopted, self._assumed = round(take, 2), False
                 self.set_limits(replace(self.limits, stop_lag_s=self._adopted))
                 self._stop_lag_told = True
                 ev.append((t, "controller", f"braking: the vehicle's measured stop lag {take:.2f} s{source} (configured "

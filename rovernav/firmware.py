@@ -269,7 +269,8 @@ def run_frame(frame: str, *, drives=DRIVES, speedup: float = 5.0, workdir: Path 
             # period's deceleration below a speed that lags the demand by 0.23 s, it braked at a
             # fraction of it (0.12 m/s^2): behind the walker it drove on toward him for 1 s after his turn and
             # he walked into it as it backed aside (0.3-25 cm deep in 7 of 11 idle runs; told, 0 of
-            # 12, 0.41-0.64 m clear). ``limits`` / --limits override it (stop_lag_s=0: untold)
+            # 12, 0.41-0.64 m clear). ``limits`` / --limits override it (stop_lag_s=0: not told, then
+            # limits.unmeasured_stop_lag_s is assumed; with unmeasured_stop_lag_s=0 too: untold)
             # dec_v unset (1.5): the service lowers it to the firmware's ATC_ACCEL_MAX (1 m/s^2), read at link-up
             limits={"v_min": -0.5 if car else -0.3, "v_max": 1.0, "w_max": 1.5,
                     "stop_lag_s": CAR_STOP_LAG_S if car else SKID_STOP_LAG_S, **(limits or {})},

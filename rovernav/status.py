@@ -38,7 +38,9 @@ def summary(st: dict) -> str:
                      f"({kin.get('stops_measured', 0)} stops, {kin.get('slowdowns_measured', 0)} slow-downs); "
                      f"predicted {lim.get('stop_lag_s', 0.0):g} s, kept from tracks {lim.get('separation_lag_s', 0.0):g} s"
                      + (f"; {'restored from' if kept.get('restored') else 'not restored:'} {kept.get('note')}"
-                        if kept.get("note") else ""))
+                        if kept.get("note") else "")
+                     + (f"; {kept['assumed_stop_lag_s']:g} s assumed until measured"
+                        if kept.get("assumed_stop_lag_s") else ""))
     for w in st.get("warnings") or []:
         lines.append(f"warning   {w}")
     dropped = st.get("dropped") or {}

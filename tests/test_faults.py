@@ -350,6 +350,10 @@ def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_
                                        "--log", str(tmp_path / "truth.jsonl"), "--truth-hz", "10"],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         assert log_says(1, "vehicle response: no vehicle response kept yet"), (tmp_path / "svc1.log").read_text()[-3000:]
+        # nothing known of this vehicle: limits.unmeasured_stop_lag_s (0.25 s) is assumed meanwhile
+        assert log_says(1, "braking, assumed: a stop lag of 0.25 s until one is measured on this vehicle")
+        assert watch.wait(lambda st: st.get("limits", {}).get("stop_lag_s") == 0.25
+                          and st["vehicle_response"]["assumed_stop_lag_s"] == 0.25, 30), watch.last()
         for goal in ((13.0, 2.0), (4.0, 9.0), (13.0, 2.0), (4.0, 9.0)):
             watch.session.put("rovernav/rover1/goal", json.dumps({"x": goal[0], "y": goal[1]}))
             assert watch.wait(lambda st: st.get("goal") == list(goal) and st.get("state") == "driving", 30), \
@@ -382,6 +386,7 @@ def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_
         assert log_says(2, "adopted")
         from rovernav.status import summary             # what `rovernav status` shows
         assert st["vehicle_response"]["restored"] and "braking   stop lag measured" in summary(st)
+        assert st["vehicle_response"]["assumed_stop_lag_s"] is None and "assumed" not in summary(st)
         assert "restored from " + str(state) in summary(st), summary(st)
         svc.terminate()
         svc.wait(15)
@@ -393,8 +398,9 @@ def test_a_restarted_service_counts_the_stop_lag_it_measured_on_the_vehicle(tmp_
         svc, watch = start(3)
         assert log_says(3, "speed_loop.ATC_SPEED_P 0.3 -> 0.1"), (tmp_path / "svc3.log").read_text()[-3000:]
         assert watch.wait(lambda st: "not restored: kept for another vehicle set-up" in summary(st), 30), watch.last()
-        assert watch.last()["kinematics"]["stop_lag_s"] is None and watch.last()["limits"]["separation_lag_s"] == 0.0
-        assert watch.last()["limits"]["stop_lag_s"] == 0.0
+        # (measured again: assumed meanwhile)
+        assert watch.last()["kinematics"]["stop_lag_s"] is None and watch.last()["limits"]["separation_lag_s"] == 0.25
+        assert watch.last()["limits"]["stop_lag_s"] == 0.25 and "0.25 s assumed until measured" in summary(watch.last())
         assert not watch.last()["counters"].get("vehicle_response_restored")
     finally:
         if watch is not None:

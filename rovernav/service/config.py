@@ -122,6 +122,12 @@ class LimitsConfig:
     # on every stop (status kinematics.stop_lag_s) and warns when the vehicle stops later than
     # configured
     stop_lag_s: float = _f(0.0, min=0.0, max=5.0)
+    # s: with stop_lag_s 0 (not known), the stop lag assumed until one measured on this vehicle is
+    # kept (state.file; adopted from the next start, if higher than what is covered anyway). A
+    # real vehicle stops late: ArduPilot's skid frame 0.24-0.31 s on its own SITL with its default
+    # speed loop, its car 0.36-0.4 (set 0.4 for a car); untold, the skid's first runs behind a
+    # walker who turned back touched him (README). 0: off (nothing assumed)
+    unmeasured_stop_lag_s: float = _f(0.25, min=0.0, max=5.0)
     # the measured stop lag, once larger than stop_lag_s, becomes it (rollouts, goal approach and
     # the separation rule; logged). Off: the measured lag counts only in the separation rule
     adopt_stop_lag: bool = _f(False)

@@ -22,7 +22,7 @@ from collections import Counter
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import AUTOPILOT_PARAMS, SPEED_LOOP_PARAMS, autopilot_limits
+from rovernav.control.kinematics import AUTOPILOT_PARAMS, SPEED_LOOP_PARAMS, StopResponse, autopilot_limits
 from rovernav.control.dwa import _with_targets, ramp_rollout, ramp_step, window_samples
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
@@ -95,7 +95,11 @@ class Navigator:
         self._vehicle_counts = (0, 0)         # (stops, slow-downs) measured when last kept
         self._vehicle_saved = -math.inf
         # status: whether the measured stop response is kept, restored, and what was found
-        self.vehicle_response = {"kept_in": cfg.state.file or None, "restored": False, "note": ""}
+        self.vehicle_response = {"kept_in": cfg.state.file or None, "restored": False, "note": "",
+                                 "assumed_stop_lag_s": None}
+        # limits.unmeasured_stop_lag_s: assumed while nothing measured on this vehicle is kept
+        lim = cfg.limits
+        self._assume_lag = lim.unmeasured_stop_lag_s if lim.stop_lag_s == 0.0 and lim.unmeasured_stop_lag_s > 0 else None
         self._install_map(load_map(cfg.map.file) if cfg.map.file else
                           OccupancyGrid(np.ones((2, 2), bool), cfg.map.resolution_m, source="<no map yet>"))
         self.plan_inline = plan_inline
@@ -171,6 +175,11 @@ class Navigator:
         self.core = NavCore(grid, core_config(self.cfg))
         if self.autopilot_params:
             self.core.set_limits(autopilot_limits(self.core.limits, self.autopilot_params, self.core.cfg.dwa.horizon_s)[0])
+        if self._assume_lag is not None:
+            events = self.core.assume_stop_lag(prev.t if prev is not None and math.isfinite(prev.t) else 0.0,
+                                               self._assume_lag, self._unmeasured_why())
+            self.vehicle_response["assumed_stop_lag_s"] = self.core.limits.stop_lag_s
+            self._log_core_events(events)
         if prev is not None and (prev.stops.lags or prev.stops.slow_lags):
             # the vehicle is the same: what it was measured to do goes on (the fence-made map)
             self._log_core_events(self.core.restore_stop_response(prev.t if math.isfinite(prev.t) else 0.0,
@@ -571,6 +580,11 @@ class Navigator:
         return {"autopilot": self.cfg.vehicle.autopilot, "steering": self.core.limits.steering,
                 "dec_v": round(self.core.limits.dec_v, 4), "speed_loop": loop or None}
 
+    def _unmeasured_why(self) -> str:
+        kept = (f"unless one kept in {self.cfg.state.file} is read" if self.cfg.state.file
+                else "no state.file to keep one in")
+        return f"limits.stop_lag_s unset, {kept}; limits.unmeasured_stop_lag_s"
+
     def _restore_vehicle(self) -> None:
         """Once the basis is known (the autopilot's parameters read, or none to read): go on
         from the stop response kept for this vehicle, or say why not."""
@@ -583,13 +597,20 @@ class Navigator:
         said += f" (speed loop: {', '.join(f'{k} {v:g}' for k, v in loop.items()) if loop else 'not read'})"
         self.vehicle_response["note"] = said
         if rec is None:
-            log.info("vehicle response: %s: the stop lag is measured in this run", said,
+            log.info("vehicle response: %s: the stop lag is measured in this run%s", said,
+                     "" if self._assume_lag is None else
+                     f" ({self._assume_lag:.2f} s assumed meanwhile, limits.unmeasured_stop_lag_s; what is measured "
+                     f"counts from the next start)",
                      extra={"key": ("vehicle_response", said[:40]), "fields": {"event": "vehicle_response", "restored": False}})
             return
         t = self.pose.t_vehicle if self.pose else 0.0
         try:
+            StopResponse(self.core.limits).restore(rec)          # (refused before anything changes)
+            self.core.drop_assumed_stop_lag()                    # measured: nothing to assume
             events = self.core.restore_stop_response(t, rec, f"measured in an earlier run: {said}",
                                                      adopt=self.cfg.limits.adopt_kept_stop_lag)
+            self._assume_lag = None
+            self.vehicle_response["assumed_stop_lag_s"] = None
         except ValueError as e:
             self.rejected["state_vehicle_malformed"] += 1
             log.warning("vehicle response in %s not used: %s", self.state_file.path, e,
