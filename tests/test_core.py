@@ -59,7 +59,9 @@ def _service_config(scn, tmp_path):
         "map": {"file": str(scn.map_file), "robot_radius_m": r.radius_m, "plan_margin_m": 0.4},
         "planner": {"planner": "improved", "goal_min_interval_s": 0.0},
         "limits": {"v_min": r.v_min, "v_max": r.v_max, "w_max": r.w_max, "acc_v": r.acc_v, "dec_v": r.dec_v,
-                   "acc_w": r.acc_w, "dec_w": r.dec_w},
+                   "acc_w": r.acc_w, "dec_w": r.dec_w,
+                   # the sim tells its core the scenario's stop lag (0 here) and assumes none
+                   "stop_lag_s": r.nav_stop_lag_s, "unmeasured_stop_lag_s": 0.0},
         "dwa": {"mode": "full", "goal_tolerance_m": scn.goal_tolerance_m, "n_v": 25, "n_w": 41},
         "tracking": {"meas_std_m": max(scn.sensor.noise_m, 0.02)},
     }
