@@ -193,7 +193,7 @@ def yaw_rate_legs(spec, trace, dt: float = 0.02, late: dict | None = None) -> li
     r = Rover(spec)
     t = trace[0][0]
     legs: list[list] = []      # [(v, w), squared error, samples, start time]
-    prev = trace[0][1:3]
+    prev = None                # the previous leg's command
     for tk, v, w, yr in trace:
         if not legs or legs[-1][0] != (v, w):
             prev = legs[-1][0] if legs else (v, w)
