@@ -4,6 +4,7 @@ walls of a real map_server map, judged by the firmware's own LOCAL_POSITION_NED.
 when the firmware is absent."""
 
 import json
+import re
 
 import pytest
 
@@ -262,18 +263,26 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
     before the creep brake it did in 2-3 of 5 runs, with it in 0 of 5 (README, "With a
     walker"): too few runs to call it gone, so a contact is still reported as xfail, with its
     figures, not hidden."""
-    from rovernav.firmware import WALKER_DRIVES, WALKERS, run_frame
+    from rovernav.firmware import CAR_STOP_LAG_S, WALKER_DRIVES, WALKERS, run_frame
     drives = run_frame("car", drives=WALKER_DRIVES, walkers=WALKERS, speedup=4.0, workdir=tmp_path)
     d = drives[0]
     assert d.arrived, d
     assert d.min_walker_gap_m is not None and d.min_walker_gap_m < 2.0, d      # it did meet the walker
     text = (tmp_path / "service.log").read_text()
-    # the stop lag is measured on a full stop from 0.3 m/s or more; in about one run in fifteen
-    # the car got past the walker without one (a one-period wait, then on), and then there is
-    # nothing to count (status: no stop measured)
+    # the stop lag is measured on stops and slow-downs; once above the told one it counts in the
+    # distance kept (in about one run in fifteen the car got past the walker without a stop)
+    # A lag measured more than 0.05 s above the counted one counts from then on (the first time
+    # logged; later ones rate-limited); one no higher leaves the told one counted (CI once read
+    # 0.389 s on the slow-downs and a 0.066 s stop against the told 0.4). The status is sampled
+    # at 1 Hz, so a stop measured on arriving may be in the log only.
     last = json.loads((tmp_path / "status.jsonl").read_text().strip().splitlines()[-1])
-    if last["kinematics"]["stops_measured"] or "measured stop lag" in text:
-        assert "measured stop lag" in text and "now counts in the distance kept to tracks" in text, text[:3000]
+    lag, sep = last["kinematics"]["stop_lag_s"], last["limits"]["separation_lag_s"]
+    counted = re.findall(r"measured stop lag (\d+\.\d+) s \(configured 0\.4 s\) now counts in the distance kept", text)
+    if lag is not None and lag > CAR_STOP_LAG_S + 0.05:
+        assert counted and sep >= lag - 0.056, (counted, last["kinematics"], last["limits"])
+    if not counted:
+        assert sep == CAR_STOP_LAG_S, last["limits"]
+    assert sep >= CAR_STOP_LAG_S and all(float(x) > CAR_STOP_LAG_S + 0.04 for x in counted), (counted, last["limits"])
     if d.min_wall_clearance_m <= 0.0:
         pytest.xfail(f"known: the car entered a wall by {-d.min_wall_clearance_m:.3f} m on this drive (3 of 32 runs "
                      f"in one session: a stop at 0.6-1 m/s near the post or the wall at (3.2-4, 2.8-2.9), "
