@@ -538,7 +538,13 @@ class NavCore:
             self._adopted, self._assumed = None, False
             self.set_limits(replace(self.limits, stop_lag_s=self.cfg.limits.stop_lag_s))
 
-    def restore_stop_response(self, t: float, record: dict, source: str, adopt: bool = False) -> list:
+    @property
+    def assumed_stop_lag_s(self) -> float | None:
+        """The stop lag assumed until measured (:meth:`assume_stop_lag`), or None."""
+        return self._adopted if self._assumed else None
+
+    def restore_stop_response(self, t: float, record: dict, source: str, adopt: bool = False,
+                              replaces_assumed: bool = False) -> list:
         """Go on from the stop response measured on this vehicle in an earlier run
         (:meth:`StopResponse.record`, kept by the caller, e.g. the service's state file): its
         lag counts from now on as if measured in this run; with ``adopt`` (before a drive) it
@@ -546,6 +552,8 @@ class NavCore:
         in the event ("measured in an earlier run: <file>"). Raises ValueError for a record that
         is not one (nothing changes)."""
         self.stops.restore(record)
+        if replaces_assumed:            # (a record from this vehicle: nothing left to assume)
+            self.drop_assumed_stop_lag()
         ev: list = []
         self._stop_measured(t, ev, f" ({source})", adopt)
         return ev
@@ -578,7 +586,7 @@ class NavCore:
                                             f"{was:g} s) adopted: every slow-down predicted that much behind its "
                                             f"demand{lone}"))
                 lone = ""
-            if not self.stops.lone_stop or lag <= self._lag_floor():
+            if ls is None or lag <= self._lag_floor():
                 return
         self._sep_limits = replace(self.limits, separation_lag_s=round(lag, 2))
         ev.append((t, "controller", f"separation: the vehicle's measured stop lag {lag:.2f} s{source} (configured "

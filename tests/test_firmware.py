@@ -277,7 +277,8 @@ def test_the_firmware_car_keeps_its_distance_to_a_walker_who_turns_back(tmp_path
     # at 1 Hz, so a stop measured on arriving may be in the log only.
     last = json.loads((tmp_path / "status.jsonl").read_text().strip().splitlines()[-1])
     lag, sep = last["kinematics"]["stop_lag_s"], last["limits"]["separation_lag_s"]
-    counted = re.findall(r"measured stop lag (\d+\.\d+) s \(configured 0\.4 s\) now counts in the distance kept", text)
+    counted = re.findall(rf"measured stop lag (\d+\.\d+) s \(configured {re.escape(f'{CAR_STOP_LAG_S:g}')} s\) now counts "
+                         r"in the distance kept", text)
     if lag is not None and lag > CAR_STOP_LAG_S + 0.05:
         assert counted and sep >= lag - 0.056, (counted, last["kinematics"], last["limits"])
     if not counted:

@@ -22,7 +22,7 @@ from collections import Counter
 import numpy as np
 
 from rovernav.control import DWAConfig, LocalController, RecoveryConfig, RobotLimits, RobotState
-from rovernav.control.kinematics import AUTOPILOT_PARAMS, SPEED_LOOP_PARAMS, StopResponse, autopilot_limits
+from rovernav.control.kinematics import AUTOPILOT_PARAMS, SPEED_LOOP_PARAMS, autopilot_limits
 from rovernav.control.dwa import _with_targets, ramp_rollout, ramp_step, window_samples
 from rovernav.core import CoreConfig, NavCore, PlanRequest, PlanResult
 from rovernav.errors import PlanningError
@@ -95,8 +95,7 @@ class Navigator:
         self._vehicle_counts = (0, 0)         # (stops, slow-downs) measured when last kept
         self._vehicle_saved = -math.inf
         # status: whether the measured stop response is kept, restored, and what was found
-        self.vehicle_response = {"kept_in": cfg.state.file or None, "restored": False, "note": "",
-                                 "assumed_stop_lag_s": None}
+        self.vehicle_response = {"kept_in": cfg.state.file or None, "restored": False, "note": ""}
         # limits.unmeasured_stop_lag_s: assumed while nothing measured on this vehicle is kept
         lim = cfg.limits
         self._assume_lag = lim.unmeasured_stop_lag_s if lim.stop_lag_s == 0.0 and lim.unmeasured_stop_lag_s > 0 else None
@@ -178,7 +177,6 @@ class Navigator:
         if self._assume_lag is not None:
             events = self.core.assume_stop_lag(prev.t if prev is not None and math.isfinite(prev.t) else 0.0,
                                                self._assume_lag, self._unmeasured_why())
-            self.vehicle_response["assumed_stop_lag_s"] = self.core.limits.stop_lag_s
             self._log_core_events(events)
         if prev is not None and (prev.stops.lags or prev.stops.slow_lags):
             # the vehicle is the same: what it was measured to do goes on (the fence-made map)
@@ -410,7 +408,7 @@ class Navigator:
                 "counters": dict(self.counters) | ({"pose_superseded": self._superseded} if self._superseded else {}),
                 "mavlink": dict(self.link.state.counters), "signing": getattr(self.link, "signing_counts", {}),
                 "controller": self.ctl.state, "kinematics": self.turn.status() | self.core.stops.status(),
-                "limits": self._limits_status(), "vehicle_response": dict(self.vehicle_response)}
+                "limits": self._limits_status(), "vehicle_response": dict(self.vehicle_response, assumed_stop_lag_s=self.core.assumed_stop_lag_s)}
 
     @staticmethod
     def _pct(xs: list[float]) -> dict:
@@ -605,12 +603,9 @@ class Navigator:
             return
         t = self.pose.t_vehicle if self.pose else 0.0
         try:
-            StopResponse(self.core.limits).restore(rec)          # (refused before anything changes)
-            self.core.drop_assumed_stop_lag()                    # measured: nothing to assume
             events = self.core.restore_stop_response(t, rec, f"measured in an earlier run: {said}",
-                                                     adopt=self.cfg.limits.adopt_kept_stop_lag)
+                                                     adopt=self.cfg.limits.adopt_kept_stop_lag, replaces_assumed=True)
             self._assume_lag = None
-            self.vehicle_response["assumed_stop_lag_s"] = None
         except ValueError as e:
             self.rejected["state_vehicle_malformed"] += 1
             log.warning("vehicle response in %s not used: %s", self.state_file.path, e,
